@@ -1,0 +1,103 @@
+"""All tolerances and defaults of a build in one place.
+
+The :class:`BuildConfig` is stored verbatim in every data set's ``dataset.json`` (and the
+training config in every checkpoint), so a data set says exactly how it was made.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    # --- curves / outlines -------------------------------------------------------------
+    curve_max_segment_cm: float = 0.5
+    """Maximum chord length when an exact curve is discretised for geometry checks (cm)."""
+
+    # --- remeshing ---------------------------------------------------------------------
+    density_cm2: float = 5.4
+    """Pattern area per particle (cm^2). 5.4 cm^2 = (sqrt(3)/2)(2.5 cm)^2: an equilateral mesh of 2.5 cm spacing."""
+    max_particles: int = 8192
+    """Per-garment cap; met by coarsening the garment's density, never by dropping particles."""
+    target_particles: int | None = None
+    """Exact-count mode: aim for this many particles per garment (within a few)."""
+    min_angle_deg: float = 25.0
+    """Quality bound of the constrained Delaunay triangulation."""
+
+    # --- correspondence tolerances (ingest) --------------------------------------------
+    uv_fit_tol_cm: float = 1e-3
+    outline_tol_cm: float = 0.5
+    rigid_tol_cm: float = 1e-3
+
+    # --- packing -----------------------------------------------------------------------
+    padding_cm: float = 5.0
+    pack_steps: int = 500
+    side_offset_cm: float = 0.0
+    """Shift in u of the back layout relative to the front; 0 means automatic (recorded)."""
+    bbox: tuple[float, float, float, float] = (-150.0, 150.0, -80.0, 220.0)
+    """(u_min, u_max, v_min, v_max) of the pattern, per side (cm)."""
+
+    # --- data set ----------------------------------------------------------------------
+    val_fraction: float = 0.1
+    split_seed: int = 0
+    shard_rows: int = 4_000_000
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.density_cm2 <= 0:
+            raise ConfigError("density_cm2 must be > 0")
+        if self.max_particles < 16:
+            raise ConfigError("max_particles must be >= 16")
+        if self.target_particles is not None and not (16 <= self.target_particles <= self.max_particles):
+            raise ConfigError("target_particles must lie in [16, max_particles]")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError("val_fraction must lie in [0, 1)")
+        if self.padding_cm < 0 or self.pack_steps < 0:
+            raise ConfigError("padding_cm and pack_steps must be >= 0")
+        b = self.bbox
+        if len(b) != 4 or not (b[0] < b[1] and b[2] < b[3]):
+            raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")
+        object.__setattr__(self, "bbox", tuple(float(x) for x in b))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["bbox"] = list(self.bbox)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "BuildConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown build config keys: {sorted(unknown)}")
+        d = dict(d)
+        if "bbox" in d:
+            d["bbox"] = tuple(d["bbox"])
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path: str | Path | None, **overrides) -> "BuildConfig":
+        """Read a JSON (or YAML) config file, then apply non-None ``overrides``."""
+        d: dict = {}
+        if path is not None:
+            text = Path(path).read_text()
+            if str(path).endswith((".yaml", ".yml")):
+                import yaml
+
+                d = yaml.safe_load(text) or {}
+            else:
+                d = json.loads(text)
+            d = d.get("build", d)
+        d.update({k: v for k, v in overrides.items() if v is not None})
+        return cls.from_dict(d)
+
+    def replace(self, **kw) -> "BuildConfig":
+        return dataclasses.replace(self, **kw)
+
+
+DEFAULT = BuildConfig()

@@ -1,0 +1,204 @@
+"""Exact evaluation of GarmentCode edge curves, arc length, and discretisation.
+
+Every edge of a panel runs from vertex ``start`` to vertex ``end`` and is one of
+
+* ``straight``  -- the segment s -> e;
+* ``quadratic`` -- a quadratic Bezier s, c, e;
+* ``cubic``     -- a cubic Bezier s, c1, c2, e;
+* ``circle``    -- a circular arc of radius r from s to e (SVG large-arc and sweep flags).
+
+Control points are stored absolute (panel-local cm) in :class:`gp_data.records.Edge`;
+:mod:`gp_data.spec` converts GarmentCode's relative coordinates. Curve parameter
+``t`` runs over [0, 1]; t = 0 and t = 1 give the exact vertices.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .records import Edge, Panel
+
+# Gauss-Legendre nodes on [0, 1] for arc length of Bezier edges: 24 panels x 8 nodes
+# integrate the (smooth) speed of real GarmentCode curves to ~1e-10 relative.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+_N_PANELS = 24
+_GL_T = ((np.arange(_N_PANELS)[:, None] + (_GL_X[None, :] + 1) / 2) / _N_PANELS).ravel()
+_GL_WT = np.tile(_GL_W / 2 / _N_PANELS, _N_PANELS)
+# Fine grid used to invert arc length for equal-spacing sampling of Bezier edges.
+_INV_GRID = 1025
+
+
+def _endpoints(panel: Panel, edge: Edge) -> tuple[np.ndarray, np.ndarray]:
+    return panel.vertices[edge.start], panel.vertices[edge.end]
+
+
+def _bezier(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Bernstein evaluation. ctrl (k+1, 2), t (m,) -> (m, 2)."""
+    k = ctrl.shape[0] - 1
+    t = t[:, None]
+    u = 1.0 - t
+    if k == 2:
+        return u * u * ctrl[0] + 2 * u * t * ctrl[1] + t * t * ctrl[2]
+    if k == 3:
+        return u**3 * ctrl[0] + 3 * u * u * t * ctrl[1] + 3 * u * t * t * ctrl[2] + t**3 * ctrl[3]
+    return u * ctrl[0] + t * ctrl[1]
+
+
+def _bezier_deriv(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
+    k = ctrl.shape[0] - 1
+    d = k * np.diff(ctrl, axis=0)
+    return _bezier(d, t) if k > 1 else np.broadcast_to(d[0], (t.shape[0], 2))
+
+
+def arc_geometry(s: np.ndarray, e: np.ndarray, radius: float, large_arc: bool, right: bool):
+    """Centre, radius, start angle and signed sweep of a circle edge.
+
+    ``right`` is the SVG sweep flag read in the y-up pattern frame: True means the arc turns
+    counter-clockwise (positive sweep) from s to e, so a minor arc bulges to the right of
+    s -> e. (Checked on real garments: the other reading makes outlines self-intersect.)
+    A radius below half the chord is raised to half the chord (a half circle), as SVG does.
+
+    Returns
+    -------
+    centre : (2,) float64, cm
+    radius : float, cm
+    theta0 : float, rad
+    sweep : float, rad (signed)
+    """
+    d = e - s
+    chord = float(np.hypot(d[0], d[1]))
+    r = max(float(radius), chord / 2)
+    h = np.sqrt(max(r * r - chord * chord / 4, 0.0))
+    left = np.array([-d[1], d[0]]) / chord
+    ccw = bool(right)
+    centre_left = ccw != bool(large_arc)
+    c = (s + e) / 2 + (h if centre_left else -h) * left
+    a0 = np.arctan2(s[1] - c[1], s[0] - c[0])
+    a1 = np.arctan2(e[1] - c[1], e[0] - c[0])
+    if ccw:
+        sweep = (a1 - a0) % (2 * np.pi)
+    else:
+        sweep = -((a0 - a1) % (2 * np.pi))
+    return c, r, float(a0), float(sweep)
+
+
+def edge_points(panel: Panel, i: int, t) -> np.ndarray:
+    """Exact points of edge ``i`` at curve parameters ``t``.
+
+    Parameters
+    ----------
+    panel : Panel
+    i : int, edge index
+    t : (m,) float64 in [0, 1]
+
+    Returns
+    -------
+    (m, 2) float64, cm, panel-local. t = 0 / 1 return the exact start / end vertex.
+    """
+    edge = panel.edges[i]
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    s, e = _endpoints(panel, edge)
+    if edge.kind == "circle":
+        c, r, a0, sweep = arc_geometry(s, e, *edge.circle)
+        a = a0 + sweep * t
+        pts = c + r * np.stack([np.cos(a), np.sin(a)], axis=1)
+    elif edge.kind in ("quadratic", "cubic"):
+        pts = _bezier(np.vstack([s, edge.controls, e]), t)
+    else:
+        pts = s + t[:, None] * (e - s)
+    # Keep the exact vertices (trig and Bernstein round-off would move them by ~1e-14).
+    pts[t == 0.0] = s
+    pts[t == 1.0] = e
+    return pts
+
+
+def edge_length(panel: Panel, i: int) -> float:
+    """Arc length of edge ``i`` (cm): exact for straight and circle edges, Gauss-Legendre for Beziers."""
+    edge = panel.edges[i]
+    s, e = _endpoints(panel, edge)
+    if edge.kind == "circle":
+        _, r, _, sweep = arc_geometry(s, e, *edge.circle)
+        return float(r * abs(sweep))
+    if edge.kind in ("quadratic", "cubic"):
+        v = _bezier_deriv(np.vstack([s, edge.controls, e]), _GL_T)
+        return float(np.hypot(v[:, 0], v[:, 1]) @ _GL_WT)
+    return float(np.hypot(*(e - s)))
+
+
+def _arclength_params(panel: Panel, i: int, n_segments: int) -> np.ndarray:
+    """Curve parameters of n_segments + 1 points equally spaced in arc length."""
+    u = np.linspace(0.0, 1.0, n_segments + 1)
+    edge = panel.edges[i]
+    if edge.kind not in ("quadratic", "cubic"):
+        return u  # straight lines and arcs are arc-length parametrised already
+    s, e = _endpoints(panel, edge)
+    grid = np.linspace(0.0, 1.0, _INV_GRID)
+    p = _bezier(np.vstack([s, edge.controls, e]), grid)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+    t = np.interp(u * cum[-1], cum, grid)
+    t[0], t[-1] = 0.0, 1.0
+    return t
+
+
+def sample_edge(panel: Panel, i: int, n_segments: int) -> np.ndarray:
+    """``n_segments + 1`` points along edge ``i``, equally spaced in arc length.
+
+    Returns
+    -------
+    (n_segments + 1, 2) float64, cm; first and last rows are exactly the edge's vertices.
+    """
+    n_segments = max(int(n_segments), 1)
+    return edge_points(panel, i, _arclength_params(panel, i, n_segments))
+
+
+def n_segments_for(length: float, max_segment_cm: float) -> int:
+    """Number of equal segments so that none is longer than ``max_segment_cm``."""
+    return max(1, int(np.ceil(length / max_segment_cm - 1e-9)))
+
+
+def edge_polyline(panel: Panel, i: int, max_segment_cm: float) -> np.ndarray:
+    """Polyline of edge ``i`` with arc-length segments of at most ``max_segment_cm``.
+
+    Returns
+    -------
+    (k + 1, 2) float64, cm, exact start and end vertex included.
+    """
+    return sample_edge(panel, i, n_segments_for(edge_length(panel, i), max_segment_cm))
+
+
+def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
+    """The closed outline of a panel as a polyline.
+
+    Parameters
+    ----------
+    panel : Panel
+    max_segment_cm : float
+        Maximum segment length (arc length) per edge.
+    n_segments : sequence of int, optional
+        Segments per edge, overriding ``max_segment_cm`` (used to match seam counts).
+
+    Returns
+    -------
+    points : (m, 2) float64, cm. Counter-clockwise (spec loops are normalised to CCW by
+        :mod:`gp_data.spec`), first point not repeated; every panel vertex is included exactly.
+    edge_id : (m,) int64. ``points[k] -> points[k+1]`` lies on edge ``edge_id[k]``;
+        ``points[k]`` is the start vertex of that edge when it is the edge's first point.
+    """
+    pts, ids = [], []
+    for i in range(len(panel.edges)):
+        n = n_segments[i] if n_segments is not None else n_segments_for(edge_length(panel, i), max_segment_cm)
+        p = sample_edge(panel, i, n)
+        pts.append(p[:-1])
+        ids.append(np.full(len(p) - 1, i, dtype=np.int64))
+    return np.concatenate(pts), np.concatenate(ids)
+
+
+def signed_area(points: np.ndarray) -> float:
+    """Shoelace area of a closed polygon (n, 2): positive when counter-clockwise (cm^2)."""
+    x, y = points[:, 0], points[:, 1]
+    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def panel_area(panel: Panel, max_segment_cm: float = 0.05) -> float:
+    """Panel area (cm^2) from a fine outline (relative error ~1e-6 for real curves)."""
+    pts, _ = panel_outline(panel, max_segment_cm)
+    return abs(signed_area(pts))

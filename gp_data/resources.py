@@ -1,0 +1,24 @@
+"""Locate the JSON data files kept in the repository's ``schemas/`` folder.
+
+In a source checkout (and an editable install) they are read from ``<repo>/schemas``; a
+wheel installs the same folder as the ``gp_data.schemas`` package.
+"""
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+
+def schema_path(name: str) -> Path:
+    repo = Path(__file__).resolve().parent.parent / "schemas" / name
+    if repo.is_file():
+        return repo
+    from importlib import resources
+
+    return Path(str(resources.files("gp_data.schemas").joinpath(name)))
+
+
+@lru_cache(maxsize=None)
+def load_schema(name: str) -> dict:
+    return json.loads(schema_path(name).read_text())
