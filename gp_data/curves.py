@@ -165,6 +165,20 @@ def edge_polyline(panel: Panel, i: int, max_segment_cm: float) -> np.ndarray:
     return sample_edge(panel, i, n_segments_for(edge_length(panel, i), max_segment_cm))
 
 
+def edge_order(panel: Panel) -> np.ndarray:
+    """Edge indices in loop order, starting at edge 0 (edge k+1 starts where edge k ends).
+
+    Equals ``range(n)`` for GarmentCode's own loops; differs for loops :mod:`gp_data.spec`
+    reversed to make them counter-clockwise (edge indices are kept for the stitches).
+    """
+    nxt = {e.start: k for k, e in enumerate(panel.edges)}
+    order, k = [], 0
+    for _ in panel.edges:
+        order.append(k)
+        k = nxt[panel.edges[k].end]
+    return np.asarray(order, dtype=np.int64)
+
+
 def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     """The closed outline of a panel as a polyline.
 
@@ -173,7 +187,7 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     panel : Panel
     max_segment_cm : float
         Maximum segment length (arc length) per edge.
-    n_segments : sequence of int, optional
+    n_segments : sequence of int indexed by edge, optional
         Segments per edge, overriding ``max_segment_cm`` (used to match seam counts).
 
     Returns
@@ -184,7 +198,7 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
         ``points[k]`` is the start vertex of that edge when it is the edge's first point.
     """
     pts, ids = [], []
-    for i in range(len(panel.edges)):
+    for i in edge_order(panel):
         n = n_segments[i] if n_segments is not None else n_segments_for(edge_length(panel, i), max_segment_cm)
         p = sample_edge(panel, i, n)
         pts.append(p[:-1])
@@ -198,7 +212,28 @@ def signed_area(points: np.ndarray) -> float:
     return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
-def panel_area(panel: Panel, max_segment_cm: float = 0.05) -> float:
-    """Panel area (cm^2) from a fine outline (relative error ~1e-6 for real curves)."""
-    pts, _ = panel_outline(panel, max_segment_cm)
-    return abs(signed_area(pts))
+def _cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def edge_area_term(panel: Panel, i: int) -> float:
+    """Exact Green's-theorem term (1/2)∮ x dy − y dx of edge ``i`` (cm^2).
+
+    Straight: the shoelace term. Bezier: Gauss-Legendre, exact for these polynomial
+    integrands. Circle: (1/2) c × (e − s) + (1/2) r^2 Δθ.
+    """
+    edge = panel.edges[i]
+    s, e = _endpoints(panel, edge)
+    if edge.kind == "circle":
+        c, r, _, sweep = arc_geometry(s, e, *edge.circle)
+        return float(0.5 * _cross(c, e - s) + 0.5 * r * r * sweep)
+    if edge.kind in ("quadratic", "cubic"):
+        ctrl = np.vstack([s, edge.controls, e])
+        t = (_GL_X + 1) / 2
+        return float(0.5 * (_cross(_bezier(ctrl, t), _bezier_deriv(ctrl, t)) @ (_GL_W / 2)))
+    return float(0.5 * _cross(s, e))
+
+
+def panel_area(panel: Panel) -> float:
+    """Exact area enclosed by the panel's curved outline (cm^2)."""
+    return abs(sum(edge_area_term(panel, i) for i in range(len(panel.edges))))

@@ -10,6 +10,7 @@ from __future__ import annotations
 CATEGORIES = (
     "missing_file",
     "bad_json",
+    "bad_yaml",
     "schema_violation",
     "unknown_curvature",
     "open_edge_loop",

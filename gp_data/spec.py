@@ -191,16 +191,6 @@ def _reverse_loop(panel: Panel) -> Panel:
     return Panel(panel.name, panel.vertices, tuple(rev), panel.rotation, panel.translation, panel.label)
 
 
-def edge_order(panel: Panel) -> np.ndarray:
-    """Indices of ``panel.edges`` in loop order (edge k+1 starts where edge k ends)."""
-    nxt = {e.start: k for k, e in enumerate(panel.edges)}
-    order, k = [], 0
-    for _ in panel.edges:
-        order.append(k)
-        k = nxt[panel.edges[k].end]
-    return np.asarray(order)
-
-
 def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True) -> Pattern:
     """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
     from . import curves

@@ -1,0 +1,167 @@
+"""The per-garment pipeline: folder -> garment particles (never raises for bad input).
+
+``process_garment`` chains the stages::
+
+    ingest.load_garment -> remesh.remesh_garment -> lift.lift_samples -> pack.pack_garment
+        -> filter.check_layout -> Particles (uv = placement(local), xyz lifted)
+
+and turns every :class:`~gp_data.errors.GarmentError` into a ``failed`` result with its
+category, so one bad garment never stops a build.
+"""
+from __future__ import annotations
+
+import hashlib
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import DEFAULT, BuildConfig
+from .errors import GarmentError
+from .records import Garment, Layout, Particles, Samples
+
+PANEL_COLUMNS = ("panel", "name", "side", "tree_path", "angle", "tx", "ty", "mirror", "area_cm2", "n_particles",
+                 "fallback")
+
+
+@dataclass(frozen=True)
+class GarmentResult:
+    """Everything the build records about one garment.
+
+    status : "ok" | "filtered" | "failed"
+    category, message : why, for non-ok garments (``filtered``: ``overlap`` / ``out_of_bbox``)
+    particles : Particles or None (None for failed garments)
+    panels : dict of column -> list, one entry per panel (see :data:`PANEL_COLUMNS`)
+    """
+
+    name: str
+    status: str
+    category: str | None = None
+    message: str | None = None
+    particles: Particles | None = None
+    panels: dict = field(default_factory=dict)
+    draped: bool = False
+    density_cm2: float = 0.0
+    input_hash: str = ""
+    caption: str | None = None
+    iterations: int = 0
+    warnings: tuple[str, ...] = ()
+
+
+def input_files(folder: Path) -> list[Path]:
+    """The input files of a garment folder that determine its particles (sorted)."""
+    name = folder.name
+    keep = ("_specification.json", "_design_params.yaml", "_sim.obj", "_sim.ply", "_boxmesh.obj", "_boxmesh.ply",
+            "_sim_segmentation.txt")
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.name.startswith(name) and p.name.endswith(keep))
+
+
+def hash_inputs(folder: Path) -> str:
+    """sha256 over (file name suffix, content) of the garment's input files."""
+    h = hashlib.sha256()
+    name = folder.name
+    for p in input_files(folder):
+        h.update(p.name[len(name):].encode() + b"\0")
+        with open(p, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def assemble(garment: Garment, samples: Samples, layout: Layout) -> Particles:
+    """Apply each panel's placement to its samples' local coordinates -> the particle table."""
+    uv = np.empty((len(samples.panel), 2), dtype=np.float64)
+    for i, pl in enumerate(layout.placements):
+        sel = samples.panel == i
+        uv[sel] = pl.apply(samples.local[sel])
+    return Particles(
+        garment=garment.name,
+        uv=uv.astype(np.float32),
+        xyz=samples.xyz.astype(np.float32),
+        boundary=samples.boundary.astype(bool),
+        panel=samples.panel.astype(np.int16),
+        draped=garment.draped,
+    )
+
+
+def panel_table(garment: Garment, samples: Samples, layout: Layout) -> dict:
+    from . import curves
+
+    counts = np.bincount(samples.panel, minlength=len(garment.pattern.panels))
+    pls = layout.placements
+    return {
+        "panel": list(range(len(pls))),
+        "name": [p.name for p in garment.pattern.panels],
+        "side": [pl.side for pl in pls],
+        "tree_path": [pl.tree_path for pl in pls],
+        "angle": [float(pl.angle) for pl in pls],
+        "tx": [float(pl.tx) for pl in pls],
+        "ty": [float(pl.ty) for pl in pls],
+        "mirror": [bool(pl.mirror) for pl in pls],
+        "area_cm2": [curves.panel_area(p) for p in garment.pattern.panels],
+        "n_particles": [int(c) for c in counts],
+        "fallback": [bool(pl.fallback) for pl in pls],
+    }
+
+
+def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
+    """Run every stage on one garment folder; raises GarmentError on bad input.
+
+    Returns
+    -------
+    garment : Garment
+    samples : Samples (lifted)
+    layout : Layout
+    particles : Particles
+    """
+    from . import ingest, lift, pack, remesh
+
+    garment = ingest.load_garment(folder, config)
+    samples = remesh.remesh_garment(garment, config)
+    samples = lift.lift_samples(garment, samples, config)
+    layout = pack.pack_garment(garment.pattern, config)
+    return garment, samples, layout, assemble(garment, samples, layout)
+
+
+def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_caption: bool = True) -> GarmentResult:
+    """:func:`garment_particles` + filtering, with every failure turned into a result row."""
+    from . import filter as gfilter
+
+    folder = Path(folder)
+    name = folder.name
+    try:
+        ihash = hash_inputs(folder) if folder.is_dir() else ""
+    except OSError as exc:
+        return GarmentResult(name, "failed", "missing_file", f"cannot read garment folder: {exc}")
+    caption = None
+    if with_caption:
+        try:
+            from .captions import caption_from_file
+
+            caption = caption_from_file(folder / f"{name}_design_params.yaml")
+        except Exception:  # a caption is a nicety; it never fails a garment
+            caption = None
+    try:
+        garment, samples, layout, parts = garment_particles(folder, config)
+        status, category, message = gfilter.check_layout(garment.pattern, layout, config)
+    except GarmentError as exc:
+        return GarmentResult(name, "failed", exc.category, str(exc), input_hash=ihash, caption=caption)
+    except Exception as exc:  # a bug, not bad input: still recorded, never stops a build
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return GarmentResult(name, "failed", "internal_error", f"{tb} [{folder}]", input_hash=ihash,
+                             caption=caption)
+    return GarmentResult(
+        name=name,
+        status="ok" if status == "ok" else "filtered",
+        category=None if status == "ok" else category,
+        message=None if status == "ok" else message,
+        particles=parts,
+        panels=panel_table(garment, samples, layout),
+        draped=garment.draped,
+        density_cm2=float(samples.density_cm2),
+        input_hash=ihash,
+        caption=caption,
+        iterations=layout.iterations,
+        warnings=layout.warnings,
+    )
