@@ -42,3 +42,134 @@ def inspect(folder, as_json):
                        f"area={p['area_cm2']:9.1f} cm2  uv_fit={p['uv_fit_residual_cm']:.1e}  "
                        f"outline={p['outline_hausdorff_cm']:.3f}  rigid={p['rigid_residual_cm']:.1e}")
     sys.exit(0 if report["status"] == "ok" else 1)
+
+
+def _floats(n):
+    def parse(ctx, param, value):
+        if value is None:
+            return None
+        try:
+            vals = tuple(float(v) for v in value.split(","))
+        except ValueError:
+            raise click.BadParameter(f"expected {n} comma-separated numbers") from None
+        if len(vals) != n:
+            raise click.BadParameter(f"expected {n} comma-separated numbers")
+        return vals
+
+    return parse
+
+
+@command
+@click.command()
+@click.argument("raw_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--jobs", "-j", default=1, show_default=True, help="Worker processes.")
+@click.option("--backend", type=click.Choice(["loky", "dask", "ray"]), default="loky", show_default=True)
+@click.option("--scheduler", default=None, help="Dask scheduler (tcp://host:8786) or Ray address.")
+@click.option("--resume", is_flag=True, help="Finish an interrupted build in OUT_DIR.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing data set in OUT_DIR.")
+@click.option("--limit", type=int, default=None, help="Only the first N garments (sorted).")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="BuildConfig as JSON/YAML (keys of gp_data.config.BuildConfig).")
+@quiet_option
+@library_errors
+def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, config_file, quiet):
+    """Build a garment-particle data set from every garment folder under RAW_DIR.
+
+    \b
+    Example:
+      gpdata build ../shared/data/garmentcode-sim out/sim --jobs 2
+      gpdata build raw/ out/ --backend dask --scheduler tcp://10.0.0.5:8786 --resume
+    """
+    from gp_data.build import build_dataset
+    from gp_data.config import BuildConfig
+
+    s = build_dataset(raw_dir, out_dir, BuildConfig.load(config_file), jobs=jobs, backend=backend,
+                      scheduler=scheduler, resume=resume, overwrite=overwrite, limit=limit, progress=not quiet)
+    status = ", ".join(f"{k} {v}" for k, v in sorted(s.status.items()))
+    cats = ", ".join(f"{k} {v}" for k, v in sorted(s.category.items()))
+    click.echo(f"{s.garments} garments ({status}){' — ' + cats if cats else ''}; {s.particles:,} particles in "
+               f"{s.shards} shard(s), {s.bytes_per_particle:.2f} B/particle; {s.garments_per_s:.1f} garments/s "
+               f"-> {out_dir}")
+
+
+@command
+@click.command(name="filter")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--bbox", callback=_floats(4), help="UMIN,UMAX,VMIN,VMAX: keep garments whose (u, v) box is inside.")
+@click.option("--xyz-bbox", callback=_floats(6), help="XMIN,XMAX,YMIN,YMAX,ZMIN,ZMAX for (x, y, z).")
+@click.option("--min-particles", type=int)
+@click.option("--max-particles", type=int)
+@click.option("--split", type=click.Choice(["train", "val"]))
+@click.option("--status", default=None, help="Comma-separated statuses to keep (default: ok).")
+@click.option("--overwrite", is_flag=True)
+@library_errors
+def filter_cmd(dataset, out, bbox, xyz_bbox, min_particles, max_particles, split, status, overwrite):
+    """Write the garments of DATASET that pass the criteria as a new data set OUT.
+
+    \b
+    Example:
+      gpdata filter out/sim out/sim-small --max-particles 4000 --split train
+    """
+    from gp_data.dsfilter import filter_dataset
+
+    s = filter_dataset(dataset, out, bbox=bbox, xyz_bbox=xyz_bbox, min_particles=min_particles,
+                       max_particles=max_particles, split=split,
+                       status=status.split(",") if status else None, overwrite=overwrite)
+    click.echo(f"kept {s.garments}/{s.garments_in} garments, {s.particles:,} particles; read {s.shards_read}/"
+               f"{s.shards_in} shards -> {out}")
+
+
+@command
+@click.command()
+@click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--density", type=float, default=None, help="Pattern area per particle (cm^2).")
+@click.option("--max-particles", type=int, default=None, help="Per-garment cap (coarsens density).")
+@click.option("--padding", type=float, default=None, help="Packing padding around each panel (cm).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@library_errors
+def particles(folder, out_dir, density, max_particles, padding, as_json):
+    """Garment particles of one garment: OUT_DIR/particles.parquet and OUT_DIR/panels.parquet.
+
+    \b
+    Example:
+      gpdata particles tests/data/sim/rand_0NZAEEONY5 out/shirt --json
+    """
+    from gp_data.config import BuildConfig
+    from gp_data.particles import write_garment
+
+    cfg = BuildConfig.load(None, density_cm2=density, max_particles=max_particles, padding_cm=padding)
+    r = write_garment(folder, out_dir, cfg)
+    if as_json:
+        echo_json(r)
+    else:
+        click.echo(f"{r['garment']}: {r['status']}, {r['n_particles']} particles"
+                   + (f" — {r['message']}" if r["message"] else "") + (f" -> {out_dir}" if r["n_particles"] else ""))
+    sys.exit(0 if r["status"] == "ok" else 1)
+
+
+@command
+@click.command()
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("--png", "png", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@library_errors
+def show(source, png):
+    """Draw the packed pattern beside a 3D view of the particles.
+
+    SOURCE is a garment folder (particles are computed), a folder holding particles.parquet
+    (from `gpdata particles` / `gpdata sample`), or a particles Parquet file.
+
+    \b
+    Example:
+      gpdata show tests/data/sim/rand_R88D5W5AG0 --png dress.png
+    """
+    from gp_data.particles import read_particle_arrays, show_source
+
+    title, arrays = show_source(source) if source.is_dir() and not (source / "particles.parquet").exists() \
+        else (source.stem if source.is_file() else source.name, read_particle_arrays(source))
+    from gp_data.show import draw_garment
+
+    draw_garment(arrays["uv"], arrays["xyz"], arrays["boundary"], arrays["panel"], png, title=title)
+    click.echo(f"{title}: {len(arrays['uv'])} particles -> {png}")

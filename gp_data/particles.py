@@ -165,3 +165,49 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
         iterations=layout.iterations,
         warnings=layout.warnings,
     )
+
+
+def write_garment(folder: str | Path, out_dir: str | Path, config: BuildConfig = DEFAULT) -> dict:
+    """One garment's ``particles.parquet`` and ``panels.parquet`` in the data-set schemas.
+
+    Returns the summary ``{"garment", "status", "category", "message", "n_particles", "draped"}``
+    where status is ``ok`` / ``overlap`` / ``out_of_bbox`` / ``failed``. Files are written for
+    filtered garments too (so they can be looked at), never for failed ones.
+    """
+    from . import shards
+
+    r = process_garment(folder, config)
+    out = Path(out_dir)
+    if r.particles is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        p = r.particles
+        shards.write_parquet(out / "particles.parquet", shards.particle_table(r.name, p.panel, p.uv, p.xyz, p.boundary))
+        cols = dict(r.panels, garment=[r.name] * len(r.panels["panel"]))
+        shards.write_parquet(out / "panels.parquet", shards.columns_table(cols, "panels"), shards.TABLE_LAYOUT)
+    status = r.status if r.status != "filtered" else r.category
+    return {"garment": r.name, "status": status, "category": r.category, "message": r.message,
+            "n_particles": 0 if r.particles is None else len(r.particles), "draped": r.draped}
+
+
+def read_particle_arrays(path: str | Path) -> dict:
+    """Particle columns of a ``particles.parquet`` (or a folder holding one) as numpy arrays."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "particles.parquet"
+    t = pq.read_table(path)
+    col = lambda c: t.column(c).to_numpy()  # noqa: E731
+    return {
+        "uv": np.stack([col("u"), col("v")], 1),
+        "xyz": np.stack([col("x"), col("y"), col("z")], 1),
+        "boundary": col("boundary").astype(bool),
+        "panel": col("panel") if "panel" in t.column_names else np.zeros(t.num_rows, np.int16),
+    }
+
+
+def show_source(folder: str | Path, config: BuildConfig = DEFAULT) -> tuple[str, dict]:
+    """(title, particle arrays) of a raw garment folder, computed with the pipeline."""
+    _, _, layout, p = garment_particles(folder, config)
+    title = f"{p.garment} ({len(p)} particles{', draped' if p.draped else ', not draped'})"
+    return title, {"uv": p.uv, "xyz": p.xyz, "boundary": p.boundary, "panel": p.panel}
