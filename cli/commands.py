@@ -37,10 +37,11 @@ def inspect(folder, as_json):
         err = report["error"]
         click.echo(f"{report['garment']}: {report['status']}  draped={report['draped']}"
                    + (f"  {err['category']}: {err['message']}" if err else ""))
+        fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731  (rigid garments have no residuals)
         for p in report["panels"]:
             click.echo(f"  {p['name']:<24} {p['side']:<5} verts={p['n_mesh_vertices']:<6} "
-                       f"area={p['area_cm2']:9.1f} cm2  uv_fit={p['uv_fit_residual_cm']:.1e}  "
-                       f"outline={p['outline_hausdorff_cm']:.3f}  rigid={p['rigid_residual_cm']:.1e}")
+                       f"area={p['area_cm2']:9.1f} cm2  uv_fit={fmt(p['uv_fit_residual_cm'], '.1e')}  "
+                       f"outline={fmt(p['outline_hausdorff_cm'], '.3f')}  rigid={fmt(p['rigid_residual_cm'], '.1e')}")
     sys.exit(0 if report["status"] == "ok" else 1)
 
 

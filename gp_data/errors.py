@@ -22,6 +22,7 @@ CATEGORIES = (
     "non_finite",
     "uv_fit_failed",
     "outline_mismatch",
+    "degenerate_mesh",  # flat panel mesh with zero-area or flipped faces (ingest)
     "remesh_failed",
     "lift_failed",
     "overlap",

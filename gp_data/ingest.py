@@ -1,0 +1,478 @@
+"""Garment folder -> :class:`gp_data.records.Garment`: the exact 2D <-> 3D correspondence.
+
+A draped GarmentCode garment comes as a sewing pattern (``*_specification.json``), a box
+mesh (flat panels placed around the body), a simulated mesh (same vertices and faces,
+draped) and a per-vertex segmentation. This module turns them into one flat triangle mesh
+per panel, in panel-local cm, whose vertices carry the 3D positions:
+
+1. Faces are assigned to panels by the texture charts: per-corner texture indices (OBJ
+   ``vt``; split PLY vertices) differ across a seam, so the connected components of faces
+   over shared texture indices are exactly the panels. Each component is named by the
+   segmentation labels of its non-seam vertices.
+2. Per panel, the texture coordinates are an affine image of panel-local coordinates.
+   The map is fitted by least squares on the panel's non-seam vertices, whose local
+   coordinates follow from the box mesh by inverting the panel's rigid placement
+   (p = R^T (X - T)); seam vertices sit at the midpoint of two panels in the box mesh, so
+   they are excluded from the fit and get their local coordinates from the map.
+3. Checks, each recorded per panel: ``uv_fit_residual_cm`` (fit), ``rigid_residual_cm``
+   (the box mesh is the rigid placement of the fitted local coordinates) and
+   ``outline_hausdorff_cm`` (the flat mesh boundary is the spec outline).
+
+Garments without meshes load as rigid garments (``meshes=None``, 3D side = R·(x, y, 0) + T).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import curves, meshio, spec
+from .config import DEFAULT, BuildConfig
+from .errors import GarmentError
+from .records import Garment, Panel, PanelMesh, Pattern, freeze
+
+PREFER = ("obj", "ply")
+
+# Spacing (cm) at which boundary polylines are sampled for the Hausdorff distance; the
+# distance is 1-Lipschitz along a polyline, so the sampled maximum is within half of it.
+HAUSDORFF_STEP_CM = 0.25
+
+# A face whose area is below this fraction of the panel's mean face area is degenerate.
+MIN_FACE_AREA_FRACTION = 1e-8
+
+
+# ----------------------------------------------------------------------------- files
+def _pick(folder: Path, name: str, stem: str, prefer: str) -> Path | None:
+    order = PREFER if prefer == "obj" else PREFER[::-1]
+    for ext in order:
+        p = folder / f"{name}_{stem}.{ext}"
+        if p.is_file():
+            return p
+    return None
+
+
+def garment_files(folder: str | Path, prefer: str = "obj") -> dict[str, Path | None]:
+    """The input files of a garment folder.
+
+    Returns
+    -------
+    dict with keys ``spec``, ``box``, ``sim``, ``segmentation``, ``labels``; a value is None
+    when that file is absent (``spec`` is always the expected path).
+    """
+    folder = Path(folder)
+    name = folder.resolve().name  # "." and "leaf/" name the folder too
+    seg = folder / f"{name}_sim_segmentation.txt"
+    lab = folder / f"{name}_vertex_labels.yaml"
+    return {
+        "spec": folder / f"{name}_specification.json",
+        "box": _pick(folder, name, "boxmesh", prefer),
+        "sim": _pick(folder, name, "sim", prefer),
+        "segmentation": seg if seg.is_file() else None,
+        "labels": lab if lab.is_file() else None,
+    }
+
+
+def find_garments(root: str | Path) -> list[Path]:
+    """Every folder under ``root`` (itself included) holding ``<folder name>_specification.json``.
+
+    Works for flat layouts and for GarmentCodeData's
+    ``garments_5000_<k>/default_body/data/<name>/``. Sorted by path.
+    """
+    root = Path(root)
+    found = {p.parent for p in root.rglob("*_specification.json") if p.name == f"{p.parent.name}_specification.json"}
+    return sorted(found, key=lambda p: str(p))
+
+
+# ----------------------------------------------------------------------------- geometry helpers
+def _signed_areas(local: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f,) signed triangle areas (cm^2), positive for counter-clockwise faces."""
+    a, b, c = local[faces[:, 0]], local[faces[:, 1]], local[faces[:, 2]]
+    u, v = b - a, c - a
+    return 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+
+
+def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(e, 2) int64 vertex pairs of the edges used by exactly one face, in face winding order."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    return e[cnt[inv] == 1]
+
+
+def _densify(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+    """Points along segments a[i] -> b[i] at spacing <= step, endpoints included: (m, 2)."""
+    length = np.hypot(*(b - a).T)
+    n = np.maximum(np.ceil(length / step).astype(np.int64), 1)
+    seg = np.repeat(np.arange(a.shape[0]), n)
+    # Parameter of every sample: 0, 1/n, ..., (n-1)/n on each segment; the end point of a
+    # segment is the start of the next one in a loop, and it is added explicitly anyway.
+    t = (np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    pts = a[seg] + t[:, None] * (b[seg] - a[seg])
+    return np.concatenate([pts, b])
+
+
+def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, k: int = 4) -> np.ndarray:
+    """Exact distance from every point to the nearest of the segments a[j] -> b[j].
+
+    Candidates are the segments with the k nearest midpoints (cKDTree); a point whose
+    candidate set provably might miss the nearest segment (k-th midpoint closer than
+    best distance + half the longest segment) is re-queried with twice as many.
+
+    Parameters
+    ----------
+    p : (n, 2) float64; a, b : (m, 2) float64
+
+    Returns
+    -------
+    (n,) float64 distances.
+    """
+    from scipy.spatial import cKDTree
+
+    mid = 0.5 * (a + b)
+    half = 0.5 * float(np.hypot(*(b - a).T).max()) if a.shape[0] else 0.0
+    tree = cKDTree(mid)
+    out = np.empty(p.shape[0])
+    todo = np.arange(p.shape[0])
+    kk = min(k, a.shape[0])
+    while todo.size:
+        dmid, j = tree.query(p[todo], k=kk)
+        j = j.reshape(todo.size, kk)
+        dmid = dmid.reshape(todo.size, kk)
+        q = p[todo][:, None, :]
+        sa, sb = a[j], b[j]
+        d = sb - sa
+        t = np.clip(((q - sa) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
+        dist = np.hypot(*(q - (sa + t[..., None] * d)).transpose(2, 0, 1)).min(axis=1)
+        out[todo] = dist
+        if kk == a.shape[0]:
+            break
+        unsure = dmid[:, -1] < dist + half
+        todo = todo[unsure]
+        kk = min(2 * kk, a.shape[0])
+    return out
+
+
+def hausdorff_polylines(a0, a1, b0, b1, step: float = HAUSDORFF_STEP_CM) -> float:
+    """Symmetric Hausdorff distance (cm) between two sets of segments (a0->a1) and (b0->b1).
+
+    Each set is sampled at ``step`` and measured against the other's exact segments.
+    """
+    d_ab = points_to_segments(_densify(a0, a1, step), b0, b1).max()
+    d_ba = points_to_segments(_densify(b0, b1, step), a0, a1).max()
+    return float(max(d_ab, d_ba))
+
+
+# ----------------------------------------------------------------------------- checks
+def _check_pair(box: meshio.Mesh, sim: meshio.Mesh) -> None:
+    if sim.n_vertices != box.n_vertices or sim.n_faces != box.n_faces:
+        raise GarmentError(
+            "vertex_count_mismatch",
+            f"sim mesh has {sim.n_vertices} vertices / {sim.n_faces} faces, box mesh "
+            f"{box.n_vertices} / {box.n_faces} ({Path(box.path).name})",
+            file=sim.path,
+        )
+    if not np.array_equal(sim.faces, box.faces):
+        row = int(np.argmax((sim.faces != box.faces).any(axis=1)))
+        raise GarmentError(
+            "vertex_count_mismatch", f"sim and box meshes have different faces (first at face {row})",
+            file=sim.path, field=f"face {row}",
+        )
+
+
+def _check_segmentation(seg: meshio.Segmentation, pattern: Pattern, n_vertices: int) -> np.ndarray:
+    """Validate the segmentation against pattern and mesh.
+
+    Returns
+    -------
+    (n_labels,) int64: the panel index of every panel-name label, -1 for stitch labels.
+    """
+    if len(seg) != n_vertices:
+        raise GarmentError(
+            "segmentation_mismatch",
+            f"segmentation has {len(seg)} lines but the mesh has {n_vertices} welded vertices",
+            file=seg.path,
+        )
+    names = {p.name: i for i, p in enumerate(pattern.panels)}
+    first_line = np.full(len(seg.labels), -1, dtype=np.int64)
+    first_line[seg.index[::-1]] = np.arange(len(seg))[::-1]
+    panel_of_label = np.full(len(seg.labels), -1, dtype=np.int64)
+    for j, (lab, st) in enumerate(zip(seg.labels, seg.stitches)):
+        where = f"line {int(first_line[j]) + 1}"
+        if st:
+            bad = [s for s in st if s >= len(pattern.stitches)]
+            if bad:
+                raise GarmentError(
+                    "segmentation_mismatch",
+                    f"label {lab!r} names stitch {bad[0]} but the pattern has {len(pattern.stitches)} stitches",
+                    file=seg.path, field=where,
+                )
+        elif lab not in names:
+            raise GarmentError("segmentation_mismatch", f"label {lab!r} is not a panel of the pattern",
+                               file=seg.path, field=where)
+        else:
+            panel_of_label[j] = names[lab]
+    return panel_of_label
+
+
+def _assign_panels(box: meshio.Mesh, seg: meshio.Segmentation, panel_of_label: np.ndarray,
+                   pattern: Pattern) -> np.ndarray:
+    """Panel index of every face, from texture-chart components named by the segmentation.
+
+    Returns (f,) int64 indices into ``pattern.panels``.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    fu = box.face_uv
+    nt = box.uv.shape[0]
+    rows = fu.ravel()
+    cols = fu[:, [1, 2, 0]].ravel()
+    graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(nt, nt))
+    _, comp = connected_components(graph, directed=False)
+    # Compact component ids over the texture rows that faces use.
+    used = np.flatnonzero(box.uv_vertex >= 0)
+    comp_ids, comp_used = np.unique(comp[used], return_inverse=True)
+    n_comp = comp_ids.size
+    lab = seg.index[box.uv_vertex[used]].astype(np.int64)
+    panel = panel_of_label[lab]
+    named = panel >= 0  # non-seam texture rows
+    pairs = np.unique(comp_used[named] * len(pattern.panels) + panel[named])
+    pc, pp = pairs // len(pattern.panels), pairs % len(pattern.panels)
+    count = np.bincount(pc, minlength=n_comp)
+    face_comp = np.searchsorted(comp_ids, comp[fu[:, 0]])
+    comp_panel = np.full(n_comp, -1, dtype=np.int64)
+    comp_panel[pc[count[pc] == 1]] = pp[count[pc] == 1]
+    for c in np.flatnonzero(count == 0):
+        # A panel one triangle wide has only seam vertices: name it by the panels that the
+        # stitches of all its vertices share, minus panels other components already have.
+        # (It will then fail the uv fit, which needs non-seam vertices, with that reason.)
+        shared = None
+        for j in np.unique(lab[comp_used == c]).tolist():
+            ends = {n for k in seg.stitches[j] for n in (pattern.stitches[k].panel_a, pattern.stitches[k].panel_b)}
+            shared = ends if shared is None else shared & ends
+        taken = {pattern.panels[i].name for i in comp_panel if i >= 0}
+        cands = sorted((shared or set()) - taken)
+        if len(cands) == 1:
+            comp_panel[c] = pattern.panel_index(cands[0])
+            count[c] = 1
+    if (count != 1).any():
+        c = int(np.argmax(count != 1))
+        f = int(np.argmax(face_comp == c))
+        what = ("no non-seam vertex" if count[c] == 0 else
+                "vertices labelled " + ", ".join(repr(pattern.panels[i].name) for i in pp[pc == c][:4]))
+        raise GarmentError(
+            "segmentation_mismatch",
+            f"mesh panel component {c} (containing face {f}) has {what}; the segmentation does not match "
+            "the mesh's panels", file=seg.path,
+        )
+    hits = np.bincount(comp_panel, minlength=len(pattern.panels))
+    if (hits != 1).any():
+        i = int(np.argmax(hits != 1))
+        raise GarmentError(
+            "segmentation_mismatch",
+            f"panel {pattern.panels[i].name!r} has {int(hits[i])} mesh components (expected 1)",
+            file=seg.path, field=pattern.panels[i].name,
+        )
+    return comp_panel[face_comp]
+
+
+def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source: meshio.Mesh,
+                is_stitch: np.ndarray, config: BuildConfig) -> PanelMesh:
+    """The flat mesh of one panel (see the module docstring for the method).
+
+    faces_uv : (f, 3) int64 texture-row corners of the panel's faces (box mesh indexing)
+    is_stitch : (nv,) bool per welded vertex
+    """
+    where = {"file": box.path, "field": panel.name}
+    rows = np.unique(faces_uv)
+    welded = box.uv_vertex[rows]
+    uv = box.uv[rows]
+    # Canonical local order (welded vertex, then uv): the same for OBJ (vt order) and PLY
+    # (split-vertex order), so both formats give identical faces and indices.
+    order = np.lexsort((uv[:, 1], uv[:, 0], welded))
+    new_index = np.empty(rows.size, dtype=np.int64)
+    new_index[order] = np.arange(rows.size)
+    faces = new_index[np.searchsorted(rows, faces_uv)]
+    rows, welded, uv = rows[order], welded[order], uv[order]
+    seam = is_stitch[welded]
+    free = ~seam
+    if int(free.sum()) < 3:
+        raise GarmentError("uv_fit_failed", f"panel has only {int(free.sum())} non-seam vertices (need 3)",
+                           **where)
+
+    # Panel-local coordinates of non-seam vertices from the box mesh: p = R^T (X - T).
+    r = panel.rotation_matrix
+    x_box = box.vertices[welded[free]]
+    q = (x_box - panel.translation) @ r
+    # Affine fit local = [uv - c, 1] @ coef; centring uv keeps the normal equations well scaled.
+    c = uv[free].mean(axis=0)
+    design = np.column_stack([uv[free] - c, np.ones(int(free.sum()))])
+    coef, _, rank, _ = np.linalg.lstsq(design, q[:, :2], rcond=None)
+    if rank < 3 or not np.isfinite(coef).all():
+        raise GarmentError("uv_fit_failed", "texture coordinates of the non-seam vertices are collinear "
+                           "(singular affine fit)", **where)
+    uv_res = float(np.hypot(*(design @ coef - q[:, :2]).T).max())
+    if not uv_res <= config.uv_fit_tol_cm:
+        raise GarmentError(
+            "uv_fit_failed",
+            f"uv -> panel-local affine fit residual {uv_res:.3g} cm exceeds uv_fit_tol_cm={config.uv_fit_tol_cm}",
+            **where,
+        )
+    local = np.column_stack([uv - c, np.ones(rows.size)]) @ coef
+    rigid_res = float(np.linalg.norm(panel.place(local[free]) - x_box, axis=1).max())
+    if not rigid_res <= config.rigid_tol_cm:
+        # The fitted local coordinates do not place onto the box mesh (e.g. the panel is
+        # out of its plane): the correspondence itself failed, like a bad uv fit.
+        raise GarmentError(
+            "uv_fit_failed",
+            f"box mesh is not the rigid placement of the panel: residual {rigid_res:.3g} cm "
+            f"exceeds rigid_tol_cm={config.rigid_tol_cm}",
+            **where,
+        )
+
+    area = _signed_areas(local, faces)
+    tiny = MIN_FACE_AREA_FRACTION * np.abs(area).mean()
+    if (np.abs(area) <= tiny).any():
+        f = int(np.argmax(np.abs(area) <= tiny))
+        raise GarmentError("degenerate_mesh", f"face {f} of the flat panel mesh has zero area", **where)
+    pos = area > 0
+    if pos.any() and not pos.all():
+        raise GarmentError(
+            "degenerate_mesh",
+            f"flat panel mesh is folded: {int((~pos).sum())} of {pos.size} faces are flipped", **where,
+        )
+    if not pos.any():
+        faces = faces[:, [0, 2, 1]]
+
+    outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
+    bnd = boundary_edges(faces, rows.size)
+    haus = hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], outline, np.roll(outline, -1, axis=0))
+    if not haus <= config.outline_tol_cm:
+        raise GarmentError(
+            "outline_mismatch",
+            f"flat mesh boundary is {haus:.3g} cm from the spec outline (outline_tol_cm={config.outline_tol_cm})",
+            **where,
+        )
+    xyz = xyz_source.vertices[welded]
+    faces = faces.astype(np.int32)
+    freeze(faces, local, xyz, welded, seam)
+    return PanelMesh(panel.name, faces, local, xyz, welded, seam, uv_res, haus, rigid_res)
+
+
+# ----------------------------------------------------------------------------- entry points
+def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str = "obj") -> Garment:
+    """Ingest one garment folder.
+
+    Parameters
+    ----------
+    folder : a directory holding ``<name>_specification.json`` with ``name`` = folder name,
+        optionally ``<name>_boxmesh.{obj,ply}``, ``<name>_sim.{obj,ply}``,
+        ``<name>_sim_segmentation.txt`` and ``<name>_vertex_labels.yaml``.
+    config : tolerances (``uv_fit_tol_cm``, ``rigid_tol_cm``, ``outline_tol_cm``,
+        ``curve_max_segment_cm``)
+    prefer : ``"obj"`` (default; the simulator's exact float text) or ``"ply"`` when a
+        mesh exists in both formats
+
+    Returns
+    -------
+    Garment: ``source_kind`` "sim" (draped), "box" (box mesh as the 3D side) or "rigid"
+    (pattern only, ``meshes=None``).
+
+    Raises
+    ------
+    GarmentError
+        Spec categories from :func:`gp_data.spec.load_pattern`; ``missing_file``,
+        ``mesh_parse_error``, ``non_finite``, ``vertex_count_mismatch``,
+        ``segmentation_mismatch``, ``uv_fit_failed``, ``outline_mismatch``, ``degenerate_mesh``.
+    """
+    if prefer not in PREFER:
+        raise ValueError(f"prefer must be one of {PREFER}, got {prefer!r}")
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise GarmentError("missing_file", "garment folder not found", file=folder)
+    files = garment_files(folder, prefer)
+    pattern = spec.load_pattern(files["spec"])
+    used = [files["spec"]]
+    box_path, sim_path = files["box"], files["sim"]
+    if box_path is None:
+        if sim_path is not None:
+            raise GarmentError(
+                "missing_file",
+                "draped mesh without a box mesh: panel-local coordinates need the box mesh",
+                file=files["spec"].with_name(files["spec"].name.replace("_specification.json", "_boxmesh.obj")),
+            )
+        return Garment(pattern.name, pattern, None, False, "rigid", str(folder), tuple(map(str, used)))
+    if files["segmentation"] is None:
+        raise GarmentError("missing_file", "mesh without a segmentation file",
+                           file=files["spec"].with_name(files["spec"].name.replace("_specification.json",
+                                                                                   "_sim_segmentation.txt")))
+
+    box = meshio.read_mesh(box_path)
+    used.append(box_path)
+    sim = None
+    if sim_path is not None:
+        sim = meshio.read_mesh(sim_path)
+        used.append(sim_path)
+        if sim.format == "ply" and box.format == "ply":
+            sim = meshio.reweld_like(sim, box)
+        _check_pair(box, sim)
+    seg = meshio.read_segmentation(files["segmentation"])
+    used.append(files["segmentation"])
+    panel_of_label = _check_segmentation(seg, pattern, box.n_vertices)
+    if files["labels"] is not None:
+        labels = meshio.read_vertex_labels(files["labels"])
+        for key, idx in labels.items():
+            if idx.size and (idx.min() < 0 or idx.max() >= box.n_vertices):
+                raise GarmentError("segmentation_mismatch",
+                                   f"vertex label {key!r} indexes outside 0..{box.n_vertices - 1}",
+                                   file=files["labels"], field=key)
+        used.append(files["labels"])
+
+    face_panel = _assign_panels(box, seg, panel_of_label, pattern)
+    is_stitch = panel_of_label[seg.index] < 0
+    order = np.argsort(face_panel, kind="stable")
+    bounds = np.searchsorted(face_panel[order], np.arange(len(pattern.panels) + 1))
+    meshes = tuple(
+        _panel_mesh(p, box.face_uv[order[bounds[i]: bounds[i + 1]]], box, sim if sim is not None else box,
+                    is_stitch, config)
+        for i, p in enumerate(pattern.panels)
+    )
+    kind = "sim" if sim is not None else "box"
+    return Garment(pattern.name, pattern, meshes, sim is not None, kind, str(folder), tuple(map(str, used)))
+
+
+def mesh_area(mesh: PanelMesh) -> float:
+    """Area (cm^2) of a flat panel mesh (faces are counter-clockwise in ``local``)."""
+    return float(_signed_areas(mesh.local, mesh.faces).sum())
+
+
+def inspect_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str = "obj") -> dict:
+    """The JSON document of ``gpdata inspect --json`` for one garment folder.
+
+    Returns
+    -------
+    dict: ``{"garment": str, "status": "ok" | "error", "draped": bool,
+    "error": {"category", "message"} | None, "panels": [{"name", "side", "n_mesh_vertices",
+    "area_cm2", "uv_fit_residual_cm", "outline_hausdorff_cm", "rigid_residual_cm"}]}``.
+    For a rigid (pattern-only) garment ``n_mesh_vertices`` is 0, ``area_cm2`` is the spec
+    area and the three residuals are None. On error ``panels`` is empty.
+    """
+    folder = Path(folder)
+    try:
+        g = load_garment(folder, config, prefer)
+    except GarmentError as exc:
+        return {"garment": folder.name, "status": "error", "draped": False,
+                "error": {"category": exc.category, "message": str(exc)}, "panels": []}
+    panels = []
+    for i, p in enumerate(g.pattern.panels):
+        m = g.meshes[i] if g.meshes is not None else None
+        panels.append({
+            "name": p.name,
+            "side": spec.panel_side(p.name, float(p.translation[2])),
+            "n_mesh_vertices": int(m.local.shape[0]) if m is not None else 0,
+            "area_cm2": mesh_area(m) if m is not None else float(curves.panel_area(p)),
+            "uv_fit_residual_cm": float(m.uv_fit_residual_cm) if m is not None else None,
+            "outline_hausdorff_cm": float(m.outline_hausdorff_cm) if m is not None else None,
+            "rigid_residual_cm": float(m.rigid_residual_cm) if m is not None else None,
+        })
+    return {"garment": g.name, "status": "ok", "draped": bool(g.draped), "error": None, "panels": panels}
