@@ -29,7 +29,12 @@ class BuildConfig:
     min_angle_deg: float = 25.0
     """Quality bound of the constrained Delaunay triangulation."""
 
-    # --- correspondence tolerances (ingest) --------------------------------------------
+    # --- ingest ------------------------------------------------------------------------
+    mesh_format: str = "ply"
+    """Which mesh to read when a garment has both: "ply" (GarmentCodeData's released format,
+    ~3x faster to parse) or "obj" (the simulator's text output). Both give the same
+    correspondence to ~2e-5 cm."""
+
     uv_fit_tol_cm: float = 1e-3
     outline_tol_cm: float = 0.5
     rigid_tol_cm: float = 1e-3
@@ -38,7 +43,8 @@ class BuildConfig:
     padding_cm: float = 5.0
     pack_steps: int = 500
     side_offset_cm: float = 0.0
-    """Shift in u of the back layout relative to the front; 0 means automatic (recorded)."""
+    """Shift in u of the back layout relative to the front; 0 means the fixed default
+    bbox width + 2 x padding (310 cm), the same for every garment (recorded per garment)."""
     bbox: tuple[float, float, float, float] = (-150.0, 150.0, -80.0, 220.0)
     """(u_min, u_max, v_min, v_max) of the pattern, per side (cm)."""
 
@@ -59,6 +65,8 @@ class BuildConfig:
             raise ConfigError("val_fraction must lie in [0, 1)")
         if self.padding_cm < 0 or self.pack_steps < 0:
             raise ConfigError("padding_cm and pack_steps must be >= 0")
+        if self.mesh_format not in ("ply", "obj"):
+            raise ConfigError("mesh_format must be 'ply' or 'obj'")
         b = self.bbox
         if len(b) != 4 or not (b[0] < b[1] and b[2] < b[3]):
             raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")

@@ -360,7 +360,8 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
 
 
 # ----------------------------------------------------------------------------- entry points
-def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str = "obj") -> Garment:
+def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str | None = None,
+                 check_labels: bool = False) -> Garment:
     """Ingest one garment folder.
 
     Parameters
@@ -370,8 +371,10 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
         ``<name>_sim_segmentation.txt`` and ``<name>_vertex_labels.yaml``.
     config : tolerances (``uv_fit_tol_cm``, ``rigid_tol_cm``, ``outline_tol_cm``,
         ``curve_max_segment_cm``)
-    prefer : ``"obj"`` (default; the simulator's exact float text) or ``"ply"`` when a
-        mesh exists in both formats
+    prefer : ``"ply"`` or ``"obj"`` when a mesh exists in both formats (default:
+        ``config.mesh_format``)
+    check_labels : also read and range-check ``*_vertex_labels.yaml`` (they do not change
+        the particles, and YAML parsing costs ~10 ms, so the build skips them)
 
     Returns
     -------
@@ -385,6 +388,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
         ``mesh_parse_error``, ``non_finite``, ``vertex_count_mismatch``,
         ``segmentation_mismatch``, ``uv_fit_failed``, ``outline_mismatch``, ``degenerate_mesh``.
     """
+    prefer = config.mesh_format if prefer is None else prefer
     if prefer not in PREFER:
         raise ValueError(f"prefer must be one of {PREFER}, got {prefer!r}")
     folder = Path(folder)
@@ -419,7 +423,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     seg = meshio.read_segmentation(files["segmentation"])
     used.append(files["segmentation"])
     panel_of_label = _check_segmentation(seg, pattern, box.n_vertices)
-    if files["labels"] is not None:
+    if check_labels and files["labels"] is not None:
         labels = meshio.read_vertex_labels(files["labels"])
         for key, idx in labels.items():
             if idx.size and (idx.min() < 0 or idx.max() >= box.n_vertices):
@@ -446,7 +450,7 @@ def mesh_area(mesh: PanelMesh) -> float:
     return float(_signed_areas(mesh.local, mesh.faces).sum())
 
 
-def inspect_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str = "obj") -> dict:
+def inspect_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str | None = None) -> dict:
     """The JSON document of ``gpdata inspect --json`` for one garment folder.
 
     Returns
@@ -459,7 +463,7 @@ def inspect_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: s
     """
     folder = Path(folder)
     try:
-        g = load_garment(folder, config, prefer)
+        g = load_garment(folder, config, prefer, check_labels=True)
     except GarmentError as exc:
         return {"garment": folder.name, "status": "error", "draped": False,
                 "error": {"category": exc.category, "message": str(exc)}, "panels": []}

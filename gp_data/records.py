@@ -5,7 +5,7 @@ Each stage is a function from one of these frozen records to the next::
     ingest.load_garment(folder)              -> Garment       (pattern + flat panel meshes with 3D)
     remesh.remesh_garment(garment, config)   -> Samples       (particles in panel-local 2D + boundary)
     lift.lift_samples(garment, samples)      -> Samples       (same, with xyz filled in)
-    pack.pack_garment(garment, samples, cfg) -> Layout        (a 2D rigid placement per panel)
+    pack.pack_garment(pattern, config)       -> Layout        (a 2D rigid placement per panel)
     particles.assemble(...)                  -> Particles     (the 6-column table + panel index)
 
 Array fields are numpy arrays; shapes and units are given per field. Records are never

@@ -308,7 +308,7 @@ def test_broken_input(tmp_path, corrupt, categories, prefer):
     g = bi.copy_garment(tmp_path)
     suffix = corrupt(g)
     with pytest.raises(GarmentError) as info:
-        ingest.load_garment(g, DEFAULT, prefer=prefer)
+        ingest.load_garment(g, DEFAULT, prefer=prefer, check_labels=True)
     err = info.value
     assert err.category in categories, str(err)
     assert err.category in CATEGORIES

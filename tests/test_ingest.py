@@ -34,7 +34,7 @@ RIGID_TOL, UV_TOL, HAUSDORFF_TOL = 1e-4, 1e-3, 0.1
 @pytest.fixture(scope="module")
 def loaded():
     """Every draped fixture, loaded once from OBJ and once from PLY."""
-    return {d.name: (ingest.load_garment(d), ingest.load_garment(d, prefer="ply")) for d in SIM}
+    return {d.name: (ingest.load_garment(d, prefer="obj"), ingest.load_garment(d, prefer="ply")) for d in SIM}
 
 
 def check_garment(g: Garment, folder: Path, box_suffix: str = "_boxmesh.obj") -> None:
@@ -141,7 +141,7 @@ def test_deterministic():
 
 def test_box_only_garment(tmp_path):
     g = bi.copy_garment(tmp_path, drop=("_sim.obj", "_sim.ply"))
-    garment = ingest.load_garment(g)
+    garment = ingest.load_garment(g, prefer="obj")
     assert (garment.source_kind, garment.draped) == ("box", False)
     box = meshio.read_obj(bi.path_of(g, "_boxmesh.obj"))
     check_garment(garment, g)
@@ -169,7 +169,7 @@ def test_pattern_only_garment_is_rigid(folder):
 
 def test_inspect_json(loaded):
     folder = SIM[0]
-    rep = ingest.inspect_garment(folder)
+    rep = ingest.inspect_garment(folder, prefer="obj")
     assert set(rep) == {"garment", "status", "draped", "error", "panels"}
     assert (rep["garment"], rep["status"], rep["draped"], rep["error"]) == (folder.name, "ok", True, None)
     g = loaded[folder.name][0]

@@ -1,0 +1,99 @@
+"""Pictures of garment particles: the packed pattern (u, v) beside the 3D particles (x, y, z).
+
+``draw_garment(uv, xyz, boundary, panel, path_png, title=None)`` works from plain arrays, so it
+shows built particles and generated samples alike. It draws on a matplotlib ``Figure`` with the
+Agg canvas directly (no pyplot, no global backend switch), and writes the PNG atomically.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _check(uv, xyz, boundary, panel):
+    uv = np.asarray(uv, dtype=np.float64)
+    xyz = np.asarray(xyz, dtype=np.float64)
+    boundary = np.asarray(boundary).astype(bool)
+    panel = np.asarray(panel).astype(np.int64)
+    n = len(uv)
+    if uv.shape != (n, 2) or xyz.shape != (n, 3) or boundary.shape != (n,) or panel.shape != (n,):
+        raise ValueError(
+            f"expected uv (n, 2), xyz (n, 3), boundary (n,), panel (n,); got {uv.shape}, {xyz.shape}, "
+            f"{boundary.shape}, {panel.shape}"
+        )
+    return uv, xyz, boundary, panel
+
+
+def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
+                 point_size: float | None = None) -> Path:
+    """Draw one garment's particles and write a PNG.
+
+    Parameters
+    ----------
+    uv : (n, 2) float, cm, packed pattern positions
+    xyz : (n, 3) float, cm, 3D positions (y up)
+    boundary : (n,) bool, particle on a panel outline (drawn in black on the left)
+    panel : (n,) int, panel index (colour)
+    path_png : output path (parent folders are created)
+    title : optional figure title
+    point_size : marker area of a particle (points^2); default: larger for fewer particles
+
+    Returns
+    -------
+    Path of the written PNG.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    uv, xyz, boundary, panel = _check(uv, xyz, boundary, panel)
+    if point_size is None:  # ~2 for 8k particles, up to 12 for a few hundred
+        point_size = float(np.clip(16000.0 / max(len(uv), 1), 1.0, 12.0))
+    colours = panel % 20  # tab20 cycles; neighbouring panel indices get distinct colours
+    fig = Figure(figsize=(13, 6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 2, 1)
+    inner = ~boundary
+    ax.scatter(uv[inner, 0], uv[inner, 1], c=colours[inner], cmap="tab20", vmin=0, vmax=19, s=point_size,
+               linewidths=0)
+    ax.scatter(uv[boundary, 0], uv[boundary, 1], c="k", s=point_size * 1.5, linewidths=0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (cm)")
+    ax.set_ylabel("v (cm)")
+    ax.set_title(f"packed pattern: {len(uv)} particles, {int(boundary.sum())} on outlines")
+
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    # plot (x, -z, y): y is up and, seen from azimuth -90, the garment's front (+z) faces the viewer
+    px, py, pz = xyz[:, 0], -xyz[:, 2], xyz[:, 1]
+    ax3.scatter(px, py, pz, c=colours, cmap="tab20", vmin=0, vmax=19, s=point_size, linewidths=0)
+    if len(xyz):
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        centre = (lo + hi) / 2
+        half = max(float((hi - lo).max()) / 2, 1e-3)
+        ax3.set_xlim(centre[0] - half, centre[0] + half)
+        ax3.set_ylim(-centre[2] - half, -centre[2] + half)
+        ax3.set_zlim(centre[1] - half, centre[1] + half)
+    ax3.set_box_aspect((1, 1, 1))
+    ax3.view_init(elev=15, azim=-70)
+    ax3.set_xlabel("x (cm)")
+    ax3.set_ylabel("-z (cm)")
+    ax3.set_zlabel("y (cm)")
+    ax3.set_title("3D particles")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+
+    path = Path(path_png)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
