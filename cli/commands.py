@@ -174,3 +174,36 @@ def show(source, png):
 
     draw_garment(arrays["uv"], arrays["xyz"], arrays["boundary"], arrays["panel"], png, title=title)
     click.echo(f"{title}: {len(arrays['uv'])} particles -> {png}")
+
+
+@command
+@click.command()
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--html", type=click.Path(dir_okay=False, path_type=Path), help="Write the HTML report here.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), help="Write the JSON report.")
+@click.option("--sample", default=20, show_default=True, help="Garments for geometry checks (0 = all).")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--source-root", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Raw garments root, if not the build's input_root.")
+@quiet_option
+@library_errors
+def validate(dataset, html, json_path, sample, seed, source_root, quiet):
+    """Check a data set's integrity and content; exit code 1 when an integrity check fails.
+
+    \b
+    Example:
+      gpdata validate out/sim --html report.html --json report.json --sample 0
+    """
+    from gp_data.validate import validate_dataset
+
+    r = validate_dataset(dataset, sample=sample, seed=seed, html=html, json_path=json_path,
+                         source_root=source_root, progress=not quiet)
+    bad = [k for k, v in r["integrity"].items() if not v["ok"]]
+    rec = r.get("recovery") or {}
+    click.echo(f"{'VALID' if r['ok'] else 'INVALID'}: {dataset}" + (f" — failed: {', '.join(bad)}" if bad else "")
+               + (f"; round trip: panel acc {rec['panel_acc']:.4f}, IoU {rec['panel_iou']:.4f}"
+                  if rec.get("panel_acc") is not None else "")
+               + f"; {len(r['failures'])} geometry/recovery problem(s)")
+    for k in bad:
+        click.echo(f"  {k}: {r['integrity'][k]['message']}", err=True)
+    sys.exit(0 if r["ok"] else 1)
