@@ -207,3 +207,32 @@ def validate(dataset, html, json_path, sample, seed, source_root, quiet):
     for k in bad:
         click.echo(f"  {k}: {r['integrity'][k]['message']}", err=True)
     sys.exit(0 if r["ok"] else 1)
+
+
+@command
+@click.command()
+@click.argument("particles", type=click.Path(exists=True, path_type=Path))
+@click.option("--png", type=click.Path(path_type=Path), default=None,
+              help="PNG file (one garment) or folder (several) showing the recovered panels.")
+@click.option("--json", "as_json", is_flag=True, help="Print panel counts and areas as JSON.")
+@library_errors
+def recover(particles, png, as_json):
+    """Recover sewing-pattern panels from garment particles (training-free Delaunay baseline).
+
+    PARTICLES is a particles Parquet file (a shard, `gpdata particles` or `gpdata sample`
+    output) or a data-set folder.
+
+    \b
+    Example:
+      gpdata particles tests/data/sim/rand_0NZAEEONY5 out/shirt
+      gpdata recover out/shirt/particles.parquet --png shirt-panels.png
+    """
+    from gp_data.recover import recover_from_table
+
+    out = recover_from_table(particles, png=png)
+    summary = {g: {"n_panels": len(p), "area_cm2": [round(float(q.area), 2) for q in p]} for g, p in out.items()}
+    if as_json:
+        echo_json(summary)
+    else:
+        for g, s in summary.items():
+            click.echo(f"{g or '(garment)'}: {s['n_panels']} panels, {sum(s['area_cm2']):.0f} cm2")

@@ -27,6 +27,19 @@ def _check(uv, xyz, boundary, panel):
     return uv, xyz, boundary, panel
 
 
+def _marker_size(uv: np.ndarray, fig, ax) -> float:
+    """Marker area (points^2) so that a particle's dot spans ~70% of the particle spacing."""
+    from scipy.spatial import cKDTree
+
+    if len(uv) < 2:
+        return 12.0
+    d, _ = cKDTree(uv).query(uv, k=2)
+    spacing = float(np.median(d[:, 1]))
+    span = max(float(np.ptp(uv[:, 0])), float(np.ptp(uv[:, 1])) * 3.0, 1e-6)  # the axis is ~3x wider than tall
+    width_pt = fig.get_figwidth() * 72 * ax.get_position().width
+    return float(np.clip((0.7 * spacing * width_pt / span) ** 2, 0.5, 40.0))
+
+
 def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
                  point_size: float | None = None) -> Path:
     """Draw one garment's particles and write a PNG.
@@ -35,11 +48,11 @@ def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
     ----------
     uv : (n, 2) float, cm, packed pattern positions
     xyz : (n, 3) float, cm, 3D positions (y up)
-    boundary : (n,) bool, particle on a panel outline (drawn in black on the left)
+    boundary : (n,) bool, particle on a panel outline (ringed in black on the left)
     panel : (n,) int, panel index (colour)
     path_png : output path (parent folders are created)
     title : optional figure title
-    point_size : marker area of a particle (points^2); default: larger for fewer particles
+    point_size : marker area of a particle (points^2); default: from the particle spacing
 
     Returns
     -------
@@ -49,38 +62,42 @@ def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
     from matplotlib.figure import Figure
 
     uv, xyz, boundary, panel = _check(uv, xyz, boundary, panel)
-    if point_size is None:  # ~2 for 8k particles, up to 12 for a few hundred
-        point_size = float(np.clip(16000.0 / max(len(uv), 1), 1.0, 12.0))
     colours = panel % 20  # tab20 cycles; neighbouring panel indices get distinct colours
-    fig = Figure(figsize=(13, 6), dpi=100)
+    fig = Figure(figsize=(13, 9.5), dpi=100)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 2, 1)
+    gs = fig.add_gridspec(2, 2, height_ratios=(1, 1.25))
+    ax = fig.add_subplot(gs[0, :])
+    if point_size is None:
+        point_size = _marker_size(uv, fig, ax)
     inner = ~boundary
     ax.scatter(uv[inner, 0], uv[inner, 1], c=colours[inner], cmap="tab20", vmin=0, vmax=19, s=point_size,
                linewidths=0)
-    ax.scatter(uv[boundary, 0], uv[boundary, 1], c="k", s=point_size * 1.5, linewidths=0)
+    # outline particles keep their panel colour, ringed in black, so panels stay readable
+    ax.scatter(uv[boundary, 0], uv[boundary, 1], c=colours[boundary], cmap="tab20", vmin=0, vmax=19,
+               s=point_size, edgecolors="k", linewidths=0.4)
     ax.set_aspect("equal")
     ax.set_xlabel("u (cm)")
     ax.set_ylabel("v (cm)")
-    ax.set_title(f"packed pattern: {len(uv)} particles, {int(boundary.sum())} on outlines")
+    ax.set_title(f"packed pattern: {len(uv)} particles, {int(boundary.sum())} on outlines (ringed)")
 
-    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    # plot (x, -z, y): y is up and, seen from azimuth -90, the garment's front (+z) faces the viewer
-    px, py, pz = xyz[:, 0], -xyz[:, 2], xyz[:, 1]
-    ax3.scatter(px, py, pz, c=colours, cmap="tab20", vmin=0, vmax=19, s=point_size, linewidths=0)
-    if len(xyz):
-        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-        centre = (lo + hi) / 2
-        half = max(float((hi - lo).max()) / 2, 1e-3)
-        ax3.set_xlim(centre[0] - half, centre[0] + half)
-        ax3.set_ylim(-centre[2] - half, -centre[2] + half)
-        ax3.set_zlim(centre[1] - half, centre[1] + half)
-    ax3.set_box_aspect((1, 1, 1))
-    ax3.view_init(elev=15, azim=-70)
-    ax3.set_xlabel("x (cm)")
-    ax3.set_ylabel("-z (cm)")
-    ax3.set_zlabel("y (cm)")
-    ax3.set_title("3D particles")
+    for k, (azim, name) in enumerate(((-60, "front"), (120, "back"))):
+        ax3 = fig.add_subplot(gs[1, k], projection="3d")
+        # plot (x, -z, y): y is up and, seen from azimuth -90, the garment's front (+z) faces the viewer
+        ax3.scatter(xyz[:, 0], -xyz[:, 2], xyz[:, 1], c=colours, cmap="tab20", vmin=0, vmax=19,
+                    s=max(point_size, 2.0), linewidths=0, depthshade=True)
+        if len(xyz):
+            lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+            centre = (lo + hi) / 2
+            half = max(float((hi - lo).max()) / 2, 1e-3)
+            ax3.set_xlim(centre[0] - half, centre[0] + half)
+            ax3.set_ylim(-centre[2] - half, -centre[2] + half)
+            ax3.set_zlim(centre[1] - half, centre[1] + half)
+        ax3.set_box_aspect((1, 1, 1))
+        ax3.view_init(elev=12, azim=azim)
+        ax3.set_xlabel("x (cm)")
+        ax3.set_ylabel("-z (cm)")
+        ax3.set_zlabel("y (cm)")
+        ax3.set_title(f"3D particles, {name}")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
