@@ -1,0 +1,674 @@
+"""``build_dataset``: garment folders -> a gp_data data set (see docs/dataset-format.md).
+
+Design (why it is resumable and byte-identical whatever the parallelism):
+
+1. **Plan.** Garments are discovered and sorted by (folder name, source path); names shared
+   by several folders get ids ``name``, ``name~2``, ... in that order. The sorted list is cut
+   into fixed chunks (contiguous blocks, ``chunk_size`` garments). The plan (config, input
+   root, garment list, chunk size) is written to ``OUT/.staging/plan.json``.
+2. **Work.** Each chunk is processed by one worker (in-process, joblib loky processes, Dask
+   through joblib's dask backend, or Ray), which writes ``chunk-NNNNN.arrow`` (particle rows
+   of its ok garments) then ``chunk-NNNNN.json`` (garment rows, panel rows, the arrow file's
+   sha256), each atomically. A chunk is done iff its JSON exists and matches its arrow file.
+3. **Assemble.** In the driver, in chunk order: duplicates and splits are decided over the
+   whole garment list, rows are appended to shards (boundaries from cumulative row counts),
+   statistics are merged garment by garment in order, then garments.parquet, panels.parquet
+   and finally ``dataset.json`` are written, and the staging folder is removed.
+
+Nothing in the output depends on jobs, backend, chunk size or timing, so a build killed at
+any moment and resumed (``resume=True`` redoes only chunks without valid staging files) gives
+the same bytes as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from . import __version__
+from .config import DEFAULT, BuildConfig
+from .errors import GPDataError
+from .shards import (
+    FORMAT,
+    LAYOUT,
+    TABLE_LAYOUT,
+    ColumnStats,
+    ShardWriter,
+    atomic_write_json,
+    columns,
+    columns_table,
+    commit,
+    dumps_json,
+    particle_table,
+    remove_temps,
+    rows_table,
+    sha256_file,
+    temp_path,
+    write_parquet,
+)
+
+STAGING = ".staging"
+DEFAULT_CHUNK = 64
+BACKENDS = ("loky", "dask", "ray")
+_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING}
+
+
+# ----------------------------------------------------------------------------- discovery
+def discover(root: str | Path) -> list[Path]:
+    """Every garment folder under ``root`` (recursive, ``root`` itself included).
+
+    A garment folder is one holding ``<foldername>_specification.json``; this covers flat
+    folders of garments and GarmentCodeData's ``garments_5000_*/default_body/data/<name>/``.
+    Hidden folders (``.name``) are skipped. Returned sorted by (folder name, path).
+    """
+    root = Path(root)
+    found = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        d = Path(dirpath)
+        if f"{d.name}_specification.json" in filenames:
+            found.append(d)
+    return sorted(found, key=lambda p: (p.name, _rel(p, root)))
+
+
+def find_garment_folders(root: str | Path) -> list[Path]:
+    """``ingest.find_garments`` when the ingest stage provides it, else :func:`discover`."""
+    try:
+        from .ingest import find_garments
+    except ImportError:
+        return discover(root)
+    root = Path(root)
+    return sorted((Path(p) for p in find_garments(root)), key=lambda p: (p.name, _rel(p, root)))
+
+
+def _rel(p: Path, root: Path) -> str:
+    """POSIX path of ``p`` relative to ``root`` (``.`` for the root itself)."""
+    return Path(os.path.relpath(p, root)).as_posix()
+
+
+def garment_ids(folders: list[Path], root: Path) -> tuple[list[tuple[str, str]], list[dict]]:
+    """Unique ids for sorted folders: ``name`` for the first folder of a name, ``name~k`` after.
+
+    Returns
+    -------
+    items : [(garment id, source path relative to root)], in build order
+    duplicates : [{"name", "ids", "sources"}] for every name held by several folders
+    """
+    taken = {f.name for f in folders}
+    seen: dict[str, list[tuple[str, str]]] = {}
+    items = []
+    for f in folders:
+        src = _rel(f, root)
+        group = seen.setdefault(f.name, [])
+        gid = f.name
+        if group:
+            k = len(group) + 1
+            gid = f"{f.name}~{k}"
+            while gid in taken:  # never collide with a real folder that is named like an id
+                k += 1
+                gid = f"{f.name}~{k}"
+            taken.add(gid)
+        group.append((gid, src))
+        items.append((gid, src))
+    dups = [{"name": n, "ids": [g for g, _ in grp], "sources": [s for _, s in grp]}
+            for n, grp in seen.items() if len(grp) > 1]
+    return items, dups
+
+
+def split_of(key: str, seed: int, val_fraction: float) -> str:
+    """``val`` iff sha256(f"{seed}:{key}") read as a uniform number in [0, 1) is < val_fraction."""
+    h = hashlib.sha256(f"{seed}:{key}".encode()).digest()
+    u = int.from_bytes(h[:8], "big") / 2.0**64
+    return "val" if u < val_fraction else "train"
+
+
+# ----------------------------------------------------------------------------- summary
+@dataclass
+class BuildSummary:
+    """What a build did (returned by :func:`build_dataset`; timings are not in the data set)."""
+
+    out_dir: str
+    garments: int = 0
+    status: dict = field(default_factory=dict)
+    category: dict = field(default_factory=dict)
+    particles: int = 0
+    shards: int = 0
+    bytes: int = 0
+    chunks: int = 0
+    chunks_done_before: int = 0
+    seconds: float = 0.0
+    process_seconds: float = 0.0
+    assemble_seconds: float = 0.0
+    garments_per_s: float = 0.0
+    particles_per_s: float = 0.0
+    worker_peak_rss_mb: dict = field(default_factory=dict)
+    failed: list = field(default_factory=list)
+    already_built: bool = False
+
+    @property
+    def bytes_per_particle(self) -> float:
+        return self.bytes / self.particles if self.particles else 0.0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["bytes_per_particle"] = self.bytes_per_particle
+        return d
+
+
+# ----------------------------------------------------------------------------- worker
+def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
+    """A GarmentResult -> (garments row without split/placement columns, particle table or None).
+
+    Only ``ok`` garments get particle rows in the data set; filtered garments keep their
+    counts and bounding boxes in the manifest.
+    """
+    p = r.particles
+    if p is not None and r.status != "failed":
+        finite = bool(np.isfinite(p.uv).all() and np.isfinite(p.xyz).all() and np.isfinite(r.density_cm2))
+        if not finite:  # the stages should have failed it; never let NaN reach the shards or the JSON
+            r = dataclasses.replace(r, status="failed", category="non_finite", particles=None, panels={},
+                                    message=f"non-finite particle coordinates or density in garment {gid!r}")
+            p = None
+    row = {"garment": gid, "source": source, "status": r.status, "category": r.category,
+           "message": r.message, "n_particles": 0, "n_boundary": 0,
+           "n_panels": len(r.panels.get("panel", ())), "draped": bool(r.draped)}
+    for c in "uvxyz":
+        row[f"{c}_min"] = row[f"{c}_max"] = None
+    table = None
+    if p is not None and len(p):
+        row["n_particles"] = len(p)
+        row["n_boundary"] = int(p.boundary.sum())
+        lo_uv, hi_uv = p.uv.min(axis=0), p.uv.max(axis=0)
+        lo_x, hi_x = p.xyz.min(axis=0), p.xyz.max(axis=0)
+        for i, c in enumerate("uv"):
+            row[f"{c}_min"], row[f"{c}_max"] = float(lo_uv[i]), float(hi_uv[i])
+        for i, c in enumerate("xyz"):
+            row[f"{c}_min"], row[f"{c}_max"] = float(lo_x[i]), float(hi_x[i])
+        if r.status == "ok":
+            table = particle_table(gid, p.panel, p.uv, p.xyz, p.boundary)
+    row.update({"density_cm2": float(r.density_cm2), "input_hash": r.input_hash, "caption": r.caption,
+                "iterations": int(r.iterations), "warnings": "\n".join(r.warnings) if r.warnings else None})
+    return row, table
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / (1 << 20) if sys.platform == "darwin" else kb / 1024
+
+
+def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, staging: str, plan_hash: str) -> dict:
+    """Process one chunk of garments and stage its results (runs in a worker).
+
+    items : [(garment id, source relative to raw_root)]
+    Writes ``staging/chunk-<index>.arrow`` then ``staging/chunk-<index>.json``, atomically.
+    Returns a small summary (counts, worker pid, peak RSS) for progress reporting.
+    """
+    from .particles import GarmentResult, process_garment
+
+    t0 = time.perf_counter()
+    staging = Path(staging)
+    rows, tables = [], []
+    panels = {c: [] for c in columns("panels")}
+    for gid, source in items:
+        folder = Path(raw_root) / source
+        try:
+            r = process_garment(folder, config)
+        except Exception as exc:  # noqa: BLE001 -- process_garment never raises by contract; a bug must not stop the build
+            r = GarmentResult(folder.name, "failed", "internal_error", f"{type(exc).__name__}: {exc} [{folder}]")
+        row, table = garment_row(gid, source, r)
+        rows.append(row)
+        if table is not None:
+            tables.append(table)
+            n_pan = row["n_panels"]
+            panels["garment"].extend([gid] * n_pan)
+            for c in columns("panels")[1:]:
+                panels[c].extend(r.panels[c])
+    stem = f"chunk-{index:05d}"
+    arrow_path = staging / f"{stem}.arrow"
+    schema = columns_table({c: [] for c in columns("particles")}, "particles").schema
+    table = pa.concat_tables(tables).combine_chunks() if tables else schema.empty_table()
+    tmp = temp_path(arrow_path)
+    try:
+        # Arrow IPC with lz4: staging is written once and read once, speed matters more than size.
+        opts = pa.ipc.IpcWriteOptions(compression="lz4")
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema, options=opts) as w:
+            w.write_table(table)
+        commit(tmp, arrow_path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    meta = {"chunk": index, "plan": plan_hash, "garments": rows, "panels": panels,
+            "particles": {"path": arrow_path.name, "rows": table.num_rows, "sha256": sha256_file(arrow_path)}}
+    atomic_write_json(staging / f"{stem}.json", meta)
+    st = Counter(r["status"] for r in rows)
+    return {"chunk": index, "garments": len(rows), "ok": st["ok"], "failed": st["failed"],
+            "filtered": st["filtered"], "rows": table.num_rows, "pid": os.getpid(),
+            "peak_rss_mb": _peak_rss_mb(), "seconds": time.perf_counter() - t0}
+
+
+def _chunk_meta(staging: Path, index: int, plan_hash: str, check_sha: bool = True) -> dict | None:
+    """The staged metadata of a chunk, or None when the chunk is not (validly) done."""
+    stem = f"chunk-{index:05d}"
+    try:
+        meta = json.loads((staging / f"{stem}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    arrow = staging / meta.get("particles", {}).get("path", f"{stem}.arrow")
+    if meta.get("plan") != plan_hash or meta.get("chunk") != index or not arrow.is_file():
+        return None
+    if check_sha and sha256_file(arrow) != meta["particles"]["sha256"]:
+        return None
+    return meta
+
+
+def _read_chunk_particles(staging: Path, meta: dict) -> pa.Table:
+    with pa.OSFile(str(staging / meta["particles"]["path"]), "rb") as src:
+        return pa.ipc.open_file(src).read_all()
+
+
+# ----------------------------------------------------------------------------- execution
+def _run_chunks(tasks: list[tuple], jobs: int, backend: str, scheduler, on_done) -> None:
+    """Run ``process_chunk(*task)`` for every task; ``on_done(summary)`` as each finishes."""
+    if not tasks:
+        return
+    if backend not in BACKENDS:
+        raise GPDataError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if backend == "loky" and jobs == 1:
+        for t in tasks:  # in-process: no worker start-up, easy to debug, same staging bytes
+            on_done(process_chunk(*t))
+        return
+    import joblib
+
+    def run(n_jobs):
+        par = joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered", pre_dispatch="2*n_jobs")
+        for s in par(joblib.delayed(process_chunk)(*t) for t in tasks):
+            on_done(s)
+
+    if backend == "loky":
+        with joblib.parallel_config(backend="loky"):
+            run(jobs)
+    elif backend == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise GPDataError("backend='dask' needs dask.distributed: pip install gp_data[dask]") from None
+        cluster = client = None
+        try:
+            if scheduler is None:
+                cluster = LocalCluster(n_workers=max(1, jobs), processes=True, threads_per_worker=1,
+                                       dashboard_address=None)
+                client = Client(cluster)
+            elif isinstance(scheduler, str):
+                client = Client(scheduler)
+            else:
+                client = scheduler  # an existing distributed.Client
+            with joblib.parallel_config(backend="dask", client=client) if hasattr(joblib, "parallel_config") \
+                    else joblib.parallel_backend("dask", client=client):
+                n = sum(client.nthreads().values()) or 1
+                run(n)
+        finally:
+            if client is not None and client is not scheduler:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+    else:  # ray
+        try:
+            import ray
+            from ray.util.joblib import register_ray
+        except ImportError:
+            raise GPDataError("backend='ray' needs Ray: pip install gp_data[ray]") from None
+        started = False
+        if not ray.is_initialized():
+            ray.init(address=scheduler) if scheduler else ray.init(num_cpus=max(1, jobs))
+            started = True
+        try:
+            register_ray()
+            with joblib.parallel_config(backend="ray"):
+                run(jobs if scheduler is None else -1)
+        finally:
+            if started:
+                ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- out dir
+def _check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise GPDataError(f"output path {out} exists and is not a folder")
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries:
+        return
+    foreign = [e for e in entries if e not in _OURS and not e.startswith(".dataset.json.tmp-")
+               and not (e.startswith(".") and ".tmp-" in e)]
+    if not (resume or overwrite):
+        raise GPDataError(f"output folder {out} is not empty; pass resume=True (--resume) to finish an "
+                          "interrupted build there, or overwrite=True (--overwrite) to replace it")
+    if foreign:
+        raise GPDataError(f"refusing to {'overwrite' if overwrite else 'resume in'} {out}: it holds files that "
+                          f"are not part of a gp_data data set: {', '.join(foreign[:5])}")
+
+
+def clear_dataset(out: Path) -> None:
+    """Remove a data set's files (dataset.json first: the folder stops being a data set at once)."""
+    (out / "dataset.json").unlink(missing_ok=True)
+    remove_temps(out)
+    for name in ("garments.parquet", "panels.parquet"):
+        (out / name).unlink(missing_ok=True)
+    parts = out / "particles"
+    if parts.is_dir():
+        for p in parts.iterdir():
+            if p.is_file() and (p.suffix == ".parquet" or ".tmp-" in p.name):
+                p.unlink()
+        try:
+            parts.rmdir()
+        except OSError:
+            pass
+    shutil.rmtree(out / STAGING, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------- assembly
+def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[list[str]]:
+    """Fill ``duplicate_of`` and ``split`` of every row (in place); returns identical-input groups.
+
+    Garments with the same non-empty ``input_hash`` form a group; each member's split is the
+    split of the group's first garment (build order), so identical inputs never straddle
+    train and val. Every other garment's split comes from its own id.
+    """
+    first: dict[str, str] = {}
+    groups: dict[str, list[str]] = {}
+    for r in rows:
+        h = r["input_hash"]
+        r["duplicate_of"] = None
+        if h:
+            if h in first:
+                r["duplicate_of"] = first[h]
+            else:
+                first[h] = r["garment"]
+            groups.setdefault(h, []).append(r["garment"])
+        r["split"] = split_of(r["duplicate_of"] or r["garment"], config.split_seed, config.val_fraction)
+    return [g for g in groups.values() if len(g) > 1]
+
+
+def counts_of(rows: list[dict], n_particles: int) -> dict:
+    st = Counter(r["status"] for r in rows)
+    cat = Counter(r["category"] for r in rows if r["category"] is not None)
+    sp = Counter(r["split"] for r in rows if r["status"] == "ok")
+    return {"garments": len(rows), "particles": int(n_particles),
+            "status": {k: st.get(k, 0) for k in ("ok", "filtered", "failed")},
+            "category": {k: cat[k] for k in sorted(cat)},
+            "split": {k: sp.get(k, 0) for k in ("train", "val")}}
+
+
+def write_dataset(out: Path, rows: list[dict], panels: pa.Table, garment_tables, info: dict,
+                  shard_rows: int, after_counts: dict | None = None) -> dict:
+    """Write shards, garments.parquet, panels.parquet, then dataset.json (last, atomically).
+
+    rows : garments rows in build order (every column but shard / row_offset / row_group)
+    garment_tables : iterator of (row index, particle table) for the rows that have particles,
+        in build order
+    info : the dataset.json fields before "counts" (format, writer, config, input root, ...)
+    after_counts : fields placed right after "counts" (e.g. duplicates)
+    Returns the dataset.json document.
+    """
+    remove_temps(out)
+    remove_temps(out / "particles")
+    for r in rows:
+        r["shard"], r["row_offset"], r["row_group"] = None, -1, -1
+    writer = ShardWriter(out, shard_rows, LAYOUT)
+    stats = ColumnStats()
+    n_particles = 0
+    try:
+        for i, t in garment_tables:
+            r = rows[i]
+            placed = writer.add(t)
+            r["shard"], r["row_offset"], r["row_group"] = placed.shard, placed.row_offset, placed.row_group
+            n_particles += t.num_rows
+            if r["status"] == "ok" and r["split"] == "train":
+                stats.add_table(t)
+        shards = writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    keep = {s["path"] for s in shards}
+    for p in sorted((out / "particles").iterdir()):  # shards of an earlier, larger build here
+        if p.is_file() and f"particles/{p.name}" not in keep:
+            p.unlink()
+    g = write_parquet(out / "garments.parquet", rows_table(rows, "garments"), TABLE_LAYOUT)
+    pn = write_parquet(out / "panels.parquet", panels, TABLE_LAYOUT)
+    doc = dict(info)
+    doc["counts"] = counts_of(rows, n_particles)
+    doc.update(after_counts or {})
+    doc["stats"] = stats.to_dict()
+    doc["layout"] = {"shard_rows": int(shard_rows), **LAYOUT}
+    doc["shards"] = shards
+    doc["garments"] = {"path": "garments.parquet", **g}
+    doc["panels"] = {"path": "panels.parquet", **pn}
+    validate_info(doc)
+    atomic_write_json(out / "dataset.json", doc)
+    return doc
+
+
+def validate_info(doc: dict) -> None:
+    """Check a dataset.json document against schemas/dataset.schema.json."""
+    import jsonschema
+
+    from .resources import load_schema
+
+    try:
+        jsonschema.validate(doc, load_schema("dataset.schema.json"))
+    except jsonschema.ValidationError as exc:
+        where = "$" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in exc.absolute_path)
+        raise GPDataError(f"dataset.json does not match its schema at {where}: {exc.message}") from None
+
+
+def _writer_versions() -> dict:
+    return {"gp_data": __version__, "pyarrow": pa.__version__}
+
+
+def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: int) -> dict:
+    config = BuildConfig.from_dict(plan["config"])
+    metas = []
+    for k in range(n_chunks):
+        m = _chunk_meta(staging, k, plan_hash, check_sha=False)
+        if m is None:
+            raise GPDataError(f"staged chunk {k} is missing or invalid in {staging}; rerun with resume=True")
+        metas.append(m)
+    rows = [r for m in metas for r in m["garments"]]
+    groups = assign_duplicates_and_splits(rows, config)
+    panel_cols = {c: [v for m in metas for v in m["panels"][c]] for c in columns("panels")}
+    panels = columns_table(panel_cols, "panels")
+
+    def tables():
+        i0 = 0
+        for m in metas:
+            t = _read_chunk_particles(staging, m)
+            off = 0
+            for j, r in enumerate(m["garments"]):
+                if r["status"] == "ok" and r["n_particles"] > 0:
+                    n = r["n_particles"]
+                    yield i0 + j, t.slice(off, n)
+                    off += n
+            if off != t.num_rows:
+                raise GPDataError(f"staged chunk {m['chunk']} holds {t.num_rows} rows, its garments {off}")
+            i0 += len(m["garments"])
+
+    info = {
+        "format": FORMAT,
+        "writer": _writer_versions(),
+        "config": plan["config"],
+        "input_root": plan["input_root"],
+        "limit": plan["limit"],
+        "filter": None,
+    }
+    dups = {
+        "names": {"count": len(plan["duplicate_names"]), "list": plan["duplicate_names"]},
+        "identical_inputs": {"groups": len(groups), "garments": sum(len(g) for g in groups), "list": groups},
+    }
+    return write_dataset(out, rows, panels, tables(), info, config.shard_rows, {"duplicates": dups})
+
+
+# ----------------------------------------------------------------------------- entry point
+def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1, backend: str = "loky",
+                  scheduler=None, resume: bool = False, overwrite: bool = False, limit: int | None = None,
+                  progress: bool = True, chunk_size: int | None = None) -> BuildSummary:
+    """Build a gp_data data set from every garment folder under ``raw_dir``.
+
+    Parameters
+    ----------
+    raw_dir : input root (searched recursively, see :func:`discover`)
+    out_dir : output folder; must be missing or empty unless ``resume`` or ``overwrite``
+    config : BuildConfig, stored verbatim in dataset.json
+    jobs : worker processes (loky), or LocalCluster workers (dask without ``scheduler``)
+    backend : ``"loky"`` (joblib processes), ``"dask"`` (joblib's dask backend) or ``"ray"``
+    scheduler : dask scheduler address / ``distributed.Client``, or Ray address; the workers
+        must see ``raw_dir`` and ``out_dir`` at the same paths (they write staging files)
+    resume : finish an interrupted build in ``out_dir`` (only unfinished chunks are redone)
+    overwrite : delete the data set in ``out_dir`` first
+    limit : only the first ``limit`` garments of the sorted list
+    progress : tqdm bar on stderr (done, failed, rate, ETA)
+    chunk_size : garments per work unit (default ``$GPDATA_CHUNK_GARMENTS`` or 64); does not
+        change the output; a resumed build keeps the chunking of the interrupted one
+
+    Returns
+    -------
+    BuildSummary
+
+    Raises
+    ------
+    GPDataError : missing input root, non-empty ``out_dir`` without resume/overwrite, resume
+        against a different plan (config, inputs, limit), unknown backend.
+    """
+    t_start = time.perf_counter()
+    raw = Path(raw_dir)
+    if not raw.is_dir():
+        raise GPDataError(f"input root {raw} is not a folder")
+    raw = raw.resolve()
+    out = Path(out_dir)
+    if backend not in BACKENDS:
+        raise GPDataError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if jobs < 1:
+        raise GPDataError("jobs must be >= 1")
+    _check_out_dir(out, resume, overwrite)
+    if overwrite:
+        clear_dataset(out)
+    out.mkdir(parents=True, exist_ok=True)
+    staging = out / STAGING
+
+    folders = find_garment_folders(raw)
+    if limit is not None:
+        folders = folders[: max(0, int(limit))]
+    items, dup_names = garment_ids(folders, raw)
+    if chunk_size is None:
+        chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
+    plan = {"format": FORMAT, "writer": _writer_versions(), "config": config.to_dict(), "input_root": str(raw),
+            "limit": limit, "garments": [list(it) for it in items], "duplicate_names": dup_names,
+            "chunk_size": int(chunk_size)}
+    plan_path = staging / "plan.json"
+
+    summary = BuildSummary(out_dir=str(out))
+    if resume and (out / "dataset.json").is_file() and not plan_path.is_file():
+        info = json.loads((out / "dataset.json").read_text())
+        if not _same_build(out, info, plan):
+            raise GPDataError(f"{out} holds a finished data set built with another config or input; "
+                              "use overwrite=True to rebuild it")
+        shutil.rmtree(staging, ignore_errors=True)  # leftovers of a kill while staging was being removed
+        return _summary_from_info(summary, info, t_start, already=True)
+
+    if plan_path.is_file():
+        old = json.loads(plan_path.read_text())
+        chunk_size = old.get("chunk_size", chunk_size)
+        plan["chunk_size"] = chunk_size
+        if old != plan:
+            raise GPDataError(f"{out} holds an interrupted build of another plan (config, input, limit or "
+                              "pyarrow/gp_data version differ); use overwrite=True to start again")
+    else:
+        staging.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(plan_path, plan)
+    remove_temps(staging)
+    plan_hash = hashlib.sha256(dumps_json(plan)).hexdigest()
+
+    chunk_size = max(1, int(chunk_size))
+    chunks = [items[i:i + chunk_size] for i in range(0, len(items), chunk_size)]
+    done = {k for k in range(len(chunks)) if _chunk_meta(staging, k, plan_hash) is not None}
+    tasks = [(k, chunks[k], str(raw), config, str(staging), plan_hash) for k in range(len(chunks)) if k not in done]
+    summary.chunks = len(chunks)
+    summary.chunks_done_before = len(done)
+
+    from tqdm import tqdm
+
+    counts = Counter()
+    bar = tqdm(total=len(items), initial=sum(len(chunks[k]) for k in done), unit="garment",
+               disable=not progress, dynamic_ncols=True, desc="build")
+    t0 = time.perf_counter()
+    done_rows = 0
+
+    def on_done(s):
+        nonlocal done_rows
+        counts.update({k: s[k] for k in ("ok", "failed", "filtered")})
+        done_rows += s["rows"]
+        pid = str(s["pid"])
+        summary.worker_peak_rss_mb[pid] = max(summary.worker_peak_rss_mb.get(pid, 0.0), s["peak_rss_mb"])
+        bar.set_postfix(ok=counts["ok"], failed=counts["failed"], filtered=counts["filtered"], refresh=False)
+        bar.update(s["garments"])
+
+    try:
+        _run_chunks(tasks, jobs, backend, scheduler, on_done)
+    finally:
+        bar.close()
+    summary.process_seconds = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    doc = _assemble(out, staging, plan, plan_hash, len(chunks))
+    # plan.json goes first: from then on the folder reads as finished, whatever is left of staging
+    plan_path.unlink()
+    shutil.rmtree(staging, ignore_errors=True)
+    summary.assemble_seconds = time.perf_counter() - t1
+    _summary_from_info(summary, doc, t_start, already=False)
+    n_new = sum(len(chunks[t[0]]) for t in tasks)
+    if summary.process_seconds > 0 and n_new:
+        summary.garments_per_s = n_new / summary.process_seconds
+        summary.particles_per_s = done_rows / summary.process_seconds
+    return summary
+
+
+def _same_build(out: Path, info: dict, plan: dict) -> bool:
+    """A finished data set in ``out`` is the result of ``plan``."""
+    if (info.get("config") != plan["config"] or info.get("input_root") != plan["input_root"]
+            or info.get("limit") != plan["limit"] or info.get("filter") is not None
+            or info.get("writer") != plan["writer"]):
+        return False
+    import pyarrow.parquet as pq
+
+    g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "source"])
+    return [list(t) for t in zip(g.column("garment").to_pylist(), g.column("source").to_pylist())] == plan["garments"]
+
+
+def _summary_from_info(summary: BuildSummary, info: dict, t_start: float, already: bool) -> BuildSummary:
+    c = info["counts"]
+    summary.garments = c["garments"]
+    summary.status = dict(c["status"])
+    summary.category = dict(c["category"])
+    summary.particles = c["particles"]
+    summary.shards = len(info["shards"])
+    summary.bytes = sum(s["bytes"] for s in info["shards"])
+    summary.already_built = already
+    out = Path(summary.out_dir)
+    if (out / "garments.parquet").is_file():
+        import pyarrow.parquet as pq
+
+        g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "status", "category", "message"])
+        summary.failed = [(r["garment"], r["category"], r["message"]) for r in g.to_pylist() if r["status"] == "failed"]
+    summary.seconds = time.perf_counter() - t_start
+    return summary

@@ -1,0 +1,195 @@
+"""``filter_dataset``: a new, self-contained data set holding the garments that pass criteria.
+
+Criteria apply to whole garments, from the manifest (garments.parquet) alone:
+
+- ``bbox = (u_min, u_max, v_min, v_max)`` and ``xyz_bbox = (x_min, x_max, y_min, y_max, z_min,
+  z_max)`` keep a garment iff **every** particle lies in the closed box. The manifest's
+  bounding boxes are the exact float32 min/max of the particles, so this equals filtering
+  the particle rows one by one and keeping the garments none of whose rows was dropped.
+  Garments without particles (failed) have no bounding box and fail any box criterion.
+- ``min_particles`` / ``max_particles``: inclusive bounds on ``n_particles``;
+- ``split``, ``status``: a value or a list of values.
+
+The kept garments' rows are copied into new shards (the output never points into the
+source), in the source order; only the shards and row groups holding a kept garment are
+read. garments.parquet keeps every source column (split and duplicate_of included) with
+new shard / row_offset / row_group; statistics are recomputed over the kept ok train rows.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from .build import _check_out_dir, _writer_versions, clear_dataset, write_dataset
+from .config import BuildConfig
+from .errors import GPDataError
+from .shards import read_garments, read_info, read_panels, sha256_file
+
+
+@dataclass
+class FilterSummary:
+    out_dir: str
+    garments: int = 0
+    garments_in: int = 0
+    particles: int = 0
+    shards: int = 0
+    bytes: int = 0
+    shards_read: int = 0
+    shards_in: int = 0
+    row_groups_read: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _values(x) -> list | None:
+    if x is None:
+        return None
+    return [x] if isinstance(x, str) else list(x)
+
+
+def _box_mask(g: pa.Table, cols: str, box) -> np.ndarray:
+    """(n,) bool: the garment's bounding box lies inside ``box`` (nulls -> False)."""
+    box = [float(b) for b in box]
+    if len(box) != 2 * len(cols):
+        raise GPDataError(f"a {cols} box needs {2 * len(cols)} numbers (min, max per axis), got {len(box)}")
+    mask = np.ones(g.num_rows, dtype=bool)
+    for i, c in enumerate(cols):
+        lo, hi = box[2 * i], box[2 * i + 1]
+        if not lo <= hi:
+            raise GPDataError(f"box bounds of {c} must satisfy min <= max, got ({lo}, {hi})")
+        # compare in float64: the float32 bounds widen exactly, the box is taken as given
+        cmin = g.column(f"{c}_min").cast(pa.float64()).to_numpy(zero_copy_only=False)
+        cmax = g.column(f"{c}_max").cast(pa.float64()).to_numpy(zero_copy_only=False)
+        with np.errstate(invalid="ignore"):
+            mask &= (cmin >= lo) & (cmax <= hi)  # NaN (null) compares False
+    return mask
+
+
+def select(g: pa.Table, bbox=None, xyz_bbox=None, min_particles=None, max_particles=None, split=None,
+           status=None) -> np.ndarray:
+    """(n,) bool over the rows of a garments table: the garments that pass every criterion."""
+    mask = np.ones(g.num_rows, dtype=bool)
+    if bbox is not None:
+        mask &= _box_mask(g, "uv", bbox)
+    if xyz_bbox is not None:
+        mask &= _box_mask(g, "xyz", xyz_bbox)
+    n = g.column("n_particles").to_numpy()
+    if min_particles is not None:
+        mask &= n >= int(min_particles)
+    if max_particles is not None:
+        mask &= n <= int(max_particles)
+    for col, want in (("split", _values(split)), ("status", _values(status))):
+        if want is not None:
+            mask &= pc.is_in(g.column(col), value_set=pa.array(want, pa.string())).to_numpy(zero_copy_only=False)
+    return mask
+
+
+def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles=None, max_particles=None,
+                   split=None, status=None, overwrite: bool = False) -> FilterSummary:
+    """Write the garments of ``dataset_dir`` that pass the criteria as a new data set in ``out_dir``.
+
+    Parameters
+    ----------
+    dataset_dir : a finished data set (has dataset.json)
+    out_dir : missing or empty folder (or any earlier data set with ``overwrite``)
+    bbox : (u_min, u_max, v_min, v_max) cm, or None
+    xyz_bbox : (x_min, x_max, y_min, y_max, z_min, z_max) cm, or None
+    min_particles, max_particles : inclusive bounds on a garment's particle count, or None
+    split : "train" / "val" / list, or None
+    status : "ok" / "filtered" / "failed" / list, or None (all)
+
+    Returns
+    -------
+    FilterSummary (counts, shards and row groups actually read)
+    """
+    t0 = time.perf_counter()
+    src = Path(dataset_dir)
+    out = Path(out_dir)
+    info = read_info(src)
+    if out.resolve() == src.resolve():
+        raise GPDataError("filter output folder must differ from the input data set")
+    _check_out_dir(out, resume=False, overwrite=overwrite)
+    if overwrite:
+        clear_dataset(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    g = read_garments(src)
+    mask = select(g, bbox, xyz_bbox, min_particles, max_particles, split, status)
+    kept = g.filter(pa.array(mask))
+    rows = kept.to_pylist()
+    kept_ids = set(kept.column("garment").to_pylist())
+    panels = read_panels(src)
+    panels = panels.filter(pc.is_in(panels.column("garment"), value_set=pa.array(sorted(kept_ids), pa.string())))
+
+    summary = FilterSummary(out_dir=str(out), garments_in=g.num_rows, shards_in=len(info["shards"]))
+    read_groups: set[tuple[str, int]] = set()
+    opened: dict[str, pq.ParquetFile] = {}
+
+    # where each kept garment's rows are in the source (write_dataset re-places the rows)
+    where = [(i, r["garment"], r["shard"], r["row_group"], r["row_offset"], r["n_particles"])
+             for i, r in enumerate(rows) if r["shard"] is not None]
+
+    def tables():
+        cache_key, cache_tab, cache_start = None, None, 0
+        for i, gid, shard, group, offset, n in where:
+            if (shard, group) != cache_key:
+                pf = opened.get(shard)
+                if pf is None:
+                    pf = opened[shard] = pq.ParquetFile(src / shard)
+                md = pf.metadata
+                cache_start = sum(md.row_group(k).num_rows for k in range(group))
+                cache_tab = pf.read_row_group(group)
+                cache_key = (shard, group)
+                read_groups.add(cache_key)
+            t = cache_tab.slice(offset - cache_start, n)
+            if t.num_rows != n or (n and t.column("garment")[0].as_py() != gid):
+                raise GPDataError(f"{src}: the manifest row of {gid!r} does not match {shard}")
+            yield i, t
+
+    # the source's identical-input groups, restricted to the kept garments
+    groups: dict[str, list[str]] = {}
+    for r in rows:
+        if r["input_hash"]:
+            groups.setdefault(r["input_hash"], []).append(r["garment"])
+    ident = [v for v in groups.values() if len(v) > 1]
+    names = []
+    for d in info.get("duplicates", {}).get("names", {}).get("list", []):
+        idx = [k for k, gid in enumerate(d["ids"]) if gid in kept_ids]
+        if len(idx) > 1:
+            names.append({"name": d["name"], "ids": [d["ids"][k] for k in idx],
+                          "sources": [d["sources"][k] for k in idx]})
+    dups = {"names": {"count": len(names), "list": names},
+            "identical_inputs": {"groups": len(ident), "garments": sum(map(len, ident)), "list": ident}}
+    criteria = {"bbox": None if bbox is None else [float(b) for b in bbox],
+                "xyz_bbox": None if xyz_bbox is None else [float(b) for b in xyz_bbox],
+                "min_particles": None if min_particles is None else int(min_particles),
+                "max_particles": None if max_particles is None else int(max_particles),
+                "split": _values(split), "status": _values(status)}
+    head = {
+        "format": info["format"],
+        "writer": _writer_versions(),
+        "config": info["config"],
+        "input_root": info["input_root"],
+        "limit": info.get("limit"),
+        "filter": {"source": str(src.resolve()), "source_sha256": sha256_file(src / "dataset.json"),
+                   "criteria": criteria},
+    }
+    config = BuildConfig.from_dict(info["config"])
+    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": dups})
+
+    summary.garments = len(rows)
+    summary.particles = doc["counts"]["particles"]
+    summary.shards = len(doc["shards"])
+    summary.bytes = sum(s["bytes"] for s in doc["shards"])
+    summary.shards_read = len({s for s, _ in read_groups})
+    summary.row_groups_read = len(read_groups)
+    summary.seconds = time.perf_counter() - t0
+    return summary
