@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .records import Edge, Panel
+from .records import Edge, Panel, freeze
 
 # Gauss-Legendre nodes on [0, 1] for arc length of Bezier edges: 24 panels x 8 nodes
 # integrate the (smooth) speed of real GarmentCode curves to ~1e-10 relative.
@@ -197,13 +197,22 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     edge_id : (m,) int64. ``points[k] -> points[k+1]`` lies on edge ``edge_id[k]``;
         ``points[k]`` is the start vertex of that edge when it is the edge's first point.
     """
+    # Every stage asks for outlines (spec checks, ingest, remesh, pack, filter): cache them on
+    # the (immutable) panel. The arrays are read-only so a caller cannot corrupt the cache.
+    key = (float(max_segment_cm), None if n_segments is None else tuple(int(n) for n in n_segments))
+    cache = panel.__dict__.setdefault("_outline_cache", {})
+    if key in cache:
+        return cache[key]
     pts, ids = [], []
     for i in edge_order(panel):
         n = n_segments[i] if n_segments is not None else n_segments_for(edge_length(panel, i), max_segment_cm)
         p = sample_edge(panel, i, n)
         pts.append(p[:-1])
         ids.append(np.full(len(p) - 1, i, dtype=np.int64))
-    return np.concatenate(pts), np.concatenate(ids)
+    out = (np.concatenate(pts), np.concatenate(ids))
+    freeze(*out)
+    cache[key] = out
+    return out
 
 
 def signed_area(points: np.ndarray) -> float:
