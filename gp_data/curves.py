@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .records import Edge, Panel, freeze
+from .records import Edge, Panel
 
 # Gauss-Legendre nodes on [0, 1] for arc length of Bezier edges: 24 panels x 8 nodes
 # integrate the (smooth) speed of real GarmentCode curves to ~1e-10 relative.
@@ -198,21 +198,19 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
         ``points[k]`` is the start vertex of that edge when it is the edge's first point.
     """
     # Every stage asks for outlines (spec checks, ingest, remesh, pack, filter): cache them on
-    # the (immutable) panel. The arrays are read-only so a caller cannot corrupt the cache.
+    # the (immutable) panel; callers get copies, so none can corrupt the cache.
     key = (float(max_segment_cm), None if n_segments is None else tuple(int(n) for n in n_segments))
     cache = panel.__dict__.setdefault("_outline_cache", {})
     if key in cache:
-        return cache[key]
+        return cache[key][0].copy(), cache[key][1].copy()
     pts, ids = [], []
     for i in edge_order(panel):
         n = n_segments[i] if n_segments is not None else n_segments_for(edge_length(panel, i), max_segment_cm)
         p = sample_edge(panel, i, n)
         pts.append(p[:-1])
         ids.append(np.full(len(p) - 1, i, dtype=np.int64))
-    out = (np.concatenate(pts), np.concatenate(ids))
-    freeze(*out)
-    cache[key] = out
-    return out
+    cache[key] = (np.concatenate(pts), np.concatenate(ids))
+    return cache[key][0].copy(), cache[key][1].copy()
 
 
 def signed_area(points: np.ndarray) -> float:

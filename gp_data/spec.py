@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import DEFAULT
 from .errors import GarmentError
 from .records import Edge, Panel, Pattern, Stitch, freeze
 
@@ -235,7 +236,8 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
         rot = np.asarray(raw.get("rotation", [0, 0, 0]), dtype=np.float64)
         trans = np.asarray(raw.get("translation", [0, 0, 0]), dtype=np.float64) * scale
         panel = Panel(pname, verts, tuple(edges), rot, trans, raw.get("label"))
-        outline, _ = curves.panel_outline(panel, 1.0)
+        # the build's outline resolution, so later stages reuse this cached outline
+        outline, _ = curves.panel_outline(panel, DEFAULT.curve_max_segment_cm)
         area = curves.signed_area(outline)
         if abs(area) < 1e-6:
             raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
