@@ -44,7 +44,8 @@ Method
 Order: particles are grouped panel by panel (in ``pattern.panels`` order); within a panel
 the B outline points come first (counter-clockwise from the start vertex of edge 0, the
 order of :func:`gp_data.curves.panel_outline`), followed by the interior points in
-Triangle's output order. Same input and config => bit-identical output.
+boustrophedon rows of one spacing (:func:`_serpentine`; compresses better than Triangle's
+insertion order). Same input and config => bit-identical output.
 
 The mesher is the ``triangle`` package (J. R. Shewchuk's Triangle: free for non-commercial
 use only; see ``docs/licences.md``). It is called only from :func:`triangulate_outline`;
@@ -297,7 +298,27 @@ def mesh_panel(outline: np.ndarray, area_cm2: float, density_cm2: float, min_ang
         _, verts, tris = best
     local = verts * h + origin
     local[:b] = outline  # exact outline points (the scaling round trip is not exact)
-    return local, tris
+    return _serpentine(local, tris, b, h)
+
+
+def _serpentine(local: np.ndarray, tris: np.ndarray, b: int, h: float):
+    """Reorder the interior points along boustrophedon rows of height h (triangles remapped).
+
+    Triangle emits Steiner points in insertion order, which jumps around the panel; a
+    spatially coherent order makes consecutive particles close in (u, v) and (x, y, z),
+    which shrinks the byte-stream-split + zstd shards by ~8% (benchmarks/parquet_layout.py).
+    Stable sort on integer keys: deterministic.
+    """
+    inner = local[b:]
+    if inner.shape[0] < 2:
+        return local, tris
+    row = np.floor((inner[:, 1] - inner[:, 1].min()) / h).astype(np.int64)
+    along = np.where(row % 2 == 0, inner[:, 0], -inner[:, 0])
+    order = np.lexsort((along, row))
+    perm = np.concatenate([np.arange(b), b + order])
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(perm.size)
+    return local[perm], inverse[tris].astype(tris.dtype)
 
 
 # ----------------------------------------------------------------------------- one garment
