@@ -13,8 +13,59 @@ from pathlib import Path
 from .errors import ConfigError
 
 
+class ConfigFile:
+    """(De)serialisation shared by gp_data's frozen config dataclasses.
+
+    Subclasses name their section in a combined config file (``_section``) and the fields
+    stored as tuples (``_tuples``; JSON gives lists back).
+    """
+
+    _section = ""
+    _tuples: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for k in self._tuples:
+            d[k] = list(d[k])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown {cls._section} config keys: {sorted(unknown)}")
+        d = dict(d)
+        for k in cls._tuples:
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path: str | Path | None, **overrides):
+        """Read a JSON or YAML file (its ``_section`` part if it has one), then apply non-None overrides."""
+        d: dict = {}
+        if path is not None:
+            p = Path(path)
+            try:
+                text = p.read_text()
+                if p.suffix in (".yaml", ".yml"):
+                    import yaml
+
+                    d = yaml.safe_load(text) or {}
+                else:
+                    d = json.loads(text)
+            except Exception as exc:  # OSError, json.JSONDecodeError, yaml.YAMLError
+                raise ConfigError(f"cannot read {cls._section} config {p}: {exc}") from None
+            if not isinstance(d, dict):
+                raise ConfigError(f"{cls._section} config {p} must hold an object")
+            d = d.get(cls._section, d)
+        d.update({k: v for k, v in overrides.items() if v is not None})
+        return cls.from_dict(d)
+
+
 @dataclass(frozen=True)
-class BuildConfig:
+class BuildConfig(ConfigFile):
     # --- curves / outlines -------------------------------------------------------------
     curve_max_segment_cm: float = 0.5
     """Maximum chord length when an exact curve is discretised for geometry checks (cm)."""
@@ -54,6 +105,9 @@ class BuildConfig:
     shard_rows: int = 4_000_000
     seed: int = 0
 
+    _section = "build"
+    _tuples = ("bbox",)
+
     def __post_init__(self):
         if self.density_cm2 <= 0:
             raise ConfigError("density_cm2 must be > 0")
@@ -71,38 +125,6 @@ class BuildConfig:
         if len(b) != 4 or not (b[0] < b[1] and b[2] < b[3]):
             raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")
         object.__setattr__(self, "bbox", tuple(float(x) for x in b))
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["bbox"] = list(self.bbox)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "BuildConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"unknown build config keys: {sorted(unknown)}")
-        d = dict(d)
-        if "bbox" in d:
-            d["bbox"] = tuple(d["bbox"])
-        return cls(**d)
-
-    @classmethod
-    def load(cls, path: str | Path | None, **overrides) -> "BuildConfig":
-        """Read a JSON (or YAML) config file, then apply non-None ``overrides``."""
-        d: dict = {}
-        if path is not None:
-            text = Path(path).read_text()
-            if str(path).endswith((".yaml", ".yml")):
-                import yaml
-
-                d = yaml.safe_load(text) or {}
-            else:
-                d = json.loads(text)
-            d = d.get("build", d)
-        d.update({k: v for k, v in overrides.items() if v is not None})
-        return cls.from_dict(d)
 
     def replace(self, **kw) -> "BuildConfig":
         return dataclasses.replace(self, **kw)
