@@ -155,8 +155,9 @@ def particles(folder, out_dir, density, max_particles, padding, as_json):
 @click.command()
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.option("--png", "png", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("--garment", default=None, help="Garment of a multi-garment Parquet file (default: the first).")
 @library_errors
-def show(source, png):
+def show(source, png, garment):
     """Draw the packed pattern beside a 3D view of the particles.
 
     SOURCE is a garment folder (particles are computed), a folder holding particles.parquet
@@ -168,9 +169,13 @@ def show(source, png):
     """
     from gp_data.particles import read_particle_arrays, show_source
 
-    title, arrays = show_source(source) if source.is_dir() and not (source / "particles.parquet").exists() \
-        else (source.stem if source.is_file() else source.name, read_particle_arrays(source))
     from gp_data.show import draw_garment
+
+    if source.is_dir() and not (source / "particles.parquet").exists():
+        title, arrays = show_source(source)  # a raw garment folder: run the pipeline
+    else:
+        arrays = read_particle_arrays(source, garment)
+        title = garment or (source.stem if source.is_file() else source.name)
 
     draw_garment(arrays["uv"], arrays["xyz"], arrays["boundary"], arrays["panel"], png, title=title)
     click.echo(f"{title}: {len(arrays['uv'])} particles -> {png}")
@@ -236,3 +241,119 @@ def recover(particles, png, as_json):
     else:
         for g, s in summary.items():
             click.echo(f"{g or '(garment)'}: {s['n_panels']} panels, {sum(s['area_cm2']):.0f} cm2")
+
+
+@command
+@click.command()
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), required=True,
+              help="TrainConfig as JSON/YAML (see configs/tiny.json).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("run"),
+              show_default=True, help="Run folder (checkpoints, log).")
+@click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
+@click.option("--steps", type=int, default=None, help="Override config.steps.")
+@quiet_option
+@library_errors
+def train(dataset, config_file, out_dir, resume, steps, quiet):
+    """Train GPF (rectified-flow diffusion transformer) on a built data set.
+
+    For several GPUs or nodes run the same under torchrun:
+    `torchrun --nproc_per_node 8 -m gp_data.train.train DATASET --config FILE --out RUN`.
+
+    \b
+    Example:
+      gpdata train out/sim --config configs/tiny.json --out runs/tiny
+    """
+    from gp_data.train.config import TrainConfig
+    from gp_data.train.train import train as run_training
+
+    r = run_training(dataset, TrainConfig.load(config_file, steps=steps, quiet=True if quiet else None), out_dir,
+                     resume=resume)
+    click.echo(f"step {r['step']}, loss {r['loss']:.4f}, {r['n_garments']} garments "
+               f"({r['n_skipped']} skipped above max_points) -> {r['checkpoint']}")
+
+
+@command
+@click.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--n-points", type=int, required=True, help="Particles per sample.")
+@click.option("--caption", default=None, help="Text condition, e.g. 'dress; with sleeves'.")
+@click.option("--steps", default=100, show_default=True, help="Euler steps.")
+@click.option("--shift", default=1.0, show_default=True, help="Time shift of the step grid.")
+@click.option("--cfg-scale", default=1.0, show_default=True, help="Classifier-free guidance scale.")
+@click.option("--n-samples", default=1, show_default=True)
+@click.option("--seed", default=0, show_default=True)
+@library_errors
+def sample(run_dir, out, n_points, caption, steps, shift, cfg_scale, n_samples, seed):
+    """Sample garment particles from a trained run (Parquet in the shard schema + PLY).
+
+    \b
+    Example:
+      gpdata sample runs/tiny out/samples --n-points 1024 --caption "skirt" --n-samples 4
+      gpdata show out/samples/sample.parquet --png sample.png
+    """
+    from gp_data.train.sample import sample as draw
+
+    r = draw(run_dir, n_points, caption=caption, steps=steps, seed=seed, shift=shift, cfg_scale=cfg_scale,
+             n_samples=n_samples, out_dir=out)
+    click.echo(f"{n_samples} sample(s) of {n_points} particles -> {r.get('parquet', out)}")
+
+
+@command
+@click.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--task", type=click.Choice(["pointcloud", "complete", "pattern", "silhouette"]), required=True)
+@click.option("--observation", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True,
+              help="PLY / Parquet points, or a PNG mask for silhouettes.")
+@click.option("--n-points", type=int, required=True)
+@click.option("--stop-t", type=float, default=None, help="Guide while t <= stop_t.")
+@click.option("--opt-n", type=int, default=None, help="Gradient steps per sampling step.")
+@click.option("--lr", type=float, default=None, help="Step size eta on the posterior estimate.")
+@click.option("--steps", type=int, default=None, help="Sampling steps T.")
+@click.option("--caption", default=None)
+@click.option("--seed", default=0, show_default=True)
+@library_errors
+def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, caption, seed):
+    """Objective-guided editing with a trained prior (diffusion posterior sampling).
+
+    \b
+    Example:
+      gpdata edit runs/tiny out/edit --task complete --observation partial.ply --n-points 1024
+    """
+    from gp_data.train.edit import edit_from_files
+
+    kw = {k: v for k, v in dict(stop_t=stop_t, opt_n=opt_n, lr=lr, steps=steps).items() if v is not None}
+    r = edit_from_files(run_dir, task, observation, n_points, out, caption=caption, seed=seed, **kw)
+    click.echo(f"{task}: objective {sum(r['objective']) / len(r['objective']):.4g} vs unguided "
+               f"{r['objective_unguided']:.4g} (ratio {r['ratio']:.3f}) -> {out}")
+
+
+@command
+@click.command(name="eval")
+@click.argument("generated", type=click.Path(exists=True, path_type=Path))
+@click.argument("reference", type=click.Path(exists=True, path_type=Path))
+@click.option("--n-points", default=2048, show_default=True, help="Points per set (resampled).")
+@click.option("--split", default="all", show_default=True, help="Split of a data-set source.")
+@click.option("--max-sets", type=int, default=None, help="Seeded random subset per side.")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@quiet_option
+@library_errors
+def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, quiet):
+    """COV, MMD and 1-NNA (Chamfer) of generated garments against references.
+
+    \b
+    Example:
+      gpdata eval out/samples out/sim --split val --n-points 2048
+    """
+    from gp_data.train.evaluate import evaluate_sets
+
+    r = evaluate_sets(generated, reference, n_points=n_points, seed=seed, progress=not quiet, split=split,
+                      max_sets=max_sets)
+    if as_json:
+        echo_json(r)
+    else:
+        click.echo(f"COV {r['cov']:.1f}%  MMD {r['mmd']:.4g} cm2  1-NNA {r['one_nna']:.1f}%  "
+                   f"({r['n_generated']} generated vs {r['n_reference']} reference, {n_points} points)")

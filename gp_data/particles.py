@@ -189,14 +189,19 @@ def write_garment(folder: str | Path, out_dir: str | Path, config: BuildConfig =
             "n_particles": 0 if r.particles is None else len(r.particles), "draped": r.draped}
 
 
-def read_particle_arrays(path: str | Path) -> dict:
-    """Particle columns of a ``particles.parquet`` (or a folder holding one) as numpy arrays."""
+def read_particle_arrays(path: str | Path, garment: str | None = None) -> dict:
+    """Particle columns of one garment of a particles Parquet file (or a folder holding
+    ``particles.parquet``) as numpy arrays: ``garment`` (default: the first in the file)."""
+    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
     path = Path(path)
     if path.is_dir():
         path = path / "particles.parquet"
     t = pq.read_table(path)
+    if "garment" in t.column_names and t.num_rows:
+        garment = t.column("garment")[0].as_py() if garment is None else garment
+        t = t.filter(pc.equal(t.column("garment"), garment))
     col = lambda c: t.column(c).to_numpy()  # noqa: E731
     return {
         "uv": np.stack([col("u"), col("v")], 1),
