@@ -1,0 +1,90 @@
+"""Loader throughput: particles per second into padded training batches.
+
+Measures the real training input path — GarmentDataset (with the per-garment flow noise) ->
+TokenBudgetBatchSampler -> DataLoader(pad_collate) — for 0, 1 and 2 worker processes and three
+ways of reading a garment:
+
+* ``parquet``  : decode the shard row group(s) covering the garment (lazily opened ParquetFile)
+* ``mmap``     : the same with memory-mapped shard files
+* ``flat``     : the decoded float32 cache (``cache_dir``), memory-mapped
+
+    python benchmarks/loader.py                      # a data set of the fixtures × 40 in the builder's layout
+    python benchmarks/loader.py --dataset DATA_DIR   # any built data set
+
+"particles/s" counts real particles; "per worker" divides by max(1, workers). With 0 workers the
+main process does all the work. The machine's other load shows up directly in these numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
+
+
+def run(ds, budget: int, workers: int, epochs: int, seed: int = 0) -> tuple[float, float, int]:
+    import torch
+
+    from gp_data.train.data import TokenBudgetBatchSampler, pad_collate
+
+    s = TokenBudgetBatchSampler(ds.lengths, budget, seed=seed, with_epoch=True)
+    dl = torch.utils.data.DataLoader(ds, batch_sampler=s, collate_fn=pad_collate, num_workers=workers,
+                                     persistent_workers=workers > 0, prefetch_factor=4 if workers else None)
+    real = padded = 0
+    t = time.perf_counter()
+    for e in range(epochs):
+        s.set_epoch(e)
+        for b in dl:
+            real += int(b["lengths"].sum())
+            padded += b["mask"].numel()
+    dt = time.perf_counter() - t
+    return real / dt, padded / dt, real
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", type=Path, default=None)
+    ap.add_argument("--copies", type=int, default=40, help="copies of each fixture in the generated data set")
+    ap.add_argument("--budget", type=int, default=65536, help="particles per batch")
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--modes", nargs="+", default=["parquet", "mmap", "flat"])
+    a = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    from gp_data.train.data import GarmentDataset
+    from gp_data.train.flow import FlowNoise
+
+    tmp = Path(tempfile.mkdtemp(prefix="gpf_loader_"))
+    root = a.dataset
+    if root is None:
+        from conftest_train import sim_garments, write_dataset
+
+        # the builder's shard layout (gp_data/shards.py LAYOUT): whole garments in row groups of
+        # <= 65536 rows, zstd level 9, byte-stream-split floats
+        root = write_dataset(tmp / "data", sim_garments(copies=a.copies), max_group_rows=65536,
+                             compression_level=9, byte_stream_split=True)
+    probe = GarmentDataset(root, split="all")
+    n_groups = sum(len(s) - 1 for s in probe._rg_starts)
+    print(f"data set {root}: {len(probe)} garments, {int(probe.lengths.sum())} particles, "
+          f"{len(probe.shards)} shard(s), {n_groups} row groups, mean garment {probe.lengths.mean():.0f} particles")
+    print(f"{'mode':8s} {'workers':>7s} {'particles/s':>12s} {'per worker':>11s} {'padded/s':>11s}")
+    for mode in a.modes:
+        kw = {"memory_map": mode == "mmap", "cache_dir": tmp / "cache" if mode == "flat" else None}
+        ds = GarmentDataset(root, split="all", max_points=8192, noise=FlowNoise(seed=0), **kw)
+        for w in a.workers:
+            rate, prate, _ = run(ds, a.budget, w, a.epochs)
+            print(f"{mode:8s} {w:7d} {rate / 1e6:10.2f} M {rate / max(1, w) / 1e6:9.2f} M {prate / 1e6:9.2f} M",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""Overfitting check of GPF on CPU: a small model memorises a handful of real garments.
+
+Data: the 5 draped fixtures of tests/data/sim, built by ``gp_data.build.build_dataset`` when it
+works, else written from the sim meshes (tests/conftest_train.py), at most ``--max-points``
+particles each. The model is trained with each garment's caption (hash encoder), evaluated every
+``--eval-every`` steps by sampling every training caption with that garment's particle count and
+measuring the symmetric Chamfer distance (xyz, cm, after un-normalisation; cKDTree) to the nearest
+training garment. The untrained (step 0) model samples un-normalised noise: the baseline.
+
+    python benchmarks/overfit.py --out /tmp/gpf_overfit
+
+Prints the curve (step, loss, chamfer) and writes it to ``OUT/overfit.csv``. Exit status 0 when
+the final Chamfer distance is at least 10× below the untrained one.
+
+Defaults (a ~4-minute run): 128 particles per garment, depth 4 / width 64 / 4 heads (0.2 M
+parameters), AdamW lr 6e-3 with 100 warm-up steps and cosine decay over 4000 steps, EMA 0.995,
+no caption dropout, ``pairing="ot"``, 1 torch thread. Measured on the shared 2-core development box
+(builder data, 4 ok garments of 125-128 particles; untrained Chamfer 8.34 cm):
+
+    pairing  steps  train   chamfer (EMA)   ratio
+    ot        4000  3.8 min     1.68 cm      5.0x
+    indep.    4000  2.6 min     2.22 cm      3.8x   (the paper's coupling; loss plateaus at ~0.89)
+    ot       10000  8.2 min     1.20 cm      6.9x   (lr 3e-3; 2.10 / 1.67 / 1.34 at 2.5k / 5k / 7.5k)
+
+The curve is still falling at the end (roughly as steps^-0.4); 10x was not reached within a
+5-minute CPU budget. Samples are then ~1.2-1.7 cm from training particles in both directions
+(coverage is complete; the residual is precision), while a fresh re-sampling of the same surfaces
+at this density lies ~2.7 cm away, i.e. the model already reproduces training particles rather
+than just the surfaces.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
+
+
+def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, seed: int = 0) -> float:
+    """Mean over training captions of the Chamfer distance (cm) of a sample to its nearest training garment."""
+    from gp_data.train.sample import chamfer_distance, load_run, sample
+
+    run = load_run(run_dir, use_ema=use_ema)
+    cds = []
+    for k, g in enumerate(garments):  # loop over a handful of garments
+        out = sample(run_dir, n_points=len(g["xyz"]), caption=g["caption"], steps=steps, seed=seed + k,
+                     write=False, run=run)
+        cds.append(min(chamfer_distance(out["xyz"][0], h["xyz"]) for h in garments))
+    return float(np.mean(cds))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
+    ap.add_argument("--steps", type=int, default=4000, help="optimiser steps (cosine schedule to 0)")
+    ap.add_argument("--minutes", type=float, default=4.5, help="stop early past this training time (wall clock)")
+    ap.add_argument("--max-points", type=int, default=128)
+    ap.add_argument("--eval-every", type=int, default=1000)
+    ap.add_argument("--sample-steps", type=int, default=100)
+    ap.add_argument("--depth", type=int, default=4)
+    ap.add_argument("--width", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=6e-3)
+    ap.add_argument("--t-mean", type=float, default=0.0, help="logit-normal mean of t (> 0: more time near data)")
+    ap.add_argument("--t-std", type=float, default=1.0)
+    ap.add_argument("--pairing", default="ot", choices=["independent", "ot"],
+                    help="noise coupling (ot: per-garment exact assignment; independent: the paper)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (2 threads on a loaded 2-core box "
+                    "were 15x slower than 1)")
+    a = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(a.threads)
+    from conftest_train import make_dataset
+
+    from gp_data.train.config import TrainConfig
+    from gp_data.train.data import GarmentDataset
+    from gp_data.train.train import train
+
+    out = a.out or Path(tempfile.mkdtemp(prefix="gpf_overfit_"))
+    out.mkdir(parents=True, exist_ok=True)
+    ds_dir = out / "data"
+    if not (ds_dir / "dataset.json").exists():
+        ds_dir = make_dataset(ds_dir, max_points=a.max_points)
+    ds = GarmentDataset(ds_dir, split="all", normalize=False)
+    garments = [{"name": n, "caption": c, "xyz": ds.read(i)[:, 2:5]} for i, (n, c) in
+                enumerate(zip(ds.names, ds.captions))]
+    print(f"data: {ds_dir} ({'builder' if (ds_dir / 'panels.parquet').exists() and 'layout' in json.loads((ds_dir / 'dataset.json').read_text()) else 'sim meshes'}), "
+          f"{len(ds)} garments, particles {ds.lengths.tolist()}")
+    print("captions:", [g["caption"] for g in garments])
+
+    budget = max(2 * a.max_points, int(ds.lengths.sum()) + a.max_points)  # the whole set in one batch
+    cfg = TrainConfig(model="tiny", depth=a.depth, width=a.width, heads=4, max_points=a.max_points,
+                      batch_particles=budget, steps=a.steps, warmup_steps=100, lr=a.lr, lr_schedule="cosine",
+                      ema_decay=0.995,
+                      t_mean=a.t_mean, t_std=a.t_std, pairing=a.pairing,
+                      caption_dropout=0.0, split="all", seed=0, ckpt_every=10**6, keep_checkpoints=0, quiet=True)
+    run = out / "run"
+    if run.exists():
+        import shutil
+
+        shutil.rmtree(run)
+    train(ds_dir, cfg, run, stop_at=0)  # step-0 checkpoint: the untrained model
+    rows = []
+    cd0 = evaluate(run, garments, a.sample_steps, use_ema=True)
+    rows.append({"step": 0, "loss": float("nan"), "chamfer_ema_cm": cd0, "chamfer_raw_cm": cd0, "train_s": 0.0})
+    print(f"{'step':>6} {'loss':>8} {'chamfer_ema_cm':>15} {'chamfer_raw_cm':>15} {'train_s':>8}")
+    print(f"{0:6d} {'':>8} {cd0:15.3f} {cd0:15.3f} {0.0:8.1f}")
+    step, train_s = 0, 0.0
+    while step < a.steps and train_s < a.minutes * 60:
+        t = time.perf_counter()
+        res = train(ds_dir, cfg, run, resume=True, stop_at=min(a.steps, step + a.eval_every))
+        train_s += time.perf_counter() - t
+        step = res["step"]
+        log = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
+        loss = float(np.mean([r["loss"] for r in log[-min(a.eval_every, 100):]]))  # recent steps
+        cd_ema = evaluate(run, garments, a.sample_steps, use_ema=True)
+        cd_raw = evaluate(run, garments, a.sample_steps, use_ema=False)
+        rows.append({"step": step, "loss": loss, "chamfer_ema_cm": cd_ema, "chamfer_raw_cm": cd_raw,
+                     "train_s": round(train_s, 1)})
+        print(f"{step:6d} {loss:8.4f} {cd_ema:15.3f} {cd_raw:15.3f} {train_s:8.1f}", flush=True)
+    with open(out / "overfit.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    best = min(rows[-1]["chamfer_ema_cm"], rows[-1]["chamfer_raw_cm"])
+    ratio = cd0 / max(best, 1e-12)
+    print(f"untrained {cd0:.3f} cm -> final {best:.3f} cm: {ratio:.1f}x lower ({out / 'overfit.csv'})")
+    return 0 if ratio >= 10 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

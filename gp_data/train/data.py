@@ -1,0 +1,525 @@
+"""Loading a built data set (``gp_data/1``, docs/dataset-format.md) for training.
+
+Pieces
+------
+:func:`read_manifest`        dataset.json + its sha256 fingerprint (stored in every checkpoint)
+:class:`Normalizer`          per-column standardisation with the data set's train statistics
+:class:`GarmentDataset`      one garment per item, read straight from its shard rows
+:class:`TokenBudgetBatchSampler`  global batches of ~a particle budget, split across ranks
+:func:`pad_collate`          padding + mask
+
+Normalisation
+-------------
+u, v, x, y, z are standardised, ``(c - mean_c) / std_c``, with the mean/std of the data set's train
+split (``dataset.json`` ``stats``), computed in float64 and stored as float32. The boundary flag is
+mapped to ±1 (``2·b − 1``) instead: it is binary, so a ±1 code has unit scale like the noise
+X_0 ~ N(0, I), and its decision threshold is 0 in model space — exactly the 0.5 threshold of the
+0/1 flag after un-normalisation (``(y + 1) / 2 >= 0.5``  <=>  ``y >= 0``). :meth:`Normalizer.denormalize`
+is the exact algebraic inverse (float64 arithmetic, then float32: a round trip is exact up to one
+float32 rounding, and exact for the boundary).
+
+Reading
+-------
+Each garment's rows are contiguous in one shard (``shard``, ``row_offset``, ``n_particles`` in
+garments.parquet). A worker keeps lazily opened ``pyarrow.parquet.ParquetFile`` handles (re-opened
+after a fork, never pickled), finds the row groups covering the row range from the footer's row
+counts, decodes only the six value columns of those groups, and slices. The last decoded row group
+per shard is cached, which makes sequential passes (validation, export) decode each group once.
+``benchmarks/loader.py`` measures it (and the memory-mapped variant, ``memory_map=True``).
+
+Batching under DistributedDataParallel
+--------------------------------------
+:class:`TokenBudgetBatchSampler` first forms *global* batches from the seed and epoch alone
+(independent of the number of ranks): shuffle, sort by length inside windows (less padding), pack
+greedily so that ``n_garments × longest ≤ budget``, shuffle the batch order. Each global batch is
+then split into ``world_size`` disjoint local batches (longest-first to the least-loaded rank), so
+every rank yields exactly one local batch per global batch (equal counts) and the union over ranks
+is the 1-rank batch. ``2 ranks × budget B/2`` therefore see, step for step, the same garments as
+``1 rank × budget B`` (the budget is the global one in :class:`~gp_data.train.config.TrainConfig`).
+How the gradient average then equals the per-garment mean is explained in :mod:`gp_data.train.flow`.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError, GarmentError
+
+log = logging.getLogger(__name__)
+
+FORMAT = "gp_data/1"
+COLUMNS = ("u", "v", "x", "y", "z", "boundary")
+VALUE_COLUMNS = list(COLUMNS)
+
+
+# ----------------------------------------------------------------------------- manifest
+def read_manifest(root: str | Path) -> tuple[dict, str]:
+    """Read ``dataset.json``.
+
+    Returns
+    -------
+    manifest : dict
+    fingerprint : str, sha256 of the dataset.json bytes (identifies the data set in checkpoints)
+    """
+    path = Path(root) / "dataset.json"
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise GarmentError("missing_file", "no dataset.json: not a built data set (or an unfinished build)",
+                           file=str(path)) from None
+    try:
+        manifest = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise GarmentError("bad_json", f"dataset.json is not JSON: {e}", file=str(path)) from e
+    if manifest.get("format") != FORMAT:
+        raise GarmentError("schema_violation", f"format is {manifest.get('format')!r}, expected {FORMAT!r}",
+                           file=str(path), field="$.format")
+    stats = manifest.get("stats") or {}
+    for key in ("mean", "std"):
+        if len(stats.get(key) or []) != len(COLUMNS):
+            raise GarmentError("schema_violation", f"stats.{key} must hold {len(COLUMNS)} numbers",
+                               file=str(path), field=f"$.stats.{key}")
+    if list(stats.get("columns", COLUMNS)) != list(COLUMNS):
+        raise GarmentError("schema_violation", f"stats.columns must be {list(COLUMNS)}",
+                           file=str(path), field="$.stats.columns")
+    return manifest, hashlib.sha256(raw).hexdigest()
+
+
+# ----------------------------------------------------------------------------- normalisation
+@dataclass(frozen=True)
+class Normalizer:
+    """Maps raw particles (u, v, x, y, z in cm; boundary 0/1) to model space and back.
+
+    mean, std : (6,) float64; the boundary entries are ignored (boundary is coded ±1).
+    """
+
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+
+    @classmethod
+    def from_manifest(cls, manifest: dict) -> Normalizer:
+        s = manifest["stats"]
+        std = [float(x) if float(x) > 0 and math.isfinite(float(x)) else 1.0 for x in s["std"]]
+        return cls(tuple(float(x) for x in s["mean"]), tuple(std))
+
+    def to_dict(self) -> dict:
+        return {"columns": list(COLUMNS), "mean": list(self.mean), "std": list(self.std), "boundary": "pm1"}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Normalizer:
+        return cls(tuple(float(x) for x in d["mean"]), tuple(float(x) for x in d["std"]))
+
+    def normalize(self, p: np.ndarray) -> np.ndarray:
+        """(..., 6) raw (cm, boundary 0/1) -> (..., 6) float32 model space."""
+        p = np.asarray(p)
+        out = np.empty(p.shape, dtype=np.float32)
+        m, s = np.asarray(self.mean[:5]), np.asarray(self.std[:5])
+        out[..., :5] = (p[..., :5].astype(np.float64) - m) / s
+        out[..., 5] = np.where(p[..., 5] > 0.5, 1.0, -1.0)
+        return out
+
+    def denormalize(self, y: np.ndarray) -> np.ndarray:
+        """(..., 6) model space -> (..., 6) float32: u, v, x, y, z in cm, boundary 0.0/1.0 (thresholded)."""
+        y = np.asarray(y)
+        out = np.empty(y.shape, dtype=np.float32)
+        m, s = np.asarray(self.mean[:5]), np.asarray(self.std[:5])
+        out[..., :5] = y[..., :5].astype(np.float64) * s + m
+        # (b + 1) / 2 >= 0.5 is b >= 0: the 0/1 flag thresholded at 0.5.
+        out[..., 5] = (y[..., 5] >= 0).astype(np.float32)
+        return out
+
+
+# ----------------------------------------------------------------------------- dataset
+class Key(NamedTuple):
+    """A dataset key carrying the epoch, so per-garment flow noise is a pure function of (seed, epoch, index)."""
+
+    index: int
+    epoch: int
+
+
+class GarmentDataset(torch.utils.data.Dataset):
+    """The ok garments of one split of a built data set, one garment per item.
+
+    Parameters
+    ----------
+    root : data-set folder (holds dataset.json)
+    split : ``"train"``, ``"val"`` or ``"all"``
+    max_points : int, optional
+        Garments with more particles are skipped (never truncated); the number is in
+        :attr:`n_skipped` and logged.
+    normalize : bool
+        Return model-space particles (see :class:`Normalizer`); False returns raw cm / 0-1.
+    noise : :class:`gp_data.train.flow.FlowNoise`, optional
+        When given and the key is a :class:`Key`, items also carry the flow noise ``x0`` (n, 6),
+        time ``t`` and caption-keep flag drawn from (seed, epoch, index) — identical whatever the
+        rank, worker or batch the garment lands in.
+    memory_map : bool
+        Open shards memory-mapped (see benchmarks/loader.py for the measured difference).
+    check : bool
+        Verify that the rows read carry the garment's name (reads the ``garment`` column too).
+    cache_dir : path, optional
+        Decode the selected garments once into an uncompressed float32 (rows, 6) ``.npy`` file in
+        this folder (named by the data-set fingerprint, split and max_points; built atomically on
+        first use, in shard order so each row group is decoded once) and serve reads from a
+        memory map of it. Random access then costs a copy instead of decoding a whole row group
+        (benchmarks/loader.py). 24 bytes per particle of disk.
+
+    Items are dicts: ``particles`` (n, 6) float32 tensor, ``caption`` str ("" when none),
+    ``index`` int, and with noise ``x0`` (n, 6) float32, ``t`` float, ``keep`` bool.
+    """
+
+    def __init__(self, root: str | Path, split: str = "train", max_points: int | None = None,
+                 normalize: bool = True, noise=None, memory_map: bool = False, check: bool = False,
+                 cache_dir: str | Path | None = None):
+        import pyarrow.parquet as pq
+
+        self.root = Path(root)
+        self.manifest, self.fingerprint = read_manifest(self.root)
+        self.normalizer = Normalizer.from_manifest(self.manifest)
+        self.normalize_output = bool(normalize)
+        self.noise = noise
+        self.memory_map = bool(memory_map)
+        self.check = bool(check)
+        if split not in ("train", "val", "all"):
+            raise ConfigError(f"split must be 'train', 'val' or 'all', got {split!r}")
+        self.split = split
+
+        gpath = self.root / self.manifest.get("garments", {}).get("path", "garments.parquet")
+        if not gpath.exists():
+            raise GarmentError("missing_file", "garments table listed in dataset.json is missing", file=str(gpath))
+        cols = ["garment", "status", "shard", "row_offset", "n_particles", "split", "caption"]
+        try:
+            tab = pq.read_table(gpath, columns=cols)
+        except Exception as e:  # pyarrow raises ArrowInvalid / KeyError for missing columns
+            raise GarmentError("schema_violation", f"garments table unreadable: {e}", file=str(gpath),
+                               field=",".join(cols)) from e
+        d = {c: tab.column(c).to_numpy(zero_copy_only=False) for c in cols}
+        sel = d["status"] == "ok"
+        if split != "all":
+            sel &= d["split"] == split
+        n = d["n_particles"].astype(np.int64)
+        too_big = sel & (n > max_points) if max_points is not None else np.zeros_like(sel)
+        self.n_skipped = int(too_big.sum())
+        self.skipped = [str(x) for x in d["garment"][too_big]]
+        if self.n_skipped:
+            log.warning("skipping %d garment(s) of %s above max_points=%d (e.g. %s)", self.n_skipped,
+                        self.root, max_points, self.skipped[:3])
+        sel &= ~too_big
+        sel &= n > 0
+
+        self.names = [str(x) for x in d["garment"][sel]]
+        self.captions = ["" if c is None else str(c) for c in d["caption"][sel]]
+        self.lengths = n[sel]
+        self.offsets = d["row_offset"][sel].astype(np.int64)
+        shard_names = d["shard"][sel]
+        self.shards = sorted({str(s) for s in shard_names})
+        self.shard_ids = np.searchsorted(np.array(self.shards, dtype=object), shard_names).astype(np.int64) \
+            if len(self.shards) else np.zeros(0, np.int64)
+
+        # Row-group boundaries per shard, from the footers (cheap; read once, shipped to workers).
+        self._rg_starts: list[np.ndarray] = []
+        for s in self.shards:
+            path = self.root / s
+            if not path.exists():
+                raise GarmentError("missing_file", "shard listed in garments.parquet is missing", file=str(path),
+                                   field="shard")
+            md = pq.ParquetFile(path).metadata
+            counts = np.array([md.row_group(i).num_rows for i in range(md.num_row_groups)], np.int64)
+            starts = np.concatenate([[0], np.cumsum(counts)])
+            self._rg_starts.append(starts)
+        for k in range(len(self.shards)):
+            mine = self.shard_ids == k
+            end = (self.offsets[mine] + self.lengths[mine]).max(initial=0)
+            if end > self._rg_starts[k][-1] or (self.offsets[mine] < 0).any():
+                raise GarmentError("schema_violation", f"garment rows beyond the shard's {self._rg_starts[k][-1]} rows",
+                                   file=str(self.root / self.shards[k]), field="row_offset")
+        self._handles: dict[int, object] = {}
+        self._cache: dict[int, tuple[int, dict]] = {}
+        self._pid = os.getpid()
+        self._flat = None
+        self.cache_path: Path | None = None
+        if cache_dir is not None:
+            self.cache_path = self._ensure_flat_cache(Path(cache_dir), split, max_points)
+            self._flat_start = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
+
+    def _ensure_flat_cache(self, cache_dir: Path, split: str, max_points) -> Path:
+        path = cache_dir / f"{self.fingerprint[:16]}-{split}-{max_points or 'all'}.npy"
+        total = int(self.lengths.sum())
+        if path.exists():
+            mm = np.load(path, mmap_mode="r")
+            if mm.shape == (total, 6) and mm.dtype == np.float32:
+                return path
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(total, 6))
+        start = np.concatenate([[0], np.cumsum(self.lengths)])
+        # Shard order, so the one-group cache decodes every row group exactly once.
+        for i in np.lexsort((self.offsets, self.shard_ids)).tolist():  # loop over garments
+            out[start[i]:start[i + 1]] = self._read_parquet(i)
+        out.flush()
+        del out
+        os.replace(tmp, path)
+        self._handles, self._cache = {}, {}
+        return path
+
+    # -- pickling: worker processes re-open shards lazily -----------------------------------
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_handles"], state["_cache"], state["_flat"] = {}, {}, None
+        return state
+
+    def _file(self, k: int):
+        import pyarrow.parquet as pq
+
+        if self._pid != os.getpid():  # forked into a DataLoader worker: never share file handles
+            self._handles, self._cache, self._flat, self._pid = {}, {}, None, os.getpid()
+        f = self._handles.get(k)
+        if f is None:
+            f = pq.ParquetFile(self.root / self.shards[k], memory_map=self.memory_map)
+            self._handles[k] = f
+        return f
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def _row_group(self, k: int, g: int) -> dict[str, np.ndarray]:
+        hit = self._cache.get(k)
+        if hit is not None and hit[0] == g:
+            return hit[1]
+        cols = VALUE_COLUMNS + (["garment"] if self.check else [])
+        t = self._file(k).read_row_group(g, columns=cols, use_threads=False)
+        arrs = {c: t.column(c).to_numpy(zero_copy_only=False) for c in cols}
+        self._cache[k] = (g, arrs)
+        return arrs
+
+    def read(self, i: int) -> np.ndarray:
+        """Raw particles of garment ``i``: (n, 6) float32 — u, v, x, y, z (cm), boundary (0/1)."""
+        if self.cache_path is not None:
+            if self._pid != os.getpid():
+                self._handles, self._cache, self._flat, self._pid = {}, {}, None, os.getpid()
+            if self._flat is None:
+                self._flat = np.load(self.cache_path, mmap_mode="r")
+            return np.array(self._flat[self._flat_start[i]:self._flat_start[i + 1]])
+        return self._read_parquet(i)
+
+    def _read_parquet(self, i: int) -> np.ndarray:
+        k, off, n = int(self.shard_ids[i]), int(self.offsets[i]), int(self.lengths[i])
+        starts = self._rg_starts[k]
+        g0 = int(np.searchsorted(starts, off, side="right") - 1)
+        g1 = int(np.searchsorted(starts, off + n, side="left"))  # exclusive
+        out = np.empty((n, 6), dtype=np.float32)
+        pos = 0
+        for g in range(g0, g1):  # usually one group; a garment may straddle a group boundary
+            a = max(off, starts[g]) - starts[g]
+            b = min(off + n, starts[g + 1]) - starts[g]
+            arrs = self._row_group(k, g)
+            for j, c in enumerate(COLUMNS):
+                out[pos:pos + b - a, j] = arrs[c][a:b]
+            if self.check and not (arrs["garment"][a:b] == self.names[i]).all():
+                raise GarmentError("schema_violation", f"rows {off}..{off + n} are not all garment {self.names[i]}",
+                                   file=str(self.root / self.shards[k]), field="row_offset")
+            pos += b - a
+        return out
+
+    def __getitem__(self, key):
+        if isinstance(key, tuple):
+            key = Key(*key)
+            i = key.index
+        else:
+            i = int(key)
+        p = self.read(i)
+        x = self.normalizer.normalize(p) if self.normalize_output else p
+        item = {"particles": torch.from_numpy(x), "caption": self.captions[i], "index": i}
+        if self.noise is not None and isinstance(key, Key):
+            x0, t, keep = self.noise.draw(key.epoch, i, len(p), x1=x)
+            item.update(x0=torch.from_numpy(x0), t=t, keep=keep)
+        return item
+
+
+# ----------------------------------------------------------------------------- collate
+def pad_collate(items: list[dict]) -> dict:
+    """Pad a list of dataset items to the longest.
+
+    Returns
+    -------
+    dict with ``particles`` (B, L, 6) float32 (zeros in padding), ``mask`` (B, L) bool (True = real),
+    ``lengths`` (B,) int64, ``index`` (B,) int64, ``caption`` list of str, and when the items carry
+    flow noise ``x0`` (B, L, 6) float32 (zeros in padding), ``t`` (B,) float32, ``keep`` (B,) bool.
+    """
+    lengths = torch.tensor([len(it["particles"]) for it in items], dtype=torch.int64)
+    B, L = len(items), int(lengths.max()) if items else 0
+    noise = bool(items) and "x0" in items[0]
+    # One (B, L, 6) buffer per field, filled by slice copies (a loop over garments, not particles;
+    # measured ~2x faster than a boolean-mask scatter).
+    particles = torch.zeros(B, L, 6, dtype=torch.float32)
+    x0 = torch.zeros(B, L, 6, dtype=torch.float32) if noise else None
+    for k, it in enumerate(items):
+        n = len(it["particles"])
+        particles[k, :n] = it["particles"]
+        if noise:
+            x0[k, :n] = it["x0"]
+    out = {
+        "particles": particles,
+        "mask": torch.arange(L)[None, :] < lengths[:, None],
+        "lengths": lengths,
+        "index": torch.tensor([it["index"] for it in items], dtype=torch.int64),
+        "caption": [it["caption"] for it in items],
+    }
+    if noise:
+        out["x0"] = x0
+        out["t"] = torch.tensor([it["t"] for it in items], dtype=torch.float32)
+        out["keep"] = torch.tensor([it["keep"] for it in items], dtype=torch.bool)
+    return out
+
+
+# ----------------------------------------------------------------------------- sampler
+def split_lengths(lengths: np.ndarray, max_points: int) -> tuple[np.ndarray, int]:
+    """Indices of garments that fit ``max_points`` and the number that do not."""
+    lengths = np.asarray(lengths)
+    ok = lengths <= max_points
+    return np.flatnonzero(ok), int((~ok).sum())
+
+
+class TokenBudgetBatchSampler:
+    """Shuffled batches of about ``budget`` padded particles, sharded over ranks.
+
+    Parameters
+    ----------
+    lengths : (G,) int, particle count of each garment of the dataset
+    budget : int, global budget: a global batch satisfies ``n_garments × longest <= budget``
+        (a single garment longer than ``budget`` forms a batch alone only if ``<= max_points``)
+    seed : int, shuffling seed (each epoch uses (seed, epoch))
+    world_size, rank : the DistributedDataParallel layout
+    max_points : int, optional; longer garments are skipped and counted (:attr:`n_skipped`)
+    sort_window : int, windows of ``sort_window`` batches' worth of garments are sorted by length
+    with_epoch : bool, yield :class:`Key` (index, epoch) items instead of ints
+
+    The global plan does not depend on ``world_size``: the epoch's leftover last batch is re-split
+    with its predecessor into two balanced batches by a world-size-free rule. Every global batch
+    must hold at least ``world_size`` garments so that each rank receives exactly one non-empty
+    local batch per global batch; with ``budget >= 2 × world_size × max_points`` that always holds.
+    Below that, an undersized batch is merged into a neighbour (logged; the batch may then exceed
+    the budget and differ from the 1-rank plan). The sampler resumes from
+    ``(epoch, position)``: position counts the batches already consumed in that epoch.
+    """
+
+    def __init__(self, lengths, budget: int, seed: int = 0, world_size: int = 1, rank: int = 0,
+                 max_points: int | None = None, sort_window: int = 32, with_epoch: bool = False):
+        self.lengths = np.asarray(lengths, dtype=np.int64)
+        if budget < 1:
+            raise ValueError("budget must be >= 1")
+        if not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} outside world of {world_size}")
+        self.budget, self.seed = int(budget), int(seed)
+        self.world_size, self.rank = int(world_size), int(rank)
+        self.max_points = int(max_points) if max_points is not None else int(self.lengths.max(initial=1))
+        self.sort_window = int(sort_window)
+        self.with_epoch = bool(with_epoch)
+        self.valid, self.n_skipped = split_lengths(self.lengths, self.max_points)
+        if self.n_skipped:
+            log.warning("batch sampler: skipping %d garment(s) above max_points=%d", self.n_skipped, self.max_points)
+        if len(self.valid) < self.world_size:
+            raise ValueError(f"{len(self.valid)} usable garments cannot feed {self.world_size} ranks")
+        self.epoch, self.position = 0, 0
+        self._plan_cache: tuple[int, list[np.ndarray]] | None = None
+
+    def set_epoch(self, epoch: int, position: int = 0) -> None:
+        self.epoch, self.position = int(epoch), int(position)
+
+    def global_batches(self, epoch: int) -> list[np.ndarray]:
+        """The epoch's global batches (arrays of garment indices); independent of world size and rank."""
+        if self._plan_cache is not None and self._plan_cache[0] == epoch:
+            return self._plan_cache[1]
+        rng = np.random.default_rng([self.seed, epoch])
+        order = self.valid[rng.permutation(len(self.valid))]
+        lens = self.lengths[order]
+        mean_len = max(float(lens.mean()), 1.0)
+        window = max(1, int(self.sort_window * max(1.0, self.budget / mean_len)))
+        # Sort by length inside each window (stable, so ties keep the shuffled order).
+        win_id = np.arange(len(order)) // window
+        o = np.lexsort((lens, win_id))
+        order, lens = order[o], lens[o]
+        # Greedy packing: a Python loop over garments (not particles) — ~10^5 iterations at most.
+        batches: list[list[int]] = []
+        cur: list[int] = []
+        longest = 0
+        for g, n in zip(order.tolist(), lens.tolist()):
+            if cur and (len(cur) + 1) * max(longest, n) > self.budget:
+                batches.append(cur)
+                cur, longest = [], 0
+            cur.append(g)
+            longest = max(longest, n)
+        if cur:
+            batches.append(cur)
+        # The epoch's last batch is a leftover and may be tiny (one garment). Re-split it with its
+        # predecessor into two batches of balanced garment counts (sorted by length; the first
+        # feasible split closest to half-half). The rule ignores the world size on purpose: the
+        # global plan must be the same for every number of ranks.
+        if len(batches) >= 2 and len(batches[-1]) < len(batches[-2]):
+            comb = np.asarray(batches[-2] + batches[-1], dtype=np.int64)
+            comb = comb[np.argsort(self.lengths[comb], kind="stable")]
+            cl = self.lengths[comb]
+            c = len(comb)
+            for j in sorted(range(1, c), key=lambda j: (abs(2 * j - c), j)):  # j = size of the long batch
+                if (c - j) * cl[c - j - 1] <= self.budget and j * cl[-1] <= self.budget:
+                    if min(j, c - j) > len(batches[-1]):
+                        batches[-2:] = [comb[: c - j].tolist(), comb[c - j:].tolist()]
+                    break
+        W = self.world_size
+        # A batch still holding fewer than world_size garments (budget below ~2 · world_size ·
+        # longest, or a tiny data set) is merged into its neighbour: the only case where a batch may
+        # exceed the budget, and where the plan depends on the world size (logged).
+        merged: list[list[int]] = []
+        for b in batches:
+            if merged and (len(b) < W or len(merged[-1]) < W):
+                merged[-1].extend(b)
+            else:
+                merged.append(list(b))
+        if len(merged) > 1 and len(merged[-1]) < W:
+            last = merged.pop()
+            merged[-1].extend(last)
+        if len(merged) != len(batches):
+            log.warning("epoch %d: %d batch(es) had fewer than %d garments and were merged; raise the budget "
+                        "(>= 2 · world_size · max_points) to keep batches identical across world sizes",
+                        epoch, len(batches) - len(merged), W)
+        perm = rng.permutation(len(merged))
+        plan = [np.asarray(merged[i], dtype=np.int64) for i in perm]
+        self._plan_cache = (epoch, plan)
+        return plan
+
+    def split(self, batch: np.ndarray) -> list[np.ndarray]:
+        """Split one global batch into ``world_size`` disjoint local batches (longest first, least loaded rank)."""
+        lens = self.lengths[batch]
+        order = np.argsort(-lens, kind="stable")
+        load = np.zeros(self.world_size, np.int64)
+        parts: list[list[int]] = [[] for _ in range(self.world_size)]
+        for j in order.tolist():  # loop over the garments of one batch
+            r = int(np.argmin(load))
+            parts[r].append(int(batch[j]))
+            load[r] += lens[j]
+        return [np.asarray(p, dtype=np.int64) for p in parts]
+
+    def local_batches(self, epoch: int) -> list[np.ndarray]:
+        return [self.split(b)[self.rank] for b in self.global_batches(epoch)]
+
+    def __len__(self) -> int:
+        return len(self.global_batches(self.epoch))
+
+    def __iter__(self) -> Iterator[list]:
+        epoch = self.epoch
+        for b in self.global_batches(epoch)[self.position:]:
+            local = self.split(b)[self.rank]
+            if self.with_epoch:
+                yield [Key(int(i), epoch) for i in local]
+            else:
+                yield local.tolist()

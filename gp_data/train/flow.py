@@ -1,0 +1,231 @@
+"""Rectified flow for garment particles: noise, loss, optimisation helpers and the Euler sampler.
+
+Convention (the paper's): t = 0 is noise, t = 1 is data,
+
+    X_t = t · X_1 + (1 − t) · X_0,   X_0 ~ N(0, I),   target v = X_1 − X_0,
+
+with t logit-normal, t = sigmoid(m + s · N(0, 1)). The loss of one garment is the mean squared error
+over its real particles and 6 channels; a batch loss is the mean over garments (a garment counts
+once, whatever its particle count).
+
+Gradient averaging under DistributedDataParallel
+------------------------------------------------
+DDP averages gradients over ranks: g = (1/W) Σ_r ∇L_r. Each rank therefore uses
+L_r = (W / G) Σ_{garments k on rank r} ℓ_k, where G is the number of garments in the *global*
+batch — known to every rank from the sampler's deterministic global plan, so no communication is
+needed. Then g = (1/G) Σ_k ∇ℓ_k: exactly the gradient of the
+per-garment mean over the global batch, however unevenly the garments are split across ranks.
+Together with the rank-independent global batches of :class:`~gp_data.train.data.TokenBudgetBatchSampler`
+and the per-garment noise of :class:`FlowNoise`, a run on W ranks follows the 1-rank run up to
+floating-point summation order.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+# ----------------------------------------------------------------------------- noise
+OT_MAX_POINTS = 2048
+"""Largest garment for ``pairing="ot"`` (an exact n × n assignment per garment and step, O(n³))."""
+
+
+@dataclass(frozen=True)
+class FlowNoise:
+    """Per-garment flow randomness as a pure function of (seed, epoch, garment index).
+
+    Drawn in the data workers: independent of rank, worker, batch composition and resumption.
+
+    ``pairing="independent"`` (the paper's rectified flow) pairs noise particle i with data particle
+    i. ``pairing="ot"`` re-orders the noise particles by an exact minimum-squared-distance
+    assignment to the garment's particles (per-garment optimal-transport coupling). A permutation
+    of i.i.d. N(0, I) rows is still N(0, I), so sampling from noise stays correct, while each
+    particle's target becomes a deterministic function of the whole noise set: straighter paths
+    and much faster fitting of small data (benchmarks/overfit.py), at O(n³) per garment.
+    """
+
+    seed: int = 0
+    t_mean: float = 0.0
+    t_std: float = 1.0
+    caption_dropout: float = 0.0
+    pairing: str = "independent"
+
+    def draw(self, epoch: int, index: int, n: int, x1: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
+        """Returns x0 (n, 6) float32 ~ N(0, I), t in (0, 1) logit-normal, keep-caption flag.
+
+        ``x1`` (n, 6), the model-space garment, is needed for ``pairing="ot"``.
+        """
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, epoch, index])))
+        x0 = rng.standard_normal((n, 6), dtype=np.float32)
+        z = rng.standard_normal()
+        t = float(1.0 / (1.0 + math.exp(-(self.t_mean + self.t_std * z))))
+        keep = bool(rng.random() >= self.caption_dropout)
+        if self.pairing == "ot":
+            if x1 is None or len(x1) != n:
+                raise ValueError("pairing='ot' needs the garment's particles")
+            if n > OT_MAX_POINTS:
+                raise ValueError(f"pairing='ot' supports at most {OT_MAX_POINTS} particles, got {n}")
+            from scipy.optimize import linear_sum_assignment
+            from scipy.spatial.distance import cdist
+
+            _, col = linear_sum_assignment(cdist(x1, x0, "sqeuclidean"))  # rows come back as arange(n)
+            x0 = np.ascontiguousarray(x0[col])
+        return x0, t, keep
+
+
+def logit_normal(n: int, mean: float = 0.0, std: float = 1.0, generator: torch.Generator | None = None,
+                 device=None) -> torch.Tensor:
+    """(n,) float32 times t = sigmoid(mean + std · N(0, 1))."""
+    z = torch.randn(n, generator=generator, device=device)
+    return torch.sigmoid(mean + std * z)
+
+
+def interpolate(x0: torch.Tensor, x1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """X_t = t · X_1 + (1 − t) · X_0 for (B, L, C) tensors and (B,) times."""
+    t = t.to(x1.dtype).view(-1, *([1] * (x1.dim() - 1)))
+    return t * x1 + (1 - t) * x0
+
+
+def per_garment_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Masked MSE per garment.
+
+    pred, target : (B, L, C); mask : (B, L) bool. Returns (B,) float32: mean over real particles and
+    C channels of each garment.
+    """
+    err = (pred.float() - target.float()).pow(2).sum(-1)  # (B, L)
+    err = torch.where(mask, err, torch.zeros((), dtype=err.dtype, device=err.device))
+    n = mask.sum(-1).clamp(min=1).to(err.dtype) * pred.shape[-1]
+    return err.sum(-1) / n
+
+
+def flow_loss(model, batch: dict, context=None, context_mask=None, keep=None) -> torch.Tensor:
+    """Per-garment rectified-flow loss (B,) on a :func:`~gp_data.train.data.pad_collate` batch with noise."""
+    x1, x0, t, mask = batch["particles"], batch["x0"], batch["t"], batch["mask"]
+    xt = interpolate(x0, x1, t)
+    pred = model(xt, t, mask, context, context_mask, keep)
+    return per_garment_loss(pred, x1 - x0, mask)
+
+
+# ----------------------------------------------------------------------------- optimisation
+def make_optimizer(model: torch.nn.Module, lr: float, betas=(0.9, 0.999), weight_decay: float = 0.0):
+    """AdamW; weight decay only on matrices (not on biases, norms, embeddings of size 1 × width)."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        (decay if p.dim() >= 2 and "null_context" not in name else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr, betas=tuple(betas), foreach=True)
+
+
+def lr_factor(step: int, warmup_steps: int, total_steps: int, schedule: str = "constant") -> float:
+    """Multiplier of the base learning rate at optimiser step ``step`` (0-based): linear warm-up, then
+    constant or cosine decay to 0 at ``total_steps``."""
+    if warmup_steps > 0 and step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if schedule == "cosine" and total_steps > warmup_steps:
+        p = min(1.0, (step - warmup_steps) / (total_steps - warmup_steps))
+        return 0.5 * (1.0 + math.cos(math.pi * p))
+    return 1.0
+
+
+def make_scheduler(optimizer, warmup_steps: int, total_steps: int, schedule: str = "constant"):
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: lr_factor(s, warmup_steps, total_steps, schedule))
+
+
+class EMA:
+    """Exponential moving average of a model's floating-point parameters and buffers (fp32 shadow).
+
+    The effective decay warms up as min(decay, (1 + n) / (10 + n)) so early averages are not dominated
+    by the random initialisation.
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float = 0.9999):
+        self.decay = float(decay)
+        self.num_updates = 0
+        self.shadow = {k: v.detach().clone().float() for k, v in model.state_dict().items()
+                       if v.dtype.is_floating_point}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.num_updates += 1
+        d = min(self.decay, (1 + self.num_updates) / (10 + self.num_updates))
+        sd = model.state_dict()
+        keys = list(self.shadow)
+        torch._foreach_lerp_([self.shadow[k] for k in keys], [sd[k].detach().float() for k in keys], 1.0 - d)
+
+    def state_dict(self) -> dict:
+        return {"decay": self.decay, "num_updates": self.num_updates, "shadow": self.shadow}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.decay, self.num_updates = float(d["decay"]), int(d["num_updates"])
+        self.shadow = {k: v.clone().float() for k, v in d["shadow"].items()}
+
+    def copy_to(self, model: torch.nn.Module) -> None:
+        sd = model.state_dict()
+        with torch.no_grad():
+            for k, v in self.shadow.items():
+                sd[k].copy_(v.to(sd[k].dtype))
+
+
+# ----------------------------------------------------------------------------- sampling
+def time_grid(steps: int, shift: float = 1.0) -> np.ndarray:
+    """(steps + 1,) float64 times from 0 (noise) to 1 (data).
+
+    ``shift`` > 1 spends more steps near the noise end (SD3-style): with noise level σ = 1 − t,
+    σ' = shift · σ / (1 + (shift − 1) · σ).
+    """
+    if steps < 1:
+        raise ValueError("steps must be >= 1")
+    if shift <= 0:
+        raise ValueError("shift must be > 0")
+    sigma = 1.0 - np.linspace(0.0, 1.0, steps + 1)
+    sigma = shift * sigma / (1.0 + (shift - 1.0) * sigma)
+    return 1.0 - sigma
+
+
+@torch.no_grad()
+def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, context_mask=None,
+                 steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0, record: tuple[int, ...] = (),
+                 autocast: bool = False, keep: torch.Tensor | None = None):
+    """Integrate dX/dt = v(X, t) from t = 0 (x0, noise) to t = 1 with Euler steps.
+
+    Parameters
+    ----------
+    x0 : (B, L, 6) noise; mask : (B, L) bool
+    context, context_mask : text tokens (B, T, D) / (B, T) bool, or None (unconditional)
+    cfg_scale : classifier-free guidance, v = v_u + s · (v_c − v_u); 1 disables the unconditional pass
+    record : step indices (0..steps) whose states are also returned (for particle assignment)
+    keep : (B,) bool, False makes that row unconditional (null context); default all True
+
+    Returns
+    -------
+    x1 : (B, L, 6) final state; states : list of (B, L, 6) for ``record`` (in that order)
+    """
+    ts = time_grid(steps, shift)
+    x = x0.clone()
+    B = x.shape[0]
+    states = {}
+    keep_c = torch.ones(B, dtype=torch.bool, device=x.device) if keep is None else keep.to(x.device)
+    use_cfg = cfg_scale != 1.0 and context is not None and bool(keep_c.any())
+    no_c = torch.zeros_like(keep_c)
+    if 0 in record:
+        states[0] = x.clone()
+    for i in range(steps):
+        t = torch.full((B,), float(ts[i]), device=x.device, dtype=torch.float32)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
+            if use_cfg:
+                v = model(torch.cat([x, x]), torch.cat([t, t]), torch.cat([mask, mask]),
+                          torch.cat([context, context]), torch.cat([context_mask, context_mask]),
+                          torch.cat([keep_c, no_c])).float()
+                v_c, v_u = v[:B], v[B:]
+                v = v_u + cfg_scale * (v_c - v_u)
+            else:
+                v = model(x, t, mask, context, context_mask, keep_c).float()
+        x = x + float(ts[i + 1] - ts[i]) * v
+        if i + 1 in record:
+            states[i + 1] = x.clone()
+    return x, [states[r] for r in record]

@@ -1,0 +1,245 @@
+"""GPF: a diffusion transformer (DiT) over unordered sets of garment particles.
+
+Architecture (per block, pre-norm, DiT adaLN-Zero time conditioning; cross-attention as in TRELLIS)::
+
+    c = MLP(sinusoidal(1000 · t))                        # (B, W) time embedding
+    shift1, scale1, gate1, shift2, scale2, gate2 = Linear(SiLU(c))     # zero-initialised
+    x = x + gate1 · SelfAttn(LN(x) · (1 + scale1) + shift1, key mask = particle mask)
+    x = x + CrossAttn(LN'(x), text tokens, key mask = text mask)       # LN' has affine weights
+    x = x + gate2 · MLP(LN(x) · (1 + scale2) + shift2)
+
+Input is a linear map 6 -> W, output an adaLN-modulated linear map W -> 6 initialised to zero (the
+untrained model predicts v = 0). There is **no positional encoding**: the network is permutation
+equivariant, and padding never reaches a real particle (attention masks exclude padded keys; every
+other layer acts per token). The text context is always prefixed by a learned null token, so a
+dropped or empty caption attends to that token alone (classifier-free guidance) and a row of the
+cross-attention is never fully masked.
+
+Attention uses ``torch.nn.functional.scaled_dot_product_attention`` with a boolean mask (True =
+attend), which dispatches to fused kernels on CUDA and to the flash CPU kernel on CPU.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def timestep_embedding(t: torch.Tensor, dim: int = 256, max_period: float = 10_000.0) -> torch.Tensor:
+    """Sinusoidal embedding of t in [0, 1] (scaled by 1000, the DiT range): (B,) -> (B, dim) float32."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
+    args = (1000.0 * t.float())[:, None] * freqs[None]
+    emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+    if dim % 2:
+        emb = F.pad(emb, (0, 1))
+    return emb
+
+
+class TimestepEmbedder(nn.Module):
+    def __init__(self, width: int, freq_dim: int = 256):
+        super().__init__()
+        self.freq_dim = freq_dim
+        self.mlp = nn.Sequential(nn.Linear(freq_dim, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(timestep_embedding(t, self.freq_dim).to(self.mlp[0].weight.dtype))
+
+
+class Attention(nn.Module):
+    """Multi-head attention; self-attention when ``context`` is None. Optional per-head RMS qk-norm."""
+
+    def __init__(self, width: int, heads: int, qk_norm: bool = True, context_dim: int | None = None):
+        super().__init__()
+        self.heads, self.head_dim = heads, width // heads
+        self.cross = context_dim is not None
+        if self.cross:
+            self.q = nn.Linear(width, width)
+            self.kv = nn.Linear(context_dim, 2 * width)
+        else:
+            self.qkv = nn.Linear(width, 3 * width)
+        self.q_norm = nn.RMSNorm(self.head_dim, eps=1e-6) if qk_norm else nn.Identity()
+        self.k_norm = nn.RMSNorm(self.head_dim, eps=1e-6) if qk_norm else nn.Identity()
+        self.proj = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, L, W); key_mask (B, Lk) bool (True = attend); context (B, Lk, Dc) for cross-attention."""
+        B, L, W = x.shape
+        H, D = self.heads, self.head_dim
+        if self.cross:
+            q = self.q(x).view(B, L, H, D)
+            k, v = self.kv(context).view(B, context.shape[1], 2, H, D).unbind(2)
+        else:
+            q, k, v = self.qkv(x).view(B, L, 3, H, D).unbind(2)
+        q, k = self.q_norm(q), self.k_norm(k)
+        q, k, v = (a.transpose(1, 2) for a in (q, k, v))  # (B, H, L, D)
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask[:, None, None, :])
+        return self.proj(o.transpose(1, 2).reshape(B, L, W))
+
+
+class MLP(nn.Module):
+    def __init__(self, width: int, ratio: float, swiglu: bool):
+        super().__init__()
+        self.swiglu = swiglu
+        if swiglu:
+            hidden = int(math.ceil(2 / 3 * ratio * width / 8) * 8)
+            self.fc1 = nn.Linear(width, 2 * hidden)
+        else:
+            hidden = int(ratio * width)
+            self.fc1 = nn.Linear(width, hidden)
+        self.fc2 = nn.Linear(hidden, width)
+
+    def forward(self, x):
+        h = self.fc1(x)
+        if self.swiglu:
+            a, b = h.chunk(2, dim=-1)
+            h = F.silu(a) * b
+        else:
+            h = F.gelu(h, approximate="tanh")
+        return self.fc2(h)
+
+
+def modulate(x, shift, scale):
+    return x * (1 + scale[:, None]) + shift[:, None]
+
+
+class Block(nn.Module):
+    def __init__(self, width: int, heads: int, mlp_ratio: float, swiglu: bool, qk_norm: bool, cross: bool):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(width, heads, qk_norm)
+        self.cross = cross
+        if cross:
+            self.norm_c = nn.LayerNorm(width, eps=1e-6)
+            self.cross_attn = Attention(width, heads, qk_norm, context_dim=width)
+        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.mlp = MLP(width, mlp_ratio, swiglu)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
+
+    def forward(self, x, c, mask, ctx, ctx_mask):
+        s1, sc1, g1, s2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
+        x = x + g1[:, None] * self.attn(modulate(self.norm1(x), s1, sc1), mask)
+        if self.cross:
+            x = x + self.cross_attn(self.norm_c(x), ctx_mask, ctx)
+        x = x + g2[:, None] * self.mlp(modulate(self.norm2(x), s2, sc2))
+        return x
+
+
+class FinalLayer(nn.Module):
+    def __init__(self, width: int, out_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+        self.linear = nn.Linear(width, out_dim)
+
+    def forward(self, x, c):
+        shift, scale = self.ada(c).chunk(2, dim=-1)
+        return self.linear(modulate(self.norm(x), shift, scale))
+
+
+class GPF(nn.Module):
+    """Velocity field v_θ(X_t, t; caption) over padded particle sets.
+
+    Parameters
+    ----------
+    width, depth, heads : transformer size; mlp_ratio, swiglu, qk_norm : block options
+    text_dim : size of the text encoder's tokens (projected to ``width``); 0 disables cross-attention
+    in_dim : particle channels (6: u, v, x, y, z, boundary)
+    """
+
+    def __init__(self, width: int = 64, depth: int = 2, heads: int = 4, mlp_ratio: float = 4.0,
+                 swiglu: bool = False, qk_norm: bool = True, text_dim: int = 0, in_dim: int = 6):
+        super().__init__()
+        self.in_dim, self.width, self.text_dim = in_dim, width, text_dim
+        self.x_embed = nn.Linear(in_dim, width)
+        self.t_embed = TimestepEmbedder(width)
+        self.cross = text_dim > 0
+        if self.cross:
+            self.text_proj = nn.Linear(text_dim, width)
+            self.null_context = nn.Parameter(torch.zeros(1, 1, width))
+        self.blocks = nn.ModuleList(Block(width, heads, mlp_ratio, swiglu, qk_norm, self.cross) for _ in range(depth))
+        self.final = FinalLayer(width, in_dim)
+        self.reset_parameters()
+
+    def reset_parameters(self):
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        for lin in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
+            nn.init.normal_(lin.weight, std=0.02)
+        for b in self.blocks:  # adaLN-Zero: every residual branch starts closed
+            nn.init.zeros_(b.ada[-1].weight)
+            nn.init.zeros_(b.ada[-1].bias)
+        nn.init.zeros_(self.final.ada[-1].weight)
+        nn.init.zeros_(self.final.ada[-1].bias)
+        nn.init.zeros_(self.final.linear.weight)
+        nn.init.zeros_(self.final.linear.bias)
+        if self.cross:
+            nn.init.normal_(self.null_context, std=0.02)
+
+    def context(self, tokens, token_mask, keep, batch: int, device, dtype):
+        """Projected text context with the null token prefixed: ((B, 1 + T, W), (B, 1 + T) bool)."""
+        null = self.null_context.to(dtype).expand(batch, 1, self.width)
+        if tokens is None or tokens.shape[1] == 0:
+            # A masked dummy token keeps text_proj in the graph (DDP wants every parameter used).
+            tokens = torch.zeros(batch, 1, self.text_dim, device=device, dtype=dtype)
+            token_mask = torch.zeros(batch, 1, dtype=torch.bool, device=device)
+        ctx = self.text_proj(tokens.to(dtype))
+        m = token_mask.to(device)
+        if keep is not None:  # dropped captions: only the null token stays visible
+            m = m & keep.to(device)[:, None]
+        ones = torch.ones(batch, 1, dtype=torch.bool, device=device)
+        return torch.cat([null, ctx], dim=1), torch.cat([ones, m], dim=1)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, mask: torch.Tensor, tokens: torch.Tensor | None = None,
+                token_mask: torch.Tensor | None = None, keep: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, L, 6) at time t (B,), mask (B, L) bool; tokens (B, T, text_dim), token_mask (B, T) bool,
+        keep (B,) bool (False = drop the caption). Returns the velocity (B, L, 6), zero in padding."""
+        B = x.shape[0]
+        h = self.x_embed(x)
+        c = self.t_embed(t)
+        ctx = ctx_mask = None
+        if self.cross:
+            ctx, ctx_mask = self.context(tokens, token_mask, keep, B, x.device, h.dtype)
+        for blk in self.blocks:
+            h = blk(h, c, mask, ctx, ctx_mask)
+        out = self.final(h, c)
+        return out.masked_fill(~mask[..., None], 0.0)
+
+
+def build_model(config, text_dim: int | None = None) -> GPF:
+    """A :class:`GPF` sized by a :class:`~gp_data.train.config.TrainConfig`."""
+    from .text import encoder_dim
+
+    depth, width, heads = config.dims
+    if text_dim is None:
+        text_dim = 0 if config.text_encoder == "none" else encoder_dim(config.text_encoder, config)
+    return GPF(width=width, depth=depth, heads=heads, mlp_ratio=config.mlp_ratio, swiglu=config.swiglu,
+               qk_norm=config.qk_norm, text_dim=text_dim)
+
+
+def count_parameters(config=None, text_dim: int = 768, **kw) -> int:
+    """Parameters of a model, built on the meta device (no memory, instant even for XL).
+
+    Either a TrainConfig or GPF keyword arguments (width, depth, heads, ...).
+    """
+    with torch.device("meta"):
+        m = GPF(text_dim=text_dim, **kw) if config is None else build_model(config, text_dim=text_dim)
+    return sum(p.numel() for p in m.parameters())
+
+
+def parameter_table(text_dim: int = 768, swiglu: bool = False) -> list[tuple[str, int, int, int, int]]:
+    """(preset, depth, width, heads, parameters) for every preset (text tokens of ``text_dim``, CLIP-L size)."""
+    from .config import MODEL_PRESETS
+
+    return [(name, d, w, h, count_parameters(None, text_dim=text_dim, depth=d, width=w, heads=h, swiglu=swiglu))
+            for name, (d, w, h) in MODEL_PRESETS.items()]
+
+
+if __name__ == "__main__":  # python -m gp_data.train.models: print the parameter counts
+    for name, d, w, h, n in parameter_table():
+        print(f"{name:6s} depth {d:3d} width {w:5d} heads {h:3d}  {n / 1e6:9.2f} M parameters (text 768-d)")

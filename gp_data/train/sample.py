@@ -1,0 +1,343 @@
+"""Sampling a trained GPF run: :func:`sample`, :func:`interpolate`, and :func:`chamfer_distance`.
+
+Samples integrate the flow ODE from noise with Euler steps (optional SD3-style time shift and
+classifier-free guidance), are un-normalised with the statistics stored in the checkpoint
+(boundary thresholded at 0.5 back to bool), and are written as Parquet in the shard schema
+(``garment``, ``panel`` = -1 (no panel assignment), ``u, v, x, y, z`` float32 cm, ``boundary`` bool) plus
+one binary PLY per sample (xyz, with u, v and boundary as vertex properties; boundary red).
+
+Interpolation (the paper's garment interpolation)
+-------------------------------------------------
+Two noises z_a (N_a, 6), z_b (N_b, 6) are first integrated separately; particle i of a and j of b are
+matched by a linear assignment on the cost Σ_k |A_k[i] − B_k[j]| summed over several ODE states
+(``assign_fractions`` of the way from noise to data, the final samples included), because the
+particles are unordered and only the flow tells which noise particles end up alike.
+
+* N_a · N_b <= ``dense_limit`` (default 4096², i.e. up to ~4k particles a side): the cost is built in
+  row chunks with ``scipy.spatial.distance.cdist`` (no (N_a, N_b, 6) temporary) and solved exactly
+  with ``scipy.optimize.linear_sum_assignment`` (O(N³): ~1 s at 2k, tens of seconds at 4k).
+* larger: the cost is kept sparse — candidate pairs are the k nearest neighbours in the concatenated
+  trajectory space (cKDTree, both directions), weighted by the exact summed cost — and solved with
+  ``scipy.sparse.csgraph.min_weight_full_bipartite_matching`` (k doubles until a full matching exists).
+
+Matched pairs are SLERPed (one great-circle interpolation of the whole flattened noise, which keeps
+its norm, as i.i.d. Gaussian noise requires). When N_a ≠ N_b the unmatched particles of the larger
+garment are paired with their nearest particle of the smaller one and dropped progressively (in a
+seeded random order, so no region empties first) as the point count is interpolated linearly,
+N_s = round((1 − s) N_a + s N_b). Frame 0 is exactly sample a and the last frame sample b (up to the
+order of particles, to which the model is equivariant).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError
+from .config import TrainConfig
+from .data import Normalizer
+from .flow import EMA, euler_sample
+from .models import build_model
+from .text import get_encoder
+
+
+# ----------------------------------------------------------------------------- run loading
+@dataclass
+class Run:
+    model: torch.nn.Module
+    config: TrainConfig
+    normalizer: Normalizer
+    encoder: object
+    step: int
+    device: torch.device
+
+
+def _checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
+    if checkpoint is None:
+        return run_dir / "checkpoints" / "last.pt"
+    p = Path(checkpoint)
+    return p if p.is_absolute() or p.exists() else run_dir / "checkpoints" / checkpoint
+
+
+def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True, device: str = "cpu") -> Run:
+    """The model of a run folder (EMA weights by default), in eval mode on ``device``."""
+    from .train import load_checkpoint
+
+    run_dir = Path(run_dir)
+    ck = load_checkpoint(_checkpoint_path(run_dir, checkpoint))
+    cfg = TrainConfig.from_dict(ck["config"])
+    model = build_model(cfg, text_dim=int(ck["text_dim"]))
+    model.load_state_dict(ck["model"])
+    if use_ema:
+        ema = EMA(model)
+        ema.load_state_dict(ck["ema"])
+        ema.copy_to(model)
+    dev = torch.device(device)
+    model.to(dev).eval()
+    encoder = get_encoder(cfg.text_encoder, cfg)
+    return Run(model, cfg, Normalizer.from_dict(ck["normalizer"]), encoder, int(ck["step"]), dev)
+
+
+def _context(run: Run, captions: list[str | None]):
+    """Text tokens for a batch; a None caption is unconditional (keep = False)."""
+    keep = torch.tensor([c is not None for c in captions], dtype=torch.bool, device=run.device)
+    if run.config.text_encoder == "none":
+        return None, None, keep
+    tokens, tmask = run.encoder.encode([c or "" for c in captions], run.device)
+    return tokens, tmask, keep
+
+
+def _integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, steps, shift, cfg_scale, record=()):
+    tokens, tmask, keep = _context(run, captions)
+    autocast = run.device.type == "cuda" and run.config.mixed_precision in ("auto", "bf16")
+    return euler_sample(run.model, x0, mask, tokens, tmask, steps=steps, shift=shift, cfg_scale=cfg_scale,
+                        record=record, autocast=autocast, keep=keep)
+
+
+# ----------------------------------------------------------------------------- writers
+def _write_parquet(path: Path, names: list[str], particles: list[np.ndarray]) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = pa.schema([("garment", pa.string()), ("panel", pa.int16()), ("u", pa.float32()), ("v", pa.float32()),
+                        ("x", pa.float32()), ("y", pa.float32()), ("z", pa.float32()), ("boundary", pa.bool_())])
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with pq.ParquetWriter(tmp, schema, compression="zstd") as w:
+        for name, p in zip(names, particles):  # one row group per sample
+            n = len(p)
+            cols = [pa.array(np.full(n, name, dtype=object), pa.string()), pa.array(np.full(n, -1, np.int16))]
+            cols += [pa.array(np.ascontiguousarray(p[:, j], dtype=np.float32)) for j in range(5)]
+            cols.append(pa.array(p[:, 5] >= 0.5))
+            w.write_table(pa.Table.from_arrays(cols, schema=schema))
+    os.replace(tmp, path)
+    return path
+
+
+def write_ply(path: Path, particles: np.ndarray) -> Path:
+    """Binary little-endian PLY of one sample: x, y, z (cm) float, u, v (cm) float, boundary uchar, RGB."""
+    p = np.asarray(particles)
+    n = len(p)
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("u", "<f4"), ("v", "<f4"), ("boundary", "u1"),
+                   ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    rec = np.empty(n, dtype=dt)
+    for j, c in enumerate(("u", "v", "x", "y", "z")):
+        rec[c] = p[:, j]
+    b = p[:, 5] >= 0.5
+    rec["boundary"] = b
+    rec["red"] = np.where(b, 220, 160)
+    rec["green"] = np.where(b, 30, 160)
+    rec["blue"] = np.where(b, 30, 160)
+    header = ("ply\nformat binary_little_endian 1.0\ncomment gp_data GPF sample (cm, Y up)\n"
+              f"element vertex {n}\n" + "".join(
+                  f"property {'float' if dt[c].kind == 'f' else 'uchar'} {c}\n" for c in dt.names) + "end_header\n")
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rec.tobytes())
+    os.replace(tmp, path)
+    return path
+
+
+def _write(out_dir: Path | None, run_dir: Path, name: str, names: list[str], parts: list[np.ndarray]) -> dict:
+    out = Path(out_dir) if out_dir is not None else run_dir / "samples"
+    out.mkdir(parents=True, exist_ok=True)
+    pq_path = _write_parquet(out / f"{name}.parquet", names, parts)
+    plys = [str(write_ply(out / f"{n}.ply", p)) for n, p in zip(names, parts)]
+    return {"parquet": str(pq_path), "ply": plys}
+
+
+def _split_sample(p: np.ndarray) -> dict:
+    return {"particles": p, "uv": p[..., 0:2], "xyz": p[..., 2:5], "boundary": p[..., 5] >= 0.5}
+
+
+# ----------------------------------------------------------------------------- sample
+def sample(run_dir: str | Path, n_points: int, caption: str | list[str | None] | None = None, steps: int = 100,
+           seed: int = 0, shift: float = 1.0, cfg_scale: float = 1.0, n_samples: int = 1, *,
+           use_ema: bool = True, checkpoint: str | None = None, out_dir: str | Path | None = None,
+           write: bool = True, name: str = "sample", device: str = "cpu", run: Run | None = None) -> dict:
+    """Generate ``n_samples`` garments of ``n_points`` particles each.
+
+    Parameters
+    ----------
+    caption : one caption for all samples, one per sample, or None (unconditional)
+    steps, shift : Euler steps and time shift (:func:`gp_data.train.flow.time_grid`)
+    cfg_scale : classifier-free guidance scale (1 = plain conditional)
+    seed : noise seed; noise is drawn on the CPU so results do not depend on the device
+    out_dir : where to write ``{name}.parquet`` and ``{name}_{k:05d}.ply`` (default ``run_dir/samples``)
+    run : an already loaded :class:`Run` (skips reading the checkpoint)
+
+    Returns
+    -------
+    dict: ``particles`` (S, N, 6) float32 (cm, boundary 0/1), ``uv`` (S, N, 2), ``xyz`` (S, N, 3),
+    ``boundary`` (S, N) bool, and when written ``parquet`` / ``ply`` paths.
+    """
+    run_dir = Path(run_dir)
+    if n_points < 1 or n_samples < 1:
+        raise ConfigError("n_points and n_samples must be >= 1")
+    run = run or load_run(run_dir, checkpoint, use_ema, device)
+    if n_points > run.config.max_points:
+        raise ConfigError(f"n_points {n_points} exceeds the model's max_points {run.config.max_points}")
+    captions = caption if isinstance(caption, list) else [caption] * n_samples
+    if len(captions) != n_samples:
+        raise ConfigError(f"{len(captions)} captions for {n_samples} samples")
+    g = torch.Generator().manual_seed(int(seed))
+    x0 = torch.randn(n_samples, n_points, 6, generator=g).to(run.device)
+    mask = torch.ones(n_samples, n_points, dtype=torch.bool, device=run.device)
+    x1, _ = _integrate(run, x0, mask, captions, steps, shift, cfg_scale)
+    p = run.normalizer.denormalize(x1.float().cpu().numpy())
+    out = _split_sample(p)
+    if write:
+        names = [f"{name}_{k:05d}" for k in range(n_samples)]
+        out.update(_write(out_dir, run_dir, name, names, list(p)))
+    return out
+
+
+# ----------------------------------------------------------------------------- interpolation
+def _pair_cost(A: list[np.ndarray], B: list[np.ndarray], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Σ_k |A_k[rows] − B_k[cols]| for index pairs (vectorised)."""
+    return sum(np.linalg.norm(a[rows] - b[cols], axis=1) for a, b in zip(A, B))
+
+
+def assign_particles(A: list[np.ndarray], B: list[np.ndarray], dense_limit: int = 4096 * 4096,
+                     k: int = 16) -> tuple[np.ndarray, np.ndarray, float]:
+    """Minimum-cost matching of particles of a and b over trajectory states.
+
+    A, B : lists of K states, (N_a, C) and (N_b, C). Returns matched index arrays (rows into a,
+    cols into b; min(N_a, N_b) pairs) and the mean matched cost.
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    na, nb = len(A[0]), len(B[0])
+    if na * nb <= dense_limit:
+        cost = np.zeros((na, nb), dtype=np.float64)
+        for s in range(0, na, 512):  # row chunks keep cdist's temporaries small
+            for a, b in zip(A, B):
+                cost[s:s + 512] += cdist(a[s:s + 512], b)
+        r, c = linear_sum_assignment(cost)
+        return r, c, float(cost[r, c].mean())
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+    from scipy.spatial import cKDTree
+
+    fa, fb = np.concatenate(A, axis=1), np.concatenate(B, axis=1)
+    ta, tb = cKDTree(fa), cKDTree(fb)
+    while True:
+        kk = min(k, nb)
+        _, jb = tb.query(fa, k=kk)
+        kk2 = min(k, na)
+        _, ia = ta.query(fb, k=kk2)
+        rows = np.concatenate([np.repeat(np.arange(na), kk), ia.reshape(-1)])
+        cols = np.concatenate([jb.reshape(-1), np.repeat(np.arange(nb), kk2)])
+        w = _pair_cost(A, B, rows, cols) + 1e-9  # explicit zeros would read as missing edges
+        g = csr_matrix((w, (rows, cols)), shape=(na, nb))
+        g.sum_duplicates()
+        try:
+            r, c = min_weight_full_bipartite_matching(g)
+            break
+        except ValueError:
+            if k >= max(na, nb):
+                raise
+            k *= 2
+    return r, c, float(_pair_cost(A, B, r, c).mean())
+
+
+def slerp(za: np.ndarray, zb: np.ndarray, s: float) -> np.ndarray:
+    """Great-circle interpolation of two same-shape arrays viewed as flat vectors (lerp when parallel)."""
+    a, b = za.reshape(-1).astype(np.float64), zb.reshape(-1).astype(np.float64)
+    cos = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))
+    theta = np.arccos(np.clip(cos, -1.0, 1.0))
+    if np.sin(theta) < 1e-6:
+        out = (1 - s) * a + s * b
+    else:
+        out = (np.sin((1 - s) * theta) * a + np.sin(s * theta) * b) / np.sin(theta)
+    return out.reshape(za.shape).astype(np.float32)
+
+
+def interpolate(run_dir: str | Path, n_points: tuple[int, int], caption: str | None = None, n_frames: int = 5,
+                seeds: tuple[int, int] = (0, 1), steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0,
+                assign_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0), *, use_ema: bool = True,
+                checkpoint: str | None = None, out_dir: str | Path | None = None, write: bool = True,
+                name: str = "interp", device: str = "cpu", dense_limit: int = 4096 * 4096,
+                run: Run | None = None) -> dict:
+    """Interpolate between the samples of two noises (see the module notes).
+
+    Returns
+    -------
+    dict: ``frames`` list of (N_s, 6) float32 (cm, boundary 0/1), ``counts`` [N_s], ``s`` (n_frames,),
+    ``endpoints`` (sample a, sample b), ``assignment_cost`` (mean matched cost, model units), paths.
+    """
+    run_dir = Path(run_dir)
+    na, nb = int(n_points[0]), int(n_points[1])
+    if n_frames < 2:
+        raise ConfigError("n_frames must be >= 2")
+    run = run or load_run(run_dir, checkpoint, use_ema, device)
+    for n in (na, nb):
+        if not 1 <= n <= run.config.max_points:
+            raise ConfigError(f"point count {n} outside [1, max_points={run.config.max_points}]")
+    za = torch.randn(1, na, 6, generator=torch.Generator().manual_seed(int(seeds[0])))
+    zb = torch.randn(1, nb, 6, generator=torch.Generator().manual_seed(int(seeds[1])))
+    record = tuple(sorted({max(1, min(steps, int(np.rint(f * steps)))) for f in assign_fractions}))
+
+    def run_one(z):
+        z = z.to(run.device)
+        m = torch.ones(z.shape[:2], dtype=torch.bool, device=run.device)
+        x1, states = _integrate(run, z, m, [caption], steps, shift, cfg_scale, record)
+        return x1[0].float().cpu().numpy(), [s[0].float().cpu().numpy() for s in states]
+
+    xa, sa = run_one(za)
+    xb, sb = run_one(zb)
+    r, c, mean_cost = assign_particles(sa, sb, dense_limit=dense_limit)
+    za_np, zb_np = za[0].numpy(), zb[0].numpy()
+    # Pairs: matched ones first, then the larger side's unmatched particles with their nearest partner.
+    if na >= nb:
+        extra = np.setdiff1d(np.arange(na), r)
+        from scipy.spatial import cKDTree
+
+        _, partner = cKDTree(np.concatenate(sb, 1)).query(np.concatenate(sa, 1)[extra], k=1)
+        ia, ib = np.concatenate([r, extra]), np.concatenate([c, np.asarray(partner, np.int64).reshape(-1)])
+    else:
+        extra = np.setdiff1d(np.arange(nb), c)
+        from scipy.spatial import cKDTree
+
+        _, partner = cKDTree(np.concatenate(sa, 1)).query(np.concatenate(sb, 1)[extra], k=1)
+        ia, ib = np.concatenate([r, np.asarray(partner, np.int64).reshape(-1)]), np.concatenate([c, extra])
+    m = len(r)
+    if len(extra):
+        perm = np.random.default_rng(int(seeds[0]) * 1_000_003 + int(seeds[1])).permutation(len(extra))
+        ia[m:], ib[m:] = ia[m:][perm], ib[m:][perm]
+
+    s_values = np.linspace(0.0, 1.0, n_frames)
+    frames, counts = [], []
+    for s in s_values:  # loop over frames
+        n_s = int(np.rint((1 - s) * na + s * nb))
+        sel = slice(0, n_s)
+        z = slerp(za_np[ia[sel]], zb_np[ib[sel]], float(s))
+        z = torch.from_numpy(z)[None].to(run.device)
+        mask = torch.ones(1, n_s, dtype=torch.bool, device=run.device)
+        x1, _ = _integrate(run, z, mask, [caption], steps, shift, cfg_scale)
+        frames.append(run.normalizer.denormalize(x1[0].float().cpu().numpy()))
+        counts.append(n_s)
+    out = {"frames": frames, "counts": counts, "s": s_values, "assignment_cost": mean_cost,
+           "endpoints": (run.normalizer.denormalize(xa), run.normalizer.denormalize(xb))}
+    if write:
+        names = [f"{name}_{k:03d}" for k in range(n_frames)]
+        out.update(_write(out_dir, run_dir, name, names, frames))
+    return out
+
+
+# ----------------------------------------------------------------------------- metrics
+def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric Chamfer distance, ½ (mean_a min_b |a − b| + mean_b min_a |b − a|), in the input unit.
+
+    a : (n, d), b : (m, d); cKDTree nearest neighbours (no n × m matrix).
+    """
+    from scipy.spatial import cKDTree
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    da, _ = cKDTree(b).query(a, k=1)
+    db, _ = cKDTree(a).query(b, k=1)
+    return 0.5 * (float(da.mean()) + float(db.mean()))

@@ -1,0 +1,339 @@
+"""Training GPF on a built data set: :func:`train` (library) and :func:`main` (``python -m gp_data.train.train``).
+
+Single process::
+
+    train("data/gcd", TrainConfig.load("configs/tiny.json"), "runs/tiny")
+
+Several processes (DistributedDataParallel; gloo on CPU, nccl on CUDA; initialised from the
+``RANK`` / ``WORLD_SIZE`` / ``MASTER_ADDR`` environment that torchrun sets)::
+
+    torchrun --standalone --nproc_per_node 2 -m gp_data.train.train DATASET --config FILE --out RUN_DIR
+
+Run folder
+----------
+``config.json``                 the TrainConfig and data-set fingerprint of the run
+``log.jsonl``                   one line per logged step: step, epoch, loss (per-garment mean over the
+                                global batch), grad_norm, lr, garments, particles, elapsed_s
+``checkpoints/last.pt``         latest checkpoint; ``step-NNNNNNN.pt`` the last ``keep_checkpoints``
+
+A checkpoint holds model, EMA, optimizer, scheduler, step, sampler epoch/position, RNG states,
+the TrainConfig, the normaliser and the data-set fingerprint (sha256 of dataset.json); it is written
+to a temporary file and moved into place with ``os.replace``. ``resume=True`` continues the same run
+exactly: the flow noise is a pure function of (seed, epoch, garment) and the sampler restarts at the
+saved position, so N steps straight and N/2 + resume + N/2 give bit-identical losses and weights on CPU.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError
+from .config import RESUMABLE_FIELDS, TrainConfig
+from .data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
+from .flow import EMA, FlowNoise, flow_loss, make_optimizer, make_scheduler
+from .models import build_model
+from .text import get_encoder
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "gp_data.train/1"
+
+
+# ----------------------------------------------------------------------------- helpers
+def as_config(config) -> TrainConfig:
+    if isinstance(config, TrainConfig):
+        return config
+    if config is None:
+        return TrainConfig()
+    if isinstance(config, dict):
+        return TrainConfig.from_dict(config.get("train", config))
+    return TrainConfig.load(config)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(obj: dict, path: Path) -> None:
+    """torch.save to a temporary file in the same folder, then os.replace (never a half-written file)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"no checkpoint at {path}")
+    ck = torch.load(path, map_location=map_location, weights_only=True)
+    if ck.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    return ck
+
+
+def _rng_state() -> dict:
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    st = {"torch": torch.get_rng_state(), "python": random.getstate(),
+          "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss))}
+    if torch.cuda.is_available():
+        st["cuda"] = torch.cuda.get_rng_state_all()
+    return st
+
+
+def _set_rng_state(st: dict) -> None:
+    torch.set_rng_state(st["torch"])
+    random.setstate(tuple(x if not isinstance(x, list) else tuple(x) for x in st["python"]))
+    kind, keys, pos, has_gauss, gauss = st["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    if "cuda" in st and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(st["cuda"])
+
+
+def _init_distributed(device_kind: str):
+    """(rank, world_size, local_rank, we_initialised) from torchrun's environment (1 process otherwise)."""
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0, False
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), False
+    backend = "nccl" if device_kind == "cuda" else "gloo"
+    dist.init_process_group(backend=backend, init_method="env://")
+    return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), True
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Keep only the log lines up to ``step`` (a crash may have logged past the last checkpoint)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+    _atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+
+
+# ----------------------------------------------------------------------------- train
+def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = False,
+          stop_at: int | None = None, device: str = "auto") -> dict:
+    """Train (or resume) a GPF run.
+
+    Parameters
+    ----------
+    dataset_dir : a built data set (``gp_data/1``)
+    config : TrainConfig, dict, or path of a JSON/YAML file
+    out_dir : run folder (created); refuses to overwrite an existing run unless ``resume``
+    resume : continue from ``out_dir/checkpoints/last.pt`` (same config except RESUMABLE_FIELDS,
+        same data set)
+    stop_at : stop (with a checkpoint) after this global step, before ``config.steps`` — for
+        time-boxed jobs; resuming later continues the identical run
+    device : ``auto`` (CUDA when available), ``cpu`` or ``cuda``
+
+    Returns
+    -------
+    dict: ``step``, ``loss`` (last logged), ``checkpoint``, ``log``, ``n_skipped`` (garments above
+    max_points), ``world_size``, ``n_garments``
+    """
+    import torch.distributed as dist
+    from torch.nn.parallel import DistributedDataParallel as DDP
+
+    cfg = as_config(config)
+    if device == "auto":
+        device_kind = "cuda" if torch.cuda.is_available() else "cpu"
+    else:
+        device_kind = device
+    rank, world, local_rank, we_init = _init_distributed(device_kind)
+    dev = torch.device(f"cuda:{local_rank}" if device_kind == "cuda" else "cpu")
+    if dev.type == "cuda":
+        torch.cuda.set_device(dev)
+    use_amp = dev.type == "cuda" and cfg.mixed_precision in ("auto", "bf16")
+    if cfg.mixed_precision == "bf16" and dev.type != "cuda":
+        log.warning("mixed_precision='bf16' is CUDA-only; training in float32 on %s", dev)
+
+    out = Path(out_dir)
+    ckdir = out / "checkpoints"
+    log_path = out / "log.jsonl"
+    last = ckdir / "last.pt"
+    if rank == 0:
+        ckdir.mkdir(parents=True, exist_ok=True)
+    if not resume and last.exists():
+        raise ConfigError(f"{out} already holds a run (checkpoints/last.pt); pass resume=True or a new out_dir")
+
+    def open_dataset():
+        return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
+                              noise=FlowNoise(cfg.seed, cfg.t_mean, cfg.t_std, cfg.caption_dropout, cfg.pairing))
+
+    if world > 1 and cfg.cache_dir:  # rank 0 builds the flat cache, the others then open it
+        ds = open_dataset() if rank == 0 else None
+        dist.barrier()
+        if ds is None:
+            ds = open_dataset()
+    else:
+        ds = open_dataset()
+    if len(ds) < world:
+        raise ConfigError(f"split {cfg.split!r} of {dataset_dir} has {len(ds)} usable garments, "
+                          f"fewer than {world} processes")
+    sampler = TokenBudgetBatchSampler(ds.lengths, cfg.batch_particles, seed=cfg.seed, world_size=world, rank=rank,
+                                      max_points=cfg.max_points, sort_window=cfg.sort_window, with_epoch=True)
+    loader = torch.utils.data.DataLoader(ds, batch_sampler=sampler, collate_fn=pad_collate,
+                                         num_workers=cfg.num_workers, pin_memory=dev.type == "cuda",
+                                         persistent_workers=cfg.num_workers > 0)
+    encoder = get_encoder(cfg.text_encoder, cfg)
+    text_dim = 0 if cfg.text_encoder == "none" else encoder.dim
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg, text_dim=text_dim).to(dev)
+    ema = EMA(model, cfg.ema_decay)
+    opt = make_optimizer(model, cfg.lr, cfg.betas, cfg.weight_decay)
+    sched = make_scheduler(opt, cfg.warmup_steps, cfg.steps, cfg.lr_schedule)
+    step, epoch, position = 0, 0, 0
+
+    if resume:
+        if not last.exists():
+            raise ConfigError(f"resume=True but {last} does not exist")
+        ck = load_checkpoint(last)
+        if ck["dataset_fingerprint"] != ds.fingerprint:
+            raise ConfigError(f"{last} was trained on another data set (dataset.json sha256 "
+                              f"{ck['dataset_fingerprint'][:12]}… != {ds.fingerprint[:12]}…)")
+        saved = TrainConfig.from_dict(ck["config"])
+        bad = {k: v for k, v in saved.diff(cfg).items() if k not in RESUMABLE_FIELDS}
+        if bad:
+            raise ConfigError(f"resume with a different config: {bad} (only {sorted(RESUMABLE_FIELDS)} may change)")
+        model.load_state_dict(ck["model"])
+        ema.load_state_dict(ck["ema"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        step, epoch, position = int(ck["step"]), int(ck["epoch"]), int(ck["position"])
+        _set_rng_state(ck["rng"])
+        if rank == 0:
+            _truncate_log(log_path, step)
+        del ck
+
+    if rank == 0:
+        _atomic_write_text(out / "config.json", json.dumps(
+            {"train": cfg.to_dict(), "dataset": str(Path(dataset_dir).resolve()),
+             "dataset_fingerprint": ds.fingerprint, "world_size": world}, indent=2))
+        n_params = sum(p.numel() for p in model.parameters())
+        log.info("GPF %s: %.2f M parameters, %d garments (%d skipped above max_points=%d), world %d",
+                 cfg.dims, n_params / 1e6, len(ds), ds.n_skipped, cfg.max_points, world)
+
+    net = DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None) if world > 1 else model
+
+    saved = {"step": step if resume else None}
+
+    def checkpoint():
+        saved["step"] = step
+        if rank != 0:
+            return
+        obj = {
+            "format": CHECKPOINT_FORMAT, "step": step, "epoch": epoch, "position": position,
+            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
+            "dataset_fingerprint": ds.fingerprint, "normalizer": ds.normalizer.to_dict(),
+            "text_dim": text_dim, "world_size": world,
+        }
+        named = ckdir / f"step-{step:07d}.pt"
+        save_checkpoint(obj, named)
+        # last.pt is a second atomic copy rather than a link: survives pruning and copying the folder.
+        save_checkpoint(obj, last)
+        olds = sorted(ckdir.glob("step-*.pt"))
+        for p in olds[: max(0, len(olds) - cfg.keep_checkpoints)]:
+            p.unlink(missing_ok=True)
+
+    end = cfg.steps if stop_at is None else min(cfg.steps, int(stop_at))
+    from tqdm import tqdm
+
+    bar = tqdm(total=end, initial=step, disable=cfg.quiet or rank != 0, desc="gpf", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    last_loss = float("nan")
+    try:
+        while step < end:
+            sampler.set_epoch(epoch, position)
+            plan = sampler.global_batches(epoch)
+            for batch in loader:
+                gb = plan[position]
+                n_global = len(gb)
+                x1 = batch["particles"].to(dev, non_blocking=True)
+                b = {"particles": x1, "x0": batch["x0"].to(dev, non_blocking=True),
+                     "t": batch["t"].to(dev), "mask": batch["mask"].to(dev, non_blocking=True)}
+                keep = batch["keep"].to(dev)
+                tokens, tmask = encoder.encode(batch["caption"], dev)
+                with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
+                    per = flow_loss(net, b, tokens, tmask, keep)  # (B_local,) float32
+                # DDP averages gradients over ranks; scaling by world / n_global turns that average
+                # into the per-garment mean over the whole global batch (see gp_data.train.flow).
+                loss = per.sum() * (world / n_global)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                lr = opt.param_groups[0]["lr"]
+                opt.step()
+                sched.step()
+                ema.update(model)
+                step += 1
+                position += 1
+                if step % cfg.log_every == 0 or step == end:
+                    tot = per.detach().sum().float()
+                    if world > 1:
+                        dist.all_reduce(tot)
+                    last_loss = float(tot) / n_global
+                    if rank == 0:
+                        rec = {"step": step, "epoch": epoch, "loss": last_loss, "grad_norm": float(gn), "lr": lr,
+                               "garments": n_global, "particles": int(ds.lengths[gb].sum()),
+                               "elapsed_s": round(time.perf_counter() - t0, 3)}
+                        with open(log_path, "a") as f:  # append + close per line: survives a crash
+                            f.write(json.dumps(rec) + "\n")
+                        bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
+                bar.update(1)
+                if step % cfg.ckpt_every == 0 or step == end:
+                    checkpoint()
+                if step >= end:
+                    break
+            else:  # epoch exhausted
+                epoch, position = epoch + 1, 0
+                continue
+            break
+        if saved["step"] != step:  # e.g. steps=0: an initialised run to sample baselines from
+            checkpoint()
+    finally:
+        bar.close()
+        if world > 1:
+            dist.barrier()
+        if we_init:
+            dist.destroy_process_group()
+    return {"step": step, "loss": last_loss, "checkpoint": str(last), "log": str(log_path),
+            "n_skipped": ds.n_skipped, "world_size": world, "n_garments": len(ds)}
+
+
+# ----------------------------------------------------------------------------- CLI (torchrun)
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m gp_data.train.train", description="Train GPF on a built data set.")
+    p.add_argument("dataset", help="data-set folder (holds dataset.json)")
+    p.add_argument("--config", help="TrainConfig JSON/YAML file")
+    p.add_argument("--out", default="run", help="run folder (default: ./run)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--stop-at", type=int, default=None, help="stop after this step (resumable)")
+    p.add_argument("--steps", type=int, default=None, help="override config.steps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = TrainConfig.load(a.config, steps=a.steps, quiet=True if a.quiet else None)
+    res = train(a.dataset, cfg, a.out, resume=a.resume, stop_at=a.stop_at, device=a.device)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

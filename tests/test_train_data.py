@@ -1,0 +1,255 @@
+"""gp_data.train.data: reading shards, normalisation, token-budget batching, collate."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+torch = pytest.importorskip("torch")
+
+pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_dataset)
+
+from gp_data.errors import GarmentError
+from gp_data.train.data import (
+    GarmentDataset,
+    Key,
+    Normalizer,
+    TokenBudgetBatchSampler,
+    pad_collate,
+    read_manifest,
+)
+from gp_data.train.flow import FlowNoise
+
+
+@pytest.fixture(scope="module")
+def straddling_dataset(tmp_path_factory):
+    """Real fixtures at full resolution, shards of ~9k rows and fixed 1000-row groups (garments straddle)."""
+    from conftest_train import (  # after pytest_plugins registered the module
+        sim_garments,
+        write_dataset,
+    )
+
+    out = tmp_path_factory.mktemp("straddle")
+    return write_dataset(out, sim_garments(max_points=3000), shard_rows=9000, row_group_rows=1000)
+
+
+def _all_rows(root):
+    """garment name -> (n, 6) float32 of the shards, read in full (the reference)."""
+    man, _ = read_manifest(root)
+    out = {}
+    for s in man["shards"]:
+        t = pq.read_table(root / s["path"])
+        names = np.asarray(t.column("garment").to_pylist())
+        vals = np.column_stack([t.column(c).to_numpy().astype(np.float32) for c in "uvxyz"]
+                               + [t.column("boundary").to_numpy(zero_copy_only=False).astype(np.float32)])
+        for g in np.unique(names):
+            out[str(g)] = vals[names == g]
+    return out
+
+
+def test_reads_exact_rows_across_row_groups(straddling_dataset, tmp_path):
+    ds = GarmentDataset(straddling_dataset, split="all", normalize=False, check=True)
+    ref = _all_rows(straddling_dataset)
+    assert len(ds) == 5 and len(ds.shards) >= 2
+    assert any(len(s) > 2 for s in ds._rg_starts)  # several row groups per shard
+    for i, name in enumerate(ds.names):
+        np.testing.assert_array_equal(ds.read(i), ref[name])
+    # memory-mapped handles, and the flat decoded cache, read the same values
+    dm = GarmentDataset(straddling_dataset, split="all", normalize=False, memory_map=True)
+    for i in range(len(dm)):
+        np.testing.assert_array_equal(dm.read(i), ref[dm.names[i]])
+    cache = tmp_path / "cache"
+    dc = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache)
+    assert dc.cache_path.exists() and len(list(cache.iterdir())) == 1  # no temporary left behind
+    for i in range(len(dc)):
+        np.testing.assert_array_equal(dc.read(i), ref[dc.names[i]])
+    again = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache)
+    assert again.cache_path == dc.cache_path
+    torch.testing.assert_close(again[3]["particles"], torch.from_numpy(ref[again.names[3]]))
+
+
+def test_normalizer_round_trip_and_stats(train_dataset):
+    ds = GarmentDataset(train_dataset, split="all", normalize=False)
+    _, fp = read_manifest(train_dataset)
+    assert fp == __import__("hashlib").sha256((train_dataset / "dataset.json").read_bytes()).hexdigest()
+    nz = ds.normalizer
+    raw = np.concatenate([ds.read(i) for i in range(len(ds))])
+    raw[::7, 5] = 1.0  # some boundary particles
+    y = nz.normalize(raw)
+    assert y.dtype == np.float32
+    assert set(np.unique(y[:, 5])) == {-1.0, 1.0}
+    # the train statistics standardise the train particles
+    train = GarmentDataset(train_dataset, split="train", normalize=True)
+    yt = np.concatenate([train[i]["particles"].numpy() for i in range(len(train))])
+    np.testing.assert_allclose(yt[:, :5].mean(0), 0, atol=1e-4)
+    np.testing.assert_allclose(yt[:, :5].std(0), 1, atol=1e-4)
+    back = nz.denormalize(y)
+    np.testing.assert_array_equal(back[:, 5], raw[:, 5])
+    np.testing.assert_allclose(back[:, :5], raw[:, :5], rtol=2 ** -23, atol=1e-4)
+    assert np.abs(back[:, :5] - raw[:, :5]).max() <= np.spacing(np.abs(raw[:, :5]).max()) * 2
+    # threshold at 0.5 after un-normalisation: slightly positive -> boundary, negative -> interior
+    z = np.zeros((2, 6), np.float32)
+    z[:, 5] = [0.01, -0.01]
+    np.testing.assert_array_equal(nz.denormalize(z)[:, 5], [1.0, 0.0])
+    assert Normalizer.from_dict(nz.to_dict()) == nz
+
+
+def test_max_points_skips_and_counts(train_dataset):
+    full = GarmentDataset(train_dataset, split="all")
+    cut = int(np.sort(full.lengths)[2])
+    ds = GarmentDataset(train_dataset, split="all", max_points=cut)
+    assert ds.n_skipped == int((full.lengths > cut).sum()) >= 1
+    assert len(ds) + ds.n_skipped == len(full)
+    assert (ds.lengths <= cut).all()
+    assert set(ds.skipped).isdisjoint(ds.names)
+
+
+def test_bad_dataset_errors(tmp_path, train_dataset):
+    with pytest.raises(GarmentError) as e:
+        GarmentDataset(tmp_path)
+    assert e.value.category == "missing_file" and e.value.file.endswith("dataset.json")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    man = json.loads((train_dataset / "dataset.json").read_text())
+    man["format"] = "gp_data/0"
+    (bad / "dataset.json").write_text(json.dumps(man))
+    with pytest.raises(GarmentError) as e:
+        GarmentDataset(bad)
+    assert e.value.category == "schema_violation" and e.value.field == "$.format"
+
+
+def test_noise_is_a_function_of_seed_epoch_index(train_dataset):
+    noise = FlowNoise(seed=3, t_mean=0.0, t_std=1.0, caption_dropout=0.5)
+    ds = GarmentDataset(train_dataset, split="all", noise=noise)
+    a, b, c = ds[Key(1, 0)], ds[Key(1, 0)], ds[Key(1, 1)]
+    assert torch.equal(a["x0"], b["x0"]) and a["t"] == b["t"]
+    assert not torch.equal(a["x0"], c["x0"])
+    assert a["x0"].shape == a["particles"].shape and 0 < a["t"] < 1
+    assert "x0" not in ds[1]  # plain int keys carry no noise
+    ts = np.array([noise.draw(0, i, 1)[1] for i in range(2000)])
+    logit = np.log(ts / (1 - ts))
+    assert abs(logit.mean()) < 0.1 and abs(logit.std() - 1) < 0.1
+    keeps = np.array([noise.draw(0, i, 1)[2] for i in range(2000)])
+    assert 0.45 < keeps.mean() < 0.55
+
+
+def test_pad_collate_masks(train_dataset):
+    ds = GarmentDataset(train_dataset, split="all", noise=FlowNoise())
+    items = [ds[Key(i, 0)] for i in (0, 2, 3)]
+    b = pad_collate(items)
+    L = max(len(it["particles"]) for it in items)
+    assert b["particles"].shape == (3, L, 6) and b["mask"].shape == (3, L)
+    for k, it in enumerate(items):
+        n = len(it["particles"])
+        assert b["mask"][k, :n].all() and not b["mask"][k, n:].any()
+        assert torch.equal(b["particles"][k, :n], it["particles"])
+        assert torch.equal(b["x0"][k, :n], it["x0"])
+        assert (b["particles"][k, n:] == 0).all()
+    assert b["caption"] == [it["caption"] for it in items]
+
+
+def test_dataloader_workers_give_identical_batches(train_dataset):
+    ds = GarmentDataset(train_dataset, split="all", noise=FlowNoise(seed=1))
+    out = []
+    for workers in (0, 2):
+        s = TokenBudgetBatchSampler(ds.lengths, 600, seed=5, with_epoch=True)
+        s.set_epoch(2)
+        dl = torch.utils.data.DataLoader(ds, batch_sampler=s, collate_fn=pad_collate, num_workers=workers)
+        out.append(list(dl))
+    assert len(out[0]) == len(out[1]) >= 2
+    for a, b in zip(*out):
+        for k in ("particles", "x0", "t", "mask", "index"):
+            assert torch.equal(a[k], b[k])
+
+
+# ----------------------------------------------------------------------------- sampler
+def _lengths(n=1500, seed=0):
+    return np.random.default_rng(seed).integers(50, 9000, n)
+
+
+@pytest.mark.parametrize("world", [1, 2, 3, 4])
+def test_sampler_partitions_every_epoch(world):
+    lengths = _lengths()
+    budget, max_points = 8 * 8192, 8192  # >= 2 × world × max_points: the budget always holds
+    samplers = [TokenBudgetBatchSampler(lengths, budget, seed=7, world_size=world, rank=r, max_points=max_points)
+                for r in range(world)]
+    valid = set(np.flatnonzero(lengths <= max_points).tolist())
+    assert samplers[0].n_skipped == int((lengths > max_points).sum()) > 0
+    orders = []
+    for epoch in range(3):
+        per_rank = []
+        for s in samplers:
+            s.set_epoch(epoch)
+            per_rank.append(list(s))
+        counts = {len(p) for p in per_rank}
+        assert len(counts) == 1, "every rank must yield the same number of batches"
+        seen = [i for p in per_rank for b in p for i in b]
+        assert len(seen) == len(set(seen)), "a garment was duplicated"
+        assert set(seen) == valid, "a garment was lost"
+        for step in range(len(per_rank[0])):
+            parts = [per_rank[r][step] for r in range(world)]
+            assert all(len(p) >= 1 for p in parts)
+            glob = [i for p in parts for i in p]
+            assert len(glob) * lengths[glob].max() <= budget
+        orders.append(seen)
+    assert orders[0] != orders[1]
+
+
+def test_sampler_is_world_size_independent_and_resumable():
+    lengths = _lengths(800, seed=1)
+    one = TokenBudgetBatchSampler(lengths, 6 * 8192, seed=3, max_points=8192)
+    two = [TokenBudgetBatchSampler(lengths, 6 * 8192, seed=3, world_size=2, rank=r, max_points=8192) for r in (0, 1)]
+    one.set_epoch(4)
+    ref = list(one)
+    for s in two:
+        s.set_epoch(4)
+    a, b = list(two[0]), list(two[1])
+    assert len(ref) == len(a) == len(b)
+    for g, x, y in zip(ref, a, b):
+        assert sorted(g) == sorted(x + y)  # 2 ranks see exactly the 1-rank global batch, step for step
+        # balanced: particle loads within one garment of each other
+        assert abs(lengths[x].sum() - lengths[y].sum()) <= lengths[g].max()
+    for world in (3, 4):  # the global plan is the same for any number of ranks
+        s = TokenBudgetBatchSampler(lengths, 6 * 8192, seed=3, world_size=world, rank=world - 1, max_points=8192)
+        assert all(np.array_equal(x, y) for x, y in zip(s.global_batches(4), one.global_batches(4)))
+    # the leftover last batch was rebalanced, not left with a single garment
+    sizes = [len(b) for b in one.global_batches(4)]
+    assert min(sizes) >= 0.4 * np.median(sizes)
+    one.set_epoch(4, position=5)
+    assert list(one) == ref[5:]
+    same = TokenBudgetBatchSampler(lengths, 6 * 8192, seed=3, max_points=8192)
+    same.set_epoch(4)
+    assert list(same) == ref
+    other = TokenBudgetBatchSampler(lengths, 6 * 8192, seed=4, max_points=8192)
+    other.set_epoch(4)
+    assert list(other) != ref
+
+
+def test_sampler_padding_efficiency_and_merging():
+    lengths = _lengths(3000, seed=2).clip(max=8192)
+    s = TokenBudgetBatchSampler(lengths, 16 * 8192, seed=0, max_points=8192, sort_window=32)
+    batches = s.global_batches(0)
+    real = sum(int(lengths[b].sum()) for b in batches)
+    padded = sum(len(b) * int(lengths[b].max()) for b in batches)
+    assert real / padded > 0.9
+    assert np.mean([len(b) * lengths[b].max() for b in batches]) > 0.8 * 16 * 8192
+    # a budget below world × longest forces merges: still >= world garments per global batch
+    tight = TokenBudgetBatchSampler(lengths[:200], 8192, seed=0, world_size=4, rank=0, max_points=8192)
+    assert all(len(b) >= 4 for b in tight.global_batches(0))
+    assert sorted(np.concatenate(tight.global_batches(0)).tolist()) == list(range(200))
+
+
+def test_ot_pairing_permutes_the_same_noise():
+    rng = np.random.default_rng(0)
+    x1 = rng.normal(size=(120, 6)).astype(np.float32)
+    ind = FlowNoise(seed=2, pairing="independent").draw(1, 5, 120, x1=x1)
+    ot = FlowNoise(seed=2, pairing="ot").draw(1, 5, 120, x1=x1)
+    assert ot[1:] == ind[1:]  # same t and caption flag
+    # the same noise rows (a permutation: still N(0, I)), paired to cost less than the identity pairing
+    np.testing.assert_array_equal(np.sort(ot[0], axis=0), np.sort(ind[0], axis=0))
+    cost = lambda x0: float(((x1 - x0) ** 2).sum())
+    assert cost(ot[0]) < 0.6 * cost(ind[0])
+    with pytest.raises(ValueError):
+        FlowNoise(pairing="ot").draw(0, 0, 3000, x1=np.zeros((3000, 6), np.float32))
