@@ -37,7 +37,7 @@ def inspect(folder, as_json):
         err = report["error"]
         click.echo(f"{report['garment']}: {report['status']}  draped={report['draped']}"
                    + (f"  {err['category']}: {err['message']}" if err else ""))
-        fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731  (rigid garments have no residuals)
+        fmt = lambda v, f: "-" if v is None else format(v, f)
         for p in report["panels"]:
             click.echo(f"  {p['name']:<24} {p['side']:<5} verts={p['n_mesh_vertices']:<6} "
                        f"area={p['area_cm2']:9.1f} cm2  uv_fit={fmt(p['uv_fit_residual_cm'], '.1e')}  "
@@ -168,7 +168,6 @@ def show(source, png, garment):
       gpdata show tests/data/sim/rand_R88D5W5AG0 --png dress.png
     """
     from gp_data.particles import read_particle_arrays, show_source
-
     from gp_data.show import draw_garment
 
     if source.is_dir() and not (source / "particles.parquet").exists():
@@ -326,8 +325,8 @@ def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, ca
 
     kw = {k: v for k, v in dict(stop_t=stop_t, opt_n=opt_n, lr=lr, steps=steps).items() if v is not None}
     r = edit_from_files(run_dir, task, observation, n_points, out, caption=caption, seed=seed, **kw)
-    click.echo(f"{task}: objective {sum(r['objective']) / len(r['objective']):.4g} vs unguided "
-               f"{r['objective_unguided']:.4g} (ratio {r['ratio']:.3f}) -> {out}")
+    click.echo(f"{task}: objective {r['objective_mean']:.4g} vs unguided {r['objective_unguided_mean']:.4g} "
+               f"(ratio {r['ratio']:.3f}) -> {out}")
 
 
 @command

@@ -3,4 +3,4 @@ from .config import BuildConfig
 from .errors import GarmentError, GPDataError
 
 __version__ = "0.1.0"
-__all__ = ["BuildConfig", "GarmentError", "GPDataError", "__version__"]
+__all__ = ["BuildConfig", "GPDataError", "GarmentError", "__version__"]

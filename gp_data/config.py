@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import ConfigError
@@ -126,7 +126,7 @@ class BuildConfig(ConfigFile):
             raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")
         object.__setattr__(self, "bbox", tuple(float(x) for x in b))
 
-    def replace(self, **kw) -> "BuildConfig":
+    def replace(self, **kw) -> BuildConfig:
         return dataclasses.replace(self, **kw)
 
 

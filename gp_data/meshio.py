@@ -271,10 +271,11 @@ _PLY_TYPES = {
 }
 
 
-def _parse_ply_header(data: bytes, path):
-    """Elements of a binary little-endian PLY header.
+def _parse_ply_header(data: bytes, path, formats=("binary_little_endian",)):
+    """Elements of a PLY header whose format is one of ``formats``.
 
-    Returns (header_bytes, [(element_name, count, [(prop_name, dtype | (count_dtype, item_dtype))])]).
+    Returns (header_bytes, format, [(element_name, count, [(prop_name, dtype | (count_dtype,
+    item_dtype))])]); dtypes are little-endian numpy codes.
     """
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
@@ -305,12 +306,58 @@ def _parse_ply_header(data: bytes, path):
                 raise ValueError(raw)
         except (IndexError, KeyError, ValueError):
             raise _err("mesh_parse_error", f"bad PLY header line {raw!r}", path, f"header line {k}") from None
-    if fmt != "binary_little_endian":
-        raise _err("mesh_parse_error", f"unsupported PLY format {fmt!r} (need binary_little_endian)", path,
+    if fmt not in formats:
+        raise _err("mesh_parse_error", f"unsupported PLY format {fmt!r} (need {' or '.join(formats)})", path,
                    "header")
     if any(c < 0 for _, c, _ in elements):
         raise _err("mesh_parse_error", "negative PLY element count", path, "header")
-    return stop + 1, elements
+    return stop + 1, fmt, elements
+
+
+def read_ply_vertices(path: str | Path) -> dict[str, np.ndarray]:
+    """The scalar vertex properties of any PLY point cloud or mesh (ASCII, binary little or big
+    endian) as float64 arrays: the reader for user observations (:mod:`gp_data.train.edit`).
+
+    Elements after the vertices are ignored; elements before them must hold only scalars.
+
+    Raises
+    ------
+    GarmentError : ``missing_file``; ``mesh_parse_error`` (bad header, truncated data); ``non_finite``.
+    """
+    path = Path(path)
+    data = _read_bytes(path, "PLY file")
+    body, fmt, elements = _parse_ply_header(data, path, ("ascii", "binary_little_endian", "binary_big_endian"))
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise _err("mesh_parse_error", "PLY has no vertex element", path, "header")
+    iv = names.index("vertex")
+    for name, _, props in elements[: iv + 1]:
+        if any(isinstance(t, tuple) for _, t in props):
+            raise _err("mesh_parse_error", f"list property in element {name!r} before the vertices", path, "header")
+    count, props = elements[iv][1], elements[iv][2]
+    if fmt == "ascii":
+        rows = [r for r in data[body:].decode("ascii", errors="replace").split("\n") if r.strip()]
+        skip = sum(c for _, c, _ in elements[:iv])
+        try:
+            arr = np.array(" ".join(rows[skip: skip + count]).split(), dtype=np.float64).reshape(count, len(props))
+        except ValueError:
+            raise _err("mesh_parse_error", f"vertex data does not hold {count} rows of {len(props)} numbers",
+                       path, "vertex") from None
+        out = {p: arr[:, j] for j, (p, _) in enumerate(props)}
+    else:
+        order = "<" if fmt == "binary_little_endian" else ">"
+        dtype = lambda pr: np.dtype([(p, np.dtype(t).newbyteorder(order)) for p, t in pr])
+        offset = body + sum(c * dtype(pr).itemsize for _, c, pr in elements[:iv])
+        dt = dtype(props)
+        if offset + dt.itemsize * count > len(data):
+            raise _err("mesh_parse_error", f"PLY truncated: {count} vertices need {dt.itemsize * count} bytes",
+                       path, "vertex")
+        rec = np.frombuffer(data, dtype=dt, count=count, offset=offset)
+        out = {p: rec[p].astype(np.float64) for p, _ in props}
+    for p, a in out.items():
+        if not np.isfinite(a).all():
+            raise _err("non_finite", f"vertex property {p!r} holds NaN or inf", path, p)
+    return out
 
 
 def _weld_positions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +413,7 @@ def read_ply(path: str | Path) -> Mesh:
     """
     path = Path(path)
     data = _read_bytes(path, "mesh file")
-    offset, elements = _parse_ply_header(data, path)
+    offset, _, elements = _parse_ply_header(data, path)
     arrays = {}
     for name, count, props in elements:
         fields = []

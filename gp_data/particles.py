@@ -202,7 +202,7 @@ def read_particle_arrays(path: str | Path, garment: str | None = None) -> dict:
     if "garment" in t.column_names and t.num_rows:
         garment = t.column("garment")[0].as_py() if garment is None else garment
         t = t.filter(pc.equal(t.column("garment"), garment))
-    col = lambda c: t.column(c).to_numpy()  # noqa: E731
+    col = lambda c: t.column(c).to_numpy()
     return {
         "uv": np.stack([col("u"), col("v")], 1),
         "xyz": np.stack([col("x"), col("y"), col("z")], 1),
@@ -213,6 +213,6 @@ def read_particle_arrays(path: str | Path, garment: str | None = None) -> dict:
 
 def show_source(folder: str | Path, config: BuildConfig = DEFAULT) -> tuple[str, dict]:
     """(title, particle arrays) of a raw garment folder, computed with the pipeline."""
-    _, _, layout, p = garment_particles(folder, config)
+    _, _, _, p = garment_particles(folder, config)
     title = f"{p.garment} ({len(p)} particles{', draped' if p.draped else ', not draped'})"
     return title, {"uv": p.uv, "xyz": p.xyz, "boundary": p.boundary, "panel": p.panel}

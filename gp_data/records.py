@@ -13,7 +13,7 @@ mutated after construction (arrays are marked read-only by :func:`freeze`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -6,7 +6,7 @@ wheel installs the same folder as the ``gp_data.schemas`` package.
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 
@@ -19,6 +19,6 @@ def schema_path(name: str) -> Path:
     return Path(str(resources.files("gp_data.schemas").joinpath(name)))
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_schema(name: str) -> dict:
     return json.loads(schema_path(name).read_text())

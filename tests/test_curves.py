@@ -2,11 +2,10 @@
 import numpy as np
 import pytest
 import shapely
+from conftest import SIM_FIXTURES, SPEC_FIXTURES, spec_file
 
 from gp_data import curves, spec
 from gp_data.records import Edge, Panel
-
-from conftest import SIM_FIXTURES, SPEC_FIXTURES, spec_file
 
 PATTERNS = [spec.load_pattern(spec_file(f)) for f in SIM_FIXTURES + SPEC_FIXTURES]
 EDGES = [(p, i) for pat in PATTERNS for p in pat.panels for i in range(len(p.edges))]
