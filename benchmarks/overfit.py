@@ -45,16 +45,28 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 
+SQUARED = {}  # (run, ema) -> mean squared-distance Chamfer (cm^2) of the last evaluation
+
+
 def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, seed: int = 0) -> float:
-    """Mean over training captions of the Chamfer distance (cm) of a sample to its nearest training garment."""
+    """Mean over training captions of the Chamfer distance (cm) of a sample to its nearest training garment.
+
+    Also records the squared-distance Chamfer (cm^2; :func:`gp_data.metrics.chamfer`, the
+    convention of the generation metrics) of the same nearest garment in ``SQUARED``.
+    """
+    from gp_data.metrics import chamfer
     from gp_data.train.sample import chamfer_distance, load_run, sample
 
     run = load_run(run_dir, use_ema=use_ema)
-    cds = []
+    cds, sq = [], []
     for k, g in enumerate(garments):  # loop over a handful of garments
         out = sample(run_dir, n_points=len(g["xyz"]), caption=g["caption"], steps=steps, seed=seed + k,
                      write=False, run=run)
-        cds.append(min(chamfer_distance(out["xyz"][0], h["xyz"]) for h in garments))
+        d = [chamfer_distance(out["xyz"][0], h["xyz"]) for h in garments]
+        j = int(np.argmin(d))
+        cds.append(d[j])
+        sq.append(chamfer(out["xyz"][0], garments[j]["xyz"], squared=True))
+    SQUARED[use_ema] = float(np.mean(sq))
     return float(np.mean(cds))
 
 
@@ -112,9 +124,12 @@ def main(argv=None) -> int:
     train(ds_dir, cfg, run, stop_at=0)  # step-0 checkpoint: the untrained model
     rows = []
     cd0 = evaluate(run, garments, a.sample_steps, use_ema=True)
-    rows.append({"step": 0, "loss": float("nan"), "chamfer_ema_cm": cd0, "chamfer_raw_cm": cd0, "train_s": 0.0})
-    print(f"{'step':>6} {'loss':>8} {'chamfer_ema_cm':>15} {'chamfer_raw_cm':>15} {'train_s':>8}")
-    print(f"{0:6d} {'':>8} {cd0:15.3f} {cd0:15.3f} {0.0:8.1f}")
+    sq0 = SQUARED[True]
+    rows.append({"step": 0, "loss": float("nan"), "chamfer_ema_cm": cd0, "chamfer_raw_cm": cd0,
+                 "chamfer2_ema_cm2": sq0, "train_s": 0.0})
+    print(f"{'step':>6} {'loss':>8} {'chamfer_ema_cm':>15} {'chamfer_raw_cm':>15} {'chamfer2_ema_cm2':>17} "
+          f"{'train_s':>8}")
+    print(f"{0:6d} {'':>8} {cd0:15.3f} {cd0:15.3f} {sq0:17.3f} {0.0:8.1f}")
     step, train_s = 0, 0.0
     while step < a.steps and train_s < a.minutes * 60:
         t = time.perf_counter()
@@ -124,10 +139,11 @@ def main(argv=None) -> int:
         log = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
         loss = float(np.mean([r["loss"] for r in log[-min(a.eval_every, 100):]]))  # recent steps
         cd_ema = evaluate(run, garments, a.sample_steps, use_ema=True)
+        sq_ema = SQUARED[True]
         cd_raw = evaluate(run, garments, a.sample_steps, use_ema=False)
         rows.append({"step": step, "loss": loss, "chamfer_ema_cm": cd_ema, "chamfer_raw_cm": cd_raw,
-                     "train_s": round(train_s, 1)})
-        print(f"{step:6d} {loss:8.4f} {cd_ema:15.3f} {cd_raw:15.3f} {train_s:8.1f}", flush=True)
+                     "chamfer2_ema_cm2": sq_ema, "train_s": round(train_s, 1)})
+        print(f"{step:6d} {loss:8.4f} {cd_ema:15.3f} {cd_raw:15.3f} {sq_ema:17.3f} {train_s:8.1f}", flush=True)
     with open(out / "overfit.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -135,6 +151,8 @@ def main(argv=None) -> int:
     best = min(rows[-1]["chamfer_ema_cm"], rows[-1]["chamfer_raw_cm"])
     ratio = cd0 / max(best, 1e-12)
     print(f"untrained {cd0:.3f} cm -> final {best:.3f} cm: {ratio:.1f}x lower ({out / 'overfit.csv'})")
+    print(f"squared-distance Chamfer (EMA): {sq0:.2f} cm^2 -> {rows[-1]['chamfer2_ema_cm2']:.2f} cm^2: "
+          f"{sq0 / max(rows[-1]['chamfer2_ema_cm2'], 1e-12):.1f}x lower")
     return 0 if ratio >= 10 else 1
 
 
