@@ -275,3 +275,19 @@ def make_dataset(out_dir: Path, max_points: int = 512, copies: int = 1, use_buil
 def train_dataset(tmp_path_factory) -> Path:
     """Session data set: the 5 real draped fixtures, <= 256 particles each."""
     return make_dataset(tmp_path_factory.mktemp("gpf_data") / "ds", max_points=256)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """One intra-op torch thread for a test module that imports this fixture: on a shared 2-core
+    box two threads spin against other processes (measured: 316 s instead of 26 s under load).
+    (Registered as a plugin by the train tests, it then applies to every module: harmless.)"""
+    try:
+        import torch
+    except ImportError:  # the train extra is not installed
+        yield
+        return
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -12,7 +12,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest_train import make_dataset  # the real fixtures through gp_data.build
+from conftest_train import make_dataset, one_torch_thread  # noqa: F401  (real fixtures; autouse fixture)
 
 from gp_data.errors import GarmentError
 from gp_data.recover import recover_panels
@@ -20,16 +20,6 @@ from gp_data.train.config import TrainConfig
 from gp_data.train.evaluate import evaluate_sets, load_sets, pattern_stats
 from gp_data.train.sample import sample, write_ply
 from gp_data.train.train import train
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """One intra-op thread: on a shared 2-core box two threads spin against other processes (measured
-    here: 316 s instead of 26 s for these tests under load); idle, it costs little at this size."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
