@@ -65,30 +65,14 @@ _OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAG
 
 # ----------------------------------------------------------------------------- discovery
 def discover(root: str | Path) -> list[Path]:
-    """Every garment folder under ``root`` (recursive, ``root`` itself included).
-
-    A garment folder is one holding ``<foldername>_specification.json``; this covers flat
-    folders of garments and GarmentCodeData's ``garments_5000_*/default_body/data/<name>/``.
-    Hidden folders (``.name``) are skipped. Returned sorted by (folder name, path).
+    """The garment folders of ``root`` (:func:`gp_data.ingest.find_garments`) in build order:
+    sorted by (folder name, path relative to ``root``), so the order, and hence the shards,
+    do not depend on how the input is nested.
     """
-    root = Path(root)
-    found = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
-        d = Path(dirpath)
-        if f"{d.name}_specification.json" in filenames:
-            found.append(d)
-    return sorted(found, key=lambda p: (p.name, _rel(p, root)))
+    from .ingest import find_garments
 
-
-def find_garment_folders(root: str | Path) -> list[Path]:
-    """``ingest.find_garments`` when the ingest stage provides it, else :func:`discover`."""
-    try:
-        from .ingest import find_garments
-    except ImportError:
-        return discover(root)
     root = Path(root)
-    return sorted((Path(p) for p in find_garments(root)), key=lambda p: (p.name, _rel(p, root)))
+    return sorted(find_garments(root), key=lambda p: (p.name, _rel(p, root)))
 
 
 def _rel(p: Path, root: Path) -> str:
@@ -566,7 +550,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     out.mkdir(parents=True, exist_ok=True)
     staging = out / STAGING
 
-    folders = find_garment_folders(raw)
+    folders = discover(raw)
     if limit is not None:
         folders = folders[: max(0, int(limit))]
     items, dup_names = garment_ids(folders, raw)

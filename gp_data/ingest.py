@@ -78,11 +78,20 @@ def find_garments(root: str | Path) -> list[Path]:
     """Every folder under ``root`` (itself included) holding ``<folder name>_specification.json``.
 
     Works for flat layouts and for GarmentCodeData's
-    ``garments_5000_<k>/default_body/data/<name>/``. Sorted by path.
+    ``garments_5000_<k>/default_body/data/<name>/``. Hidden folders (``.staging`` of a build
+    written inside its input, ``.git``) are skipped. One directory listing per folder, no
+    per-file stat: cheap on 130k garments. Sorted by path.
     """
+    import os
+
     root = Path(root)
-    found = {p.parent for p in root.rglob("*_specification.json") if p.name == f"{p.parent.name}_specification.json"}
-    return sorted(found, key=lambda p: str(p))
+    found = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".")]
+        d = Path(dirpath)
+        if f"{d.name}_specification.json" in filenames:
+            found.append(d)
+    return sorted(found, key=str)
 
 
 # ----------------------------------------------------------------------------- geometry helpers

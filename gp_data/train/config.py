@@ -13,10 +13,9 @@ optimiser step sees.
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
+from ..config import ConfigFile
 from ..errors import ConfigError
 
 # (depth, width, heads). small/base/large/xl follow DiT; xl is the paper's LightningDiT-XL size.
@@ -37,7 +36,7 @@ RESUMABLE_FIELDS = frozenset(
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(ConfigFile):
     # --- model -------------------------------------------------------------------------
     model: str = "tiny"
     """Size preset (``tiny``, ``small``, ``base``, ``large``, ``xl``); depth/width/heads override it."""
@@ -162,47 +161,9 @@ class TrainConfig:
             h if self.heads is None else int(self.heads),
         )
 
-    # --- (de)serialisation ---------------------------------------------------------------
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["betas"] = list(self.betas)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"unknown train config keys: {sorted(unknown)}")
-        d = dict(d)
-        if "betas" in d:
-            d["betas"] = tuple(d["betas"])
-        return cls(**d)
-
-    @classmethod
-    def load(cls, path: str | Path | None, **overrides) -> TrainConfig:
-        """Read a JSON (or YAML) file (its ``train`` section if it has one), then apply non-None overrides."""
-        d: dict = {}
-        if path is not None:
-            p = Path(path)
-            try:
-                text = p.read_text()
-            except OSError as e:
-                raise ConfigError(f"cannot read train config {p}: {e}") from e
-            try:
-                if p.suffix in (".yaml", ".yml"):
-                    import yaml
-
-                    d = yaml.safe_load(text) or {}
-                else:
-                    d = json.loads(text)
-            except Exception as e:  # json.JSONDecodeError / yaml.YAMLError
-                raise ConfigError(f"cannot parse train config {p}: {e}") from e
-            if not isinstance(d, dict):
-                raise ConfigError(f"train config {p} must hold an object")
-            d = d.get("train", d)
-        d.update({k: v for k, v in overrides.items() if v is not None})
-        return cls.from_dict(d)
+    # --- (de)serialisation: gp_data.config.ConfigFile (to_dict / from_dict / load) ---------
+    _section = "train"
+    _tuples = ("betas",)
 
     def replace(self, **kw) -> TrainConfig:
         return dataclasses.replace(self, **kw)
