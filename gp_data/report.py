@@ -179,15 +179,9 @@ def garment_png(parts: dict, title: str | None = None) -> str:
     ax.tick_params(labelsize=6)
     ax.spines[["top", "right"]].set_visible(False)
     a3 = fig.add_subplot(gs[1], projection="3d")
-    # matplotlib's 3D axes are z-up: plot (x, -z, y) so the garment stands upright, front facing
-    X, Y, Z = xyz[:, 0], -xyz[:, 2], xyz[:, 1]
-    a3.scatter(X, Y, Z, s=s_in * 0.8, c=col, linewidths=0, depthshade=False, rasterized=True)
-    lo, hi = xyz.min(axis=0) if len(xyz) else np.zeros(3), xyz.max(axis=0) if len(xyz) else np.ones(3)
-    c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1.0)
-    a3.set_xlim(c[0] - r, c[0] + r)
-    a3.set_ylim(-c[2] - r, -c[2] + r)
-    a3.set_zlim(c[1] - r, c[1] + r)
-    a3.set_box_aspect((1, 1, 1), zoom=1.25)
+    from .show import scatter_upright
+
+    scatter_upright(a3, xyz, zoom=1.25, s=s_in * 0.8, c=col, linewidths=0, depthshade=False, rasterized=True)
     a3.view_init(elev=12, azim=-62)
     a3.set_axis_off()
     a3.set_title("3D (x, y, z)" + ("" if parts.get("draped", True) else ", rigid placement"), fontsize=8)

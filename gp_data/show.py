@@ -27,6 +27,23 @@ def _check(uv, xyz, boundary, panel):
     return uv, xyz, boundary, panel
 
 
+def scatter_upright(ax3, xyz, zoom: float = 1.0, **scatter_kw) -> None:
+    """Scatter (n, 3) points, y up, on a matplotlib 3D axis with equal scales.
+
+    matplotlib's 3D axes are z-up: plot (x, -z, y) so the garment stands upright and, seen
+    from azimuth -90, its front (+z) faces the viewer.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    ax3.scatter(xyz[:, 0], -xyz[:, 2], xyz[:, 1], **scatter_kw)
+    if len(xyz):
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        c, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1.0)
+        ax3.set_xlim(c[0] - half, c[0] + half)
+        ax3.set_ylim(-c[2] - half, -c[2] + half)
+        ax3.set_zlim(c[1] - half, c[1] + half)
+    ax3.set_box_aspect((1, 1, 1), zoom=zoom)
+
+
 def _marker_size(uv: np.ndarray, fig, ax) -> float:
     """Marker area (points^2) so that a particle's dot spans ~70% of the particle spacing."""
     from scipy.spatial import cKDTree
@@ -82,17 +99,8 @@ def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
 
     for k, (azim, name) in enumerate(((-60, "front"), (120, "back"))):
         ax3 = fig.add_subplot(gs[1, k], projection="3d")
-        # plot (x, -z, y): y is up and, seen from azimuth -90, the garment's front (+z) faces the viewer
-        ax3.scatter(xyz[:, 0], -xyz[:, 2], xyz[:, 1], c=colours, cmap="tab20", vmin=0, vmax=19,
-                    s=max(point_size, 2.0), linewidths=0, depthshade=True)
-        if len(xyz):
-            lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-            centre = (lo + hi) / 2
-            half = max(float((hi - lo).max()) / 2, 1e-3)
-            ax3.set_xlim(centre[0] - half, centre[0] + half)
-            ax3.set_ylim(-centre[2] - half, -centre[2] + half)
-            ax3.set_zlim(centre[1] - half, centre[1] + half)
-        ax3.set_box_aspect((1, 1, 1))
+        scatter_upright(ax3, xyz, c=colours, cmap="tab20", vmin=0, vmax=19, s=max(point_size, 2.0),
+                        linewidths=0, depthshade=True)
         ax3.view_init(elev=12, azim=azim)
         ax3.set_xlabel("x (cm)")
         ax3.set_ylabel("-z (cm)")
