@@ -4,15 +4,37 @@ Measures the real training input path — GarmentDataset (with the per-garment f
 TokenBudgetBatchSampler -> DataLoader(pad_collate) — for 0, 1 and 2 worker processes and three
 ways of reading a garment:
 
-* ``parquet``  : decode the shard row group(s) covering the garment (lazily opened ParquetFile)
-* ``mmap``     : the same with memory-mapped shard files
-* ``flat``     : the decoded float32 cache (``cache_dir``), memory-mapped
+* ``parquet``  : decode the shard row group(s) covering the garment (lazily opened ParquetFile),
+                 whole-epoch shuffle (``shuffle_block=0``), a one-group cache: one decode per garment
+* ``lru``      : the same with the LRU row-group cache (``--cache-mb``) but no locality
+* ``block``    : the training default: block shuffle (``--shuffle-block`` batches' worth) + LRU cache
+* ``mmap``     : ``block`` with memory-mapped shard files
+* ``flat``     : the decoded float32 cache (``cache_dir``), memory-mapped, whole-epoch shuffle
+
+The default data set is large enough (``--copies 400``: ~7 M particles, ~110 row groups, ~150 MB
+decoded) that the LRU cache (``--cache-mb 64``) holds only part of it, as with a real data set.
 
     python benchmarks/loader.py                      # a data set of the fixtures × 40 in the builder's layout
     python benchmarks/loader.py --dataset DATA_DIR   # any built data set
 
 "particles/s" counts real particles; "per worker" divides by max(1, workers). With 0 workers the
 main process does all the work. The machine's other load shows up directly in these numbers.
+
+Measured on the 2-core development box (2000 garments, 7.1 M particles, 115 row groups, budget
+65536, M particles/s; per worker in brackets):
+
+    mode      0 workers   1 worker      2 workers
+    parquet     1.75       1.66          3.27 (1.63)   one decode per garment (session-1 reader)
+    lru         2.80       2.54          4.95 (2.47)   64 MB cache, whole-epoch shuffle
+    block       8.64       5.37          6.82 (3.41)   the training default
+    mmap        8.44       4.82          7.20 (3.60)
+    flat       13.17       6.46         10.44 (5.22)
+
+Per garment and particle the block path costs ~25 ns decoding, ~30 ns normalising (once per
+decoded group), ~20 ns noise (torch's generator; numpy's float32 normal took ~60 ns) and ~25 ns
+collating. With 2 workers the two vCPUs carry three busy processes (workers + the consumer), so
+the total barely exceeds one process; on a machine with a core per worker, per-worker rates
+approach the 0-worker column.
 """
 from __future__ import annotations
 
@@ -27,12 +49,13 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 
-def run(ds, budget: int, workers: int, epochs: int, seed: int = 0) -> tuple[float, float, int]:
+def run(ds, budget: int, workers: int, epochs: int, seed: int = 0, shuffle_block: int = 0) -> tuple[float, float, int]:
     import torch
 
     from gp_data.train.data import TokenBudgetBatchSampler, pad_collate
 
-    s = TokenBudgetBatchSampler(ds.lengths, budget, seed=seed, with_epoch=True)
+    s = TokenBudgetBatchSampler(ds.lengths, budget, seed=seed, with_epoch=True, shuffle_block=shuffle_block,
+                                storage_key=ds.storage_key)
     dl = torch.utils.data.DataLoader(ds, batch_sampler=s, collate_fn=pad_collate, num_workers=workers,
                                      persistent_workers=workers > 0, prefetch_factor=4 if workers else None)
     real = padded = 0
@@ -49,11 +72,13 @@ def run(ds, budget: int, workers: int, epochs: int, seed: int = 0) -> tuple[floa
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, default=None)
-    ap.add_argument("--copies", type=int, default=40, help="copies of each fixture in the generated data set")
+    ap.add_argument("--copies", type=int, default=400, help="copies of each fixture in the generated data set")
+    ap.add_argument("--shuffle-block", type=int, default=32, help="block of the block shuffle (batches' worth)")
+    ap.add_argument("--cache-mb", type=float, default=64.0, help="row-group cache per process (MB)")
     ap.add_argument("--budget", type=int, default=65536, help="particles per batch")
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--modes", nargs="+", default=["parquet", "mmap", "flat"])
+    ap.add_argument("--modes", nargs="+", default=["parquet", "lru", "block", "mmap", "flat"])
     a = ap.parse_args(argv)
 
     import torch
@@ -77,10 +102,12 @@ def main(argv=None) -> int:
           f"{len(probe.shards)} shard(s), {n_groups} row groups, mean garment {probe.lengths.mean():.0f} particles")
     print(f"{'mode':8s} {'workers':>7s} {'particles/s':>12s} {'per worker':>11s} {'padded/s':>11s}")
     for mode in a.modes:
-        kw = {"memory_map": mode == "mmap", "cache_dir": tmp / "cache" if mode == "flat" else None}
+        kw = {"memory_map": mode == "mmap", "cache_dir": tmp / "cache" if mode == "flat" else None,
+              "rowgroup_cache_mb": 0.0 if mode == "parquet" else a.cache_mb}
+        block = a.shuffle_block if mode in ("block", "mmap") else 0
         ds = GarmentDataset(root, split="all", max_points=8192, noise=FlowNoise(seed=0), **kw)
         for w in a.workers:
-            rate, prate, _ = run(ds, a.budget, w, a.epochs)
+            rate, prate, _ = run(ds, a.budget, w, a.epochs, shuffle_block=block)
             print(f"{mode:8s} {w:7d} {rate / 1e6:10.2f} M {rate / max(1, w) / 1e6:9.2f} M {prate / 1e6:9.2f} M",
                   flush=True)
     return 0

@@ -83,8 +83,14 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=6e-3)
     ap.add_argument("--t-mean", type=float, default=0.0, help="logit-normal mean of t (> 0: more time near data)")
     ap.add_argument("--t-std", type=float, default=1.0)
+    ap.add_argument("--ot-jitter", type=float, default=0.0, help="softened OT coupling (TrainConfig.ot_jitter)")
+    ap.add_argument("--t-sampler", default="random", choices=["random", "stratified"])
+    ap.add_argument("--repeat", type=int, default=1, help="draws of each garment per step (own noise and t each)")
+    ap.add_argument("--warmup", type=int, default=100)
+    ap.add_argument("--ema", type=float, default=0.995)
     ap.add_argument("--pairing", default="ot", choices=["independent", "ot"],
                     help="noise coupling (ot: per-garment exact assignment; independent: the paper)")
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader workers (OT pairing runs there)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (2 threads on a loaded 2-core box "
                     "were 15x slower than 1)")
     a = ap.parse_args(argv)
@@ -110,10 +116,10 @@ def main(argv=None) -> int:
           f"{len(ds)} garments, particles {ds.lengths.tolist()}")
     print("captions:", [g["caption"] for g in garments])
 
-    budget = max(2 * a.max_points, int(ds.lengths.sum()) + a.max_points)  # the whole set in one batch
+    budget = a.repeat * len(ds) * a.max_points  # the whole (repeated) set in one batch
     cfg = TrainConfig(model="tiny", depth=a.depth, width=a.width, heads=4, max_points=a.max_points,
-                      batch_particles=budget, steps=a.steps, warmup_steps=100, lr=a.lr, lr_schedule="cosine",
-                      ema_decay=0.995,
+                      batch_particles=budget, steps=a.steps, warmup_steps=a.warmup, lr=a.lr, lr_schedule="cosine",
+                      ema_decay=a.ema, repeat=a.repeat, num_workers=a.workers, ot_jitter=a.ot_jitter, t_sampler=a.t_sampler,
                       t_mean=a.t_mean, t_std=a.t_std, pairing=a.pairing,
                       caption_dropout=0.0, split="all", seed=0, ckpt_every=10**6, keep_checkpoints=0, quiet=True)
     run = out / "run"

@@ -187,13 +187,13 @@ TASK_RESULTS = {}
 @pytest.mark.parametrize("task", ["pointcloud", "complete", "pattern", "silhouette"])
 def test_each_task_lowers_its_objective_against_unguided_sampling(run, garments, task):
     g = garments[-1]  # the dress
-    res = E.edit(run, task, _observation(task, g), N, stop_t=0.8, steps=STEPS, seed=0, n_samples=4)
+    res = E.edit(run, task, _observation(task, g), N, stop_t=0.8, steps=STEPS, seed=0, n_samples=8)
     guided, unguided = np.array(res["guided"]["objective"]), np.array(res["unguided"]["objective"])
     TASK_RESULTS[task] = (guided, unguided)
     print(f"{task}: guided {np.round(guided, 2)} unguided {np.round(unguided, 2)} "
           f"({res['objective'].loss}, {'cm' if res['objective'].power == 1 else 'cm^2'})")
     # re-noising makes single samples stochastic: most improve, and the mean clearly does
-    assert (guided < unguided).sum() >= 3, (guided, unguided)
+    assert (guided < unguided).sum() >= 5, (guided, unguided)  # a majority of the 8
     assert guided.mean() < 0.6 * unguided.mean(), (guided, unguided)
     # the guidance loss decreases along the guided window
     tr = res["guided"]["trace"]

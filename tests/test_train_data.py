@@ -1,6 +1,7 @@
 """gp_data.train.data: reading shards, normalisation, token-budget batching, collate."""
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -135,6 +136,45 @@ def test_noise_is_a_function_of_seed_epoch_index(train_dataset):
     assert 0.45 < keeps.mean() < 0.55
 
 
+def test_stratified_times_keep_the_logit_normal_and_spread_every_batch():
+    from scipy.stats import kstest, norm
+
+    strat = FlowNoise(seed=3, t_mean=0.5, t_std=1.2, t_sampler="stratified")
+    rand = FlowNoise(seed=3, t_mean=0.5, t_std=1.2)
+    z = lambda f, e, i: (np.log(f.draw(e, i, 1)[1] / (1 - f.draw(e, i, 1)[1])) - 0.5) / 1.2
+    zs = np.array([z(strat, e, i) for e in range(20) for i in range(100)])
+    zr = np.array([z(rand, e, i) for e in range(20) for i in range(100)])
+    assert kstest(zs, norm.cdf).statistic < 0.5 * kstest(zr, norm.cdf).statistic  # same law, lower discrepancy
+    assert kstest(zs, norm.cdf).pvalue > 0.5
+    # any 10 consecutive garments of a batch, and any garment's 10 successive epochs, spread over (0, 1)
+    for u in (norm.cdf(zs.reshape(20, 100)[3, 40:50]), norm.cdf(zs.reshape(20, 100)[:10, 7])):
+        assert np.diff(np.sort(np.concatenate([[0.0], u, [1.0]]))).max() < 0.25
+    assert strat.draw(0, 1, 50)[0].tolist() == rand.draw(0, 1, 50)[0].tolist()  # the noise is not touched
+
+
+def test_ot_jitter_keeps_unit_gaussian_noise_closer_than_independent():
+    rng = np.random.default_rng(1)
+    x1s = [rng.normal(size=(100, 6)).astype(np.float32) * 0.3 + 1.0 for _ in range(30)]
+    draws = {s: [FlowNoise(seed=4, pairing="ot", ot_jitter=s).draw(0, k, 100, x1=x1) for k, x1 in enumerate(x1s)]
+             for s in (0.0, 0.5)}
+    ind = [FlowNoise(seed=4).draw(0, k, 100, x1=x1)[0] for k, x1 in enumerate(x1s)]
+    x0 = np.concatenate([d[0] for d in draws[0.5]])
+    assert abs(x0.mean()) < 0.03 and abs(x0.std() - 1) < 0.03  # still N(0, I)
+    cost = lambda xs: np.mean([((x1 - x0) ** 2).sum() for x1, x0 in zip(x1s, xs)])
+    c_ot, c_jit, c_ind = cost([d[0] for d in draws[0.0]]), cost([d[0] for d in draws[0.5]]), cost(ind)
+    assert c_ot < c_jit < c_ind
+    assert [d[1:] for d in draws[0.0]] == [d[1:] for d in draws[0.5]]  # same t and caption flags
+
+
+def test_repeated_keys_read_their_garment_with_their_own_noise(train_dataset):
+    ds = GarmentDataset(train_dataset, split="all", noise=FlowNoise(seed=1))
+    G = len(ds)
+    a, b = ds[Key(1, 0)], ds[Key(1 + G, 0)]  # the second draw of garment 1 in a repeat=2 epoch
+    assert a["index"] == b["index"] == 1
+    assert torch.equal(a["particles"], b["particles"]) and a["caption"] == b["caption"]
+    assert not torch.equal(a["x0"], b["x0"]) and a["t"] != b["t"]
+
+
 def test_pad_collate_masks(train_dataset):
     ds = GarmentDataset(train_dataset, split="all", noise=FlowNoise())
     items = [ds[Key(i, 0)] for i in (0, 2, 3)]
@@ -169,11 +209,14 @@ def _lengths(n=1500, seed=0):
     return np.random.default_rng(seed).integers(50, 9000, n)
 
 
+@pytest.mark.parametrize("block", [0, 3])
 @pytest.mark.parametrize("world", [1, 2, 3, 4])
-def test_sampler_partitions_every_epoch(world):
+def test_sampler_partitions_every_epoch(world, block):
     lengths = _lengths()
+    key = np.random.default_rng(9).permutation(len(lengths))  # storage order unrelated to the index
     budget, max_points = 8 * 8192, 8192  # >= 2 × world × max_points: the budget always holds
-    samplers = [TokenBudgetBatchSampler(lengths, budget, seed=7, world_size=world, rank=r, max_points=max_points)
+    samplers = [TokenBudgetBatchSampler(lengths, budget, seed=7, world_size=world, rank=r, max_points=max_points,
+                                        shuffle_block=block, storage_key=key)
                 for r in range(world)]
     valid = set(np.flatnonzero(lengths <= max_points).tolist())
     assert samplers[0].n_skipped == int((lengths > max_points).sum()) > 0
@@ -225,6 +268,60 @@ def test_sampler_is_world_size_independent_and_resumable():
     other = TokenBudgetBatchSampler(lengths, 6 * 8192, seed=4, max_points=8192)
     other.set_epoch(4)
     assert list(other) != ref
+
+
+def test_block_shuffle_visits_storage_blocks_one_at_a_time():
+    lengths = _lengths(3000, seed=5).clip(max=8192)
+    key = np.random.default_rng(1).permutation(len(lengths))
+    budget, k = 8 * 8192, 4
+    s = TokenBudgetBatchSampler(lengths, budget, seed=0, max_points=8192, shuffle_block=k, storage_key=key)
+    order = np.argsort(key)
+    blk = np.empty(len(lengths), np.int64)
+    blk[order] = (np.cumsum(lengths[order]) - 1) // (k * budget)  # the storage block of every garment
+    n_blocks = int(blk.max()) + 1
+    assert n_blocks >= 8
+    firsts = []
+    for epoch in (0, 1):
+        plan = s.global_batches(epoch)
+        assert sorted(np.concatenate(plan).tolist()) == list(range(len(lengths)))
+        # a batch holds garments of one block, or of two consecutive visits where it straddles
+        assert all(len(set(blk[b].tolist())) <= 2 for b in plan)
+        first = [int(blk[b[0]]) for b in plan]
+        runs = [first[0]] + [y for x, y in itertools.pairwise(first) if y != x]
+        assert sorted(runs) == list(range(n_blocks)), "each block must be served in one contiguous run"
+        firsts.append(runs)
+    assert firsts[0] != firsts[1] and firsts[0] != sorted(firsts[0])  # visiting order is shuffled per epoch
+    # inside a block, batches are shuffled: not in packing (length-sorted) order
+    plan = s.global_batches(0)
+    longest = [int(lengths[b].max()) for b in plan]
+    assert longest != sorted(longest)
+
+
+def test_block_shuffle_decodes_each_row_group_about_once(tmp_path):
+    from conftest_train import sim_garments, write_dataset
+
+    root = write_dataset(tmp_path / "d", sim_garments(max_points=800, copies=12), garments_per_group=3)
+    probe = GarmentDataset(root, split="all")
+    n_groups = sum(len(x) - 1 for x in probe._rg_starts)
+    group_mb = max(int(probe.lengths.sum()) * 24 / n_groups, 1) / 2**20
+    budget = 2 * int(probe.lengths.max())
+    decoded, batches = {}, {}
+    for block in (0, 2):
+        ds = GarmentDataset(root, split="all", rowgroup_cache_mb=4.5 * group_mb, noise=FlowNoise(seed=1))
+        s = TokenBudgetBatchSampler(ds.lengths, budget, seed=3, with_epoch=True, shuffle_block=block,
+                                    storage_key=ds.storage_key)
+        batches[block] = [pad_collate([ds[k] for k in b]) for b in s]
+        decoded[block] = ds.decoded_groups
+    assert n_groups == 20
+    n_blocks = -(-int(probe.lengths.sum()) // (2 * budget))
+    assert decoded[2] <= n_groups + n_blocks  # each group once, plus a re-read where a block straddles it
+    assert decoded[0] > 1.5 * decoded[2]
+    # the cache changes nothing read: the same garments carry the same particles and noise
+    by_index = lambda bs: {int(i): (b["particles"][j, :b["lengths"][j]], b["x0"][j, :b["lengths"][j]])
+                           for b in bs for j, i in enumerate(b["index"])}
+    a, c = by_index(batches[0]), by_index(batches[2])
+    assert a.keys() == c.keys() == set(range(len(probe)))
+    assert all(torch.equal(a[i][0], c[i][0]) and torch.equal(a[i][1], c[i][1]) for i in a)
 
 
 def test_sampler_padding_efficiency_and_merging():

@@ -18,6 +18,7 @@ pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_datas
 
 from gp_data.errors import ConfigError
 from gp_data.train.config import TrainConfig
+from gp_data.train.data import GarmentDataset
 from gp_data.train.sample import (
     assign_particles,
     chamfer_distance,
@@ -85,6 +86,17 @@ def test_resume_is_bit_identical(train_dataset, straight_run, tmp_path):
     assert ca["config"] == CFG.to_dict() and ca["dataset_fingerprint"] == cb["dataset_fingerprint"]
     # training moved the weights, and the loss log is not constant (a real run, not a no-op)
     assert len({r["loss"] for r in a}) == len(a)
+
+
+def test_repeat_draws_every_garment_repeat_times_per_epoch(train_dataset, tmp_path):
+    cfg = CFG.replace(repeat=3, steps=60, caption_dropout=0.0)
+    res = train(train_dataset, cfg, tmp_path / "run", stop_at=60)
+    rows = _log(tmp_path / "run")
+    assert rows[-1]["epoch"] >= 1, "the test needs one whole epoch"
+    first = [r for r in rows if r["epoch"] == 0]
+    assert sum(r["garments"] for r in first) == 3 * res["n_garments"]
+    sizes = GarmentDataset(train_dataset, split="all", max_points=cfg.max_points).lengths
+    assert sum(r["particles"] for r in first) == 3 * int(sizes.sum())
 
 
 def test_checkpoint_refuses_another_dataset(train_dataset, straight_run, tmp_path):

@@ -121,6 +121,9 @@ def test_config_sizes_and_parameter_counts():
         TrainConfig(max_points=8192, batch_particles=4096)
     with pytest.raises(ConfigError):
         TrainConfig.from_dict({"nope": 1})
+    for bad in ({"repeat": 0}, {"shuffle_block": -1}, {"rowgroup_cache_mb": -1.0}):
+        with pytest.raises(ConfigError):
+            TrainConfig(**bad)
     assert TrainConfig.from_dict(TrainConfig(swiglu=True).to_dict()) == TrainConfig(swiglu=True)
 
 

@@ -32,7 +32,7 @@ TEXT_ENCODERS = ("none", "hash", "minilm", "clip")
 # Fields that may change between a run and its resumption: they steer the process, not the maths
 # (except ``steps`` under lr_schedule="cosine", where a new total re-shapes the remaining decay).
 RESUMABLE_FIELDS = frozenset(
-    {"steps", "num_workers", "cache_dir", "quiet", "log_every", "ckpt_every", "keep_checkpoints"})
+    {"steps", "num_workers", "cache_dir", "rowgroup_cache_mb", "quiet", "log_every", "ckpt_every", "keep_checkpoints"})
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,16 @@ class TrainConfig(ConfigFile):
     t_mean: float = 0.0
     t_std: float = 1.0
     """t = sigmoid(t_mean + t_std · N(0, 1)) (logit-normal)."""
+    t_sampler: str = "random"
+    """``random`` (i.i.d. per garment and epoch) or ``stratified`` (low-discrepancy over garment
+    index and epoch, same logit-normal marginal; gp_data.train.flow.FlowNoise)."""
     pairing: str = "independent"
     """Noise-to-particle coupling: ``independent`` (the paper) or ``ot`` (per-garment exact assignment,
     max_points <= 2048; see gp_data.train.flow.FlowNoise)."""
+    ot_jitter: float = 0.0
+    """With ``pairing="ot"``: blend fresh noise into the paired noise, (x0 + s·e) / sqrt(1 + s²),
+    which keeps X_0 ~ N(0, I) but trains the model to pull points that drift off their path back
+    to the particles (FlowNoise)."""
 
     # --- optimisation ------------------------------------------------------------------
     lr: float = 1e-4
@@ -86,10 +93,19 @@ class TrainConfig(ConfigFile):
     """Garments are sorted by length within windows of this many batches' worth (less padding)."""
     split: str = "train"
     """Split to train on: ``train``, ``val`` or ``all``."""
+    repeat: int = 1
+    """Draws of every garment per epoch, each with its own noise and time: more signal per optimiser
+    step on a small data set (an epoch is then ``repeat`` passes)."""
     seed: int = 0
     num_workers: int = 0
     cache_dir: str | None = None
     """Folder for the decoded flat particle cache (see GarmentDataset); None reads the shards directly."""
+    shuffle_block: int = 32
+    """Block shuffle with locality: blocks of about this many batches' worth of storage-consecutive
+    garments, visited in random order and shuffled inside (TokenBudgetBatchSampler); 0 shuffles the
+    whole epoch at once (then direct Parquet reads decode about one row group per garment)."""
+    rowgroup_cache_mb: float = 128.0
+    """Per-process budget of decoded row groups kept (LRU) when reading the shards directly."""
     mixed_precision: str = "auto"
     """``auto`` (bf16 autocast on CUDA, fp32 on CPU), ``bf16`` (CUDA only) or ``no``."""
 
@@ -122,6 +138,10 @@ class TrainConfig(ConfigFile):
             raise ConfigError("t_std must be > 0")
         if self.pairing not in ("independent", "ot"):
             raise ConfigError("pairing must be 'independent' or 'ot'")
+        if self.t_sampler not in ("random", "stratified"):
+            raise ConfigError("t_sampler must be 'random' or 'stratified'")
+        if self.ot_jitter < 0:
+            raise ConfigError("ot_jitter must be >= 0")
         if self.pairing == "ot" and self.max_points > 2048:
             raise ConfigError("pairing='ot' needs max_points <= 2048 (an exact assignment per garment and step)")
         if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
@@ -144,8 +164,12 @@ class TrainConfig(ConfigFile):
             raise ConfigError("sort_window must be >= 1")
         if self.split not in ("train", "val", "all"):
             raise ConfigError("split must be 'train', 'val' or 'all'")
+        if self.repeat < 1:
+            raise ConfigError("repeat must be >= 1")
         if self.num_workers < 0:
             raise ConfigError("num_workers must be >= 0")
+        if self.shuffle_block < 0 or self.rowgroup_cache_mb < 0:
+            raise ConfigError("shuffle_block and rowgroup_cache_mb must be >= 0")
         if self.mixed_precision not in ("auto", "bf16", "no"):
             raise ConfigError("mixed_precision must be 'auto', 'bf16' or 'no'")
         if self.log_every < 1 or self.ckpt_every < 1 or self.keep_checkpoints < 0:

@@ -23,9 +23,12 @@ Reading
 Each garment's rows are contiguous in one shard (``shard``, ``row_offset``, ``n_particles`` in
 garments.parquet). A worker keeps lazily opened ``pyarrow.parquet.ParquetFile`` handles (re-opened
 after a fork, never pickled), finds the row groups covering the row range from the footer's row
-counts, decodes only the six value columns of those groups, and slices. The last decoded row group
-per shard is cached, which makes sequential passes (validation, export) decode each group once.
-``benchmarks/loader.py`` measures it (and the memory-mapped variant, ``memory_map=True``).
+counts, decodes only the six value columns of those groups, and slices. Decoding a 65536-row group
+costs about as much as reading 20 garments from it, so decoded groups are kept in a per-process
+LRU cache (``rowgroup_cache_mb``) and the sampler's block shuffle (``shuffle_block``) serves the
+garments of a few consecutive row groups together: each group is then decoded about once per
+worker and block rather than once per garment. ``benchmarks/loader.py`` measures the variants
+(whole-epoch shuffle, LRU only, block shuffle, memory-mapped shards, the flat decoded cache).
 
 Batching under DistributedDataParallel
 --------------------------------------
@@ -45,6 +48,7 @@ import json
 import logging
 import math
 import os
+from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +100,9 @@ def read_manifest(root: str | Path) -> tuple[dict, str]:
 
 
 # ----------------------------------------------------------------------------- normalisation
+_CHUNK = 8192  # rows per float64 pass of Normalizer.normalize (a 320 KiB temporary)
+
+
 @dataclass(frozen=True)
 class Normalizer:
     """Maps raw particles (u, v, x, y, z in cm; boundary 0/1) to model space and back.
@@ -122,11 +129,20 @@ class Normalizer:
     def normalize(self, p: np.ndarray) -> np.ndarray:
         """(..., 6) raw (cm, boundary 0/1) -> (..., 6) float32 model space."""
         p = np.asarray(p)
-        out = np.empty(p.shape, dtype=np.float32)
+        flat = p.reshape(-1, p.shape[-1])
+        out = np.empty(flat.shape, dtype=np.float32)
         m, s = np.asarray(self.mean[:5]), np.asarray(self.std[:5])
-        out[..., :5] = (p[..., :5].astype(np.float64) - m) / s
-        out[..., 5] = np.where(p[..., 5] > 0.5, 1.0, -1.0)
-        return out
+        # float64 arithmetic in chunks of rows whose temporary stays in cache (2x faster on a
+        # 65536-row group than one whole-array temporary; bit-identical).
+        tmp = np.empty((min(_CHUNK, len(flat)), 5), np.float64)
+        for i in range(0, len(flat), _CHUNK):  # a loop over chunks of 8192 rows
+            q, t = flat[i:i + _CHUNK, :5], tmp[: len(flat[i:i + _CHUNK])]
+            t[:] = q
+            t -= m
+            t /= s
+            out[i:i + _CHUNK, :5] = t
+        out[:, 5] = np.where(flat[:, 5] > 0.5, np.float32(1.0), np.float32(-1.0))
+        return out.reshape(p.shape)
 
     def denormalize(self, y: np.ndarray) -> np.ndarray:
         """(..., 6) model space -> (..., 6) float32: u, v, x, y, z in cm, boundary 0.0/1.0 (thresholded)."""
@@ -167,6 +183,13 @@ class GarmentDataset(torch.utils.data.Dataset):
         Open shards memory-mapped (see benchmarks/loader.py for the measured difference).
     check : bool
         Verify that the rows read carry the garment's name (reads the ``garment`` column too).
+    rowgroup_cache_mb : float
+        Per-process budget for decoded row groups, kept least-recently-used as (rows, 6) float32
+        blocks (already normalised for model-space reads): 24 bytes a row, 1.5 MB per 65536-row
+        group. With the sampler's block shuffle (:class:`TokenBudgetBatchSampler`
+        ``shuffle_block``) the groups of the block being served stay decoded, so each is decoded
+        about once per worker and block instead of once per garment. 0 keeps only the group just
+        read.
     cache_dir : path, optional
         Decode the selected garments once into an uncompressed float32 (rows, 6) ``.npy`` file in
         this folder (named by the data-set fingerprint, split and max_points; built atomically on
@@ -180,7 +203,7 @@ class GarmentDataset(torch.utils.data.Dataset):
 
     def __init__(self, root: str | Path, split: str = "train", max_points: int | None = None,
                  normalize: bool = True, noise=None, memory_map: bool = False, check: bool = False,
-                 cache_dir: str | Path | None = None):
+                 cache_dir: str | Path | None = None, rowgroup_cache_mb: float = 128.0):
         import pyarrow.parquet as pq
 
         self.root = Path(root)
@@ -244,7 +267,11 @@ class GarmentDataset(torch.utils.data.Dataset):
                 raise GarmentError("schema_violation", f"garment rows beyond the shard's {self._rg_starts[k][-1]} rows",
                                    file=str(self.root / self.shards[k]), field="row_offset")
         self._handles: dict[int, object] = {}
-        self._cache: dict[int, tuple[int, dict]] = {}
+        self.rowgroup_cache_bytes = max(0, int(rowgroup_cache_mb * 2**20))
+        # (shard, group, space) -> ((rows, 6) float32 block, garment names or None), least recent first
+        self._cache: OrderedDict[tuple[int, int, str], tuple] = OrderedDict()
+        self._cache_nbytes = 0
+        self.decoded_groups = 0  # row groups decoded by this process (benchmarks, tests)
         self._pid = os.getpid()
         self._flat = None
         self.cache_path: Path | None = None
@@ -269,20 +296,24 @@ class GarmentDataset(torch.utils.data.Dataset):
         out.flush()
         del out
         os.replace(tmp, path)
-        self._handles, self._cache = {}, {}
+        self._reset_handles()
         return path
 
     # -- pickling: worker processes re-open shards lazily -----------------------------------
     def __getstate__(self):
         state = self.__dict__.copy()
-        state["_handles"], state["_cache"], state["_flat"] = {}, {}, None
+        state["_handles"], state["_cache"], state["_flat"], state["_cache_nbytes"] = {}, OrderedDict(), None, 0
         return state
+
+    def _reset_handles(self) -> None:
+        self._handles, self._cache, self._cache_nbytes, self._flat = {}, OrderedDict(), 0, None
+        self._pid = os.getpid()
 
     def _file(self, k: int):
         import pyarrow.parquet as pq
 
         if self._pid != os.getpid():  # forked into a DataLoader worker: never share file handles
-            self._handles, self._cache, self._flat, self._pid = {}, {}, None, os.getpid()
+            self._reset_handles()
         f = self._handles.get(k)
         if f is None:
             f = pq.ParquetFile(self.root / self.shards[k], memory_map=self.memory_map)
@@ -292,27 +323,50 @@ class GarmentDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.names)
 
-    def _row_group(self, k: int, g: int) -> dict[str, np.ndarray]:
-        hit = self._cache.get(k)
-        if hit is not None and hit[0] == g:
-            return hit[1]
+    def _row_group(self, k: int, g: int, space: str = "raw") -> tuple[np.ndarray, np.ndarray | None]:
+        """Row group ``g`` of shard ``k`` as one (rows, 6) float32 block in ``space`` (``raw`` or
+        ``model``, normalised once per decode), with its garment names when ``check``; LRU-cached."""
+        key = (k, g, space)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
         cols = VALUE_COLUMNS + (["garment"] if self.check else [])
         t = self._file(k).read_row_group(g, columns=cols, use_threads=False)
-        arrs = {c: t.column(c).to_numpy(zero_copy_only=False) for c in cols}
-        self._cache[k] = (g, arrs)
-        return arrs
+        block = np.empty((t.num_rows, 6), dtype=np.float32)
+        for j, c in enumerate(COLUMNS):
+            block[:, j] = t.column(c).to_numpy(zero_copy_only=False)
+        if space == "model":  # one vectorised pass per group, then garments are plain slices
+            block = self.normalizer.normalize(block)
+        names = t.column("garment").to_numpy(zero_copy_only=False) if self.check else None
+        self.decoded_groups += 1
+        entry = (block, names)
+        nbytes = block.nbytes
+        # Evict least recently used groups until this one fits (the newest always stays).
+        while self._cache and self._cache_nbytes + nbytes > self.rowgroup_cache_bytes:
+            _, (old, _) = self._cache.popitem(last=False)
+            self._cache_nbytes -= old.nbytes
+        self._cache[key] = entry
+        self._cache_nbytes += nbytes
+        return entry
+
+    @property
+    def storage_key(self) -> np.ndarray:
+        """(G,) int64 position of each garment in storage order (shard, then row offset); the
+        locality key of the sampler's block shuffle."""
+        return self.shard_ids * (1 << 40) + self.offsets
 
     def read(self, i: int) -> np.ndarray:
         """Raw particles of garment ``i``: (n, 6) float32 — u, v, x, y, z (cm), boundary (0/1)."""
         if self.cache_path is not None:
             if self._pid != os.getpid():
-                self._handles, self._cache, self._flat, self._pid = {}, {}, None, os.getpid()
+                self._reset_handles()
             if self._flat is None:
                 self._flat = np.load(self.cache_path, mmap_mode="r")
             return np.array(self._flat[self._flat_start[i]:self._flat_start[i + 1]])
         return self._read_parquet(i)
 
-    def _read_parquet(self, i: int) -> np.ndarray:
+    def _read_parquet(self, i: int, space: str = "raw") -> np.ndarray:
         k, off, n = int(self.shard_ids[i]), int(self.offsets[i]), int(self.lengths[i])
         starts = self._rg_starts[k]
         g0 = int(np.searchsorted(starts, off, side="right") - 1)
@@ -322,10 +376,9 @@ class GarmentDataset(torch.utils.data.Dataset):
         for g in range(g0, g1):  # usually one group; a garment may straddle a group boundary
             a = max(off, starts[g]) - starts[g]
             b = min(off + n, starts[g + 1]) - starts[g]
-            arrs = self._row_group(k, g)
-            for j, c in enumerate(COLUMNS):
-                out[pos:pos + b - a, j] = arrs[c][a:b]
-            if self.check and not (arrs["garment"][a:b] == self.names[i]).all():
+            block, names = self._row_group(k, g, space)
+            out[pos:pos + b - a] = block[a:b]
+            if self.check and not (names[a:b] == self.names[i]).all():
                 raise GarmentError("schema_violation", f"rows {off}..{off + n} are not all garment {self.names[i]}",
                                    file=str(self.root / self.shards[k]), field="row_offset")
             pos += b - a
@@ -333,20 +386,38 @@ class GarmentDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, key):
         if isinstance(key, tuple):
+            # A Key may index a repeated epoch (TrainConfig.repeat): index j reads garment j mod G
+            # and draws the noise of j, so every repetition has its own noise and time.
             key = Key(*key)
-            i = key.index
+            i = key.index % len(self)
         else:
             i = int(key)
-        p = self.read(i)
-        x = self.normalizer.normalize(p) if self.normalize_output else p
+        if self.cache_path is None and self.normalize_output:
+            x = self._read_parquet(i, "model")  # normalised per decoded row group, not per garment
+        else:
+            p = self.read(i)
+            x = self.normalizer.normalize(p) if self.normalize_output else p
         item = {"particles": torch.from_numpy(x), "caption": self.captions[i], "index": i}
         if self.noise is not None and isinstance(key, Key):
-            x0, t, keep = self.noise.draw(key.epoch, i, len(p), x1=x)
+            x0, t, keep = self.noise.draw(key.epoch, key.index, len(x), x1=x)
             item.update(x0=torch.from_numpy(x0), t=t, keep=keep)
         return item
 
 
 # ----------------------------------------------------------------------------- collate
+def _zeros(shape: tuple[int, ...]) -> torch.Tensor:
+    """A float32 zero tensor; inside a DataLoader worker it is allocated in shared memory.
+
+    A worker's batch tensors are otherwise copied into shared memory when they are sent to the
+    main process; allocating them there directly (as torch's default_collate does) saves a copy
+    of every batch.
+    """
+    if torch.utils.data.get_worker_info() is None:
+        return torch.zeros(shape, dtype=torch.float32)
+    storage = torch.empty(0, dtype=torch.float32)._typed_storage()._new_shared(math.prod(shape), device="cpu")
+    return torch.empty(0, dtype=torch.float32).new(storage).view(shape).zero_()
+
+
 def pad_collate(items: list[dict]) -> dict:
     """Pad a list of dataset items to the longest.
 
@@ -361,8 +432,8 @@ def pad_collate(items: list[dict]) -> dict:
     noise = bool(items) and "x0" in items[0]
     # One (B, L, 6) buffer per field, filled by slice copies (a loop over garments, not particles;
     # measured ~2x faster than a boolean-mask scatter).
-    particles = torch.zeros(B, L, 6, dtype=torch.float32)
-    x0 = torch.zeros(B, L, 6, dtype=torch.float32) if noise else None
+    particles = _zeros((B, L, 6))
+    x0 = _zeros((B, L, 6)) if noise else None
     for k, it in enumerate(items):
         n = len(it["particles"])
         particles[k, :n] = it["particles"]
@@ -403,6 +474,17 @@ class TokenBudgetBatchSampler:
     max_points : int, optional; longer garments are skipped and counted (:attr:`n_skipped`)
     sort_window : int, windows of ``sort_window`` batches' worth of garments are sorted by length
     with_epoch : bool, yield :class:`Key` (index, epoch) items instead of ints
+    shuffle_block : int
+        0 shuffles the whole epoch. ``k > 0`` shuffles with locality (the block shuffle of
+        streaming loaders): garments are cut, in ``storage_key`` order, into blocks of about
+        ``k × budget`` particles; the blocks are visited in a random order, garments are shuffled
+        and length-sorted inside their block, and batches are shuffled among the batches of their
+        block. A block then touches about ``k`` consecutive row groups of 65536 rows, which a
+        worker's row-group cache (:class:`GarmentDataset` ``rowgroup_cache_mb``) keeps decoded
+        while it serves the block. Batches still mix ~k × budget / mean-length garments; a larger
+        ``k`` mixes more and needs a larger cache.
+    storage_key : (G,) int, optional
+        Storage position of each garment (:attr:`GarmentDataset.storage_key`); default: index order.
 
     The global plan does not depend on ``world_size``: the epoch's leftover last batch is re-split
     with its predecessor into two balanced batches by a world-size-free rule. Every global batch
@@ -414,8 +496,16 @@ class TokenBudgetBatchSampler:
     """
 
     def __init__(self, lengths, budget: int, seed: int = 0, world_size: int = 1, rank: int = 0,
-                 max_points: int | None = None, sort_window: int = 32, with_epoch: bool = False):
+                 max_points: int | None = None, sort_window: int = 32, with_epoch: bool = False,
+                 shuffle_block: int = 0, storage_key=None):
         self.lengths = np.asarray(lengths, dtype=np.int64)
+        if shuffle_block < 0:
+            raise ValueError("shuffle_block must be >= 0")
+        self.shuffle_block = int(shuffle_block)
+        self.storage_key = (np.arange(len(self.lengths), dtype=np.int64) if storage_key is None
+                            else np.asarray(storage_key, dtype=np.int64))
+        if len(self.storage_key) != len(self.lengths):
+            raise ValueError("storage_key must hold one entry per garment")
         if budget < 1:
             raise ValueError("budget must be >= 1")
         if not 0 <= rank < world_size:
@@ -441,14 +531,17 @@ class TokenBudgetBatchSampler:
         if self._plan_cache is not None and self._plan_cache[0] == epoch:
             return self._plan_cache[1]
         rng = np.random.default_rng([self.seed, epoch])
-        order = self.valid[rng.permutation(len(self.valid))]
+        if self.shuffle_block:
+            order, win_id = self._block_order(rng)
+        else:
+            order = self.valid[rng.permutation(len(self.valid))]
+            mean_len = max(float(self.lengths[order].mean()), 1.0)
+            window = max(1, int(self.sort_window * max(1.0, self.budget / mean_len)))
+            win_id = np.arange(len(order)) // window
         lens = self.lengths[order]
-        mean_len = max(float(lens.mean()), 1.0)
-        window = max(1, int(self.sort_window * max(1.0, self.budget / mean_len)))
         # Sort by length inside each window (stable, so ties keep the shuffled order).
-        win_id = np.arange(len(order)) // window
         o = np.lexsort((lens, win_id))
-        order, lens = order[o], lens[o]
+        order, lens, win_id = order[o], lens[o], win_id[o]
         # Greedy packing: a Python loop over garments (not particles) — ~10^5 iterations at most.
         batches: list[list[int]] = []
         cur: list[int] = []
@@ -492,10 +585,29 @@ class TokenBudgetBatchSampler:
             log.warning("epoch %d: %d batch(es) had fewer than %d garments and were merged; raise the budget "
                         "(>= 2 · world_size · max_points) to keep batches identical across world sizes",
                         epoch, len(batches) - len(merged), W)
-        perm = rng.permutation(len(merged))
+        if self.shuffle_block:
+            # Shuffle batches only among those of the same block (a batch's block is that of its
+            # first garment; win_id is the block's visiting position, so blocks keep their order).
+            pos = {g: w for g, w in zip(order.tolist(), win_id.tolist())}
+            first = np.array([pos[b[0]] for b in merged], dtype=np.int64)
+            perm = np.lexsort((rng.random(len(merged)), first))
+        else:
+            perm = rng.permutation(len(merged))
         plan = [np.asarray(merged[i], dtype=np.int64) for i in perm]
         self._plan_cache = (epoch, plan)
         return plan
+
+    def _block_order(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Garments in block-shuffled order, and the visiting position of each one's block."""
+        valid = self.valid[np.argsort(self.storage_key[self.valid], kind="stable")]
+        ends = np.cumsum(self.lengths[valid])
+        block = (ends - 1) // (self.shuffle_block * self.budget)  # consecutive in storage
+        n_blocks = int(block[-1]) + 1 if len(block) else 0
+        visit = np.empty(n_blocks, np.int64)
+        visit[rng.permutation(n_blocks)] = np.arange(n_blocks)
+        pos = visit[block]
+        o = np.lexsort((rng.random(len(valid)), pos))
+        return valid[o], pos[o]
 
     def split(self, batch: np.ndarray) -> list[np.ndarray]:
         """Split one global batch into ``world_size`` disjoint local batches (longest first, least loaded rank)."""

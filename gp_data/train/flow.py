@@ -22,6 +22,8 @@ floating-point summation order.
 from __future__ import annotations
 
 import math
+import os
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,17 +53,31 @@ class FlowNoise:
     t_std: float = 1.0
     caption_dropout: float = 0.0
     pairing: str = "independent"
+    ot_jitter: float = 0.0
+    t_sampler: str = "random"
 
     def draw(self, epoch: int, index: int, n: int, x1: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Returns x0 (n, 6) float32 ~ N(0, I), t in (0, 1) logit-normal, keep-caption flag.
 
         ``x1`` (n, 6), the model-space garment, is needed for ``pairing="ot"``.
+
+        The stream is a torch CPU generator seeded from ``SeedSequence([seed, epoch, index])``:
+        its Gaussian sampler is ~3.5x faster than numpy's float32 ziggurat on this machine (noise
+        was half of the loader's time per particle, benchmarks/loader.py).
         """
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, epoch, index])))
-        x0 = rng.standard_normal((n, 6), dtype=np.float32)
-        z = rng.standard_normal()
-        t = float(1.0 / (1.0 + math.exp(-(self.t_mean + self.t_std * z))))
-        keep = bool(rng.random() >= self.caption_dropout)
+        g = _generator(np.random.SeedSequence([self.seed, epoch, index]).generate_state(2, np.uint32))
+        x0 = torch.randn((n, 6), generator=g, dtype=torch.float32).numpy()
+        z, u = torch.randn(1, generator=g, dtype=torch.float64), torch.rand(1, generator=g, dtype=torch.float64)
+        if self.t_sampler == "stratified":
+            # Low-discrepancy times: u = frac(u0 + φ·index + ψ·epoch) with irrational φ, ψ is
+            # uniform over garments and epochs, but any run of consecutive indices (a batch, or the
+            # repeats of a garment) and any garment's successive epochs cover (0, 1) evenly, which
+            # lowers the variance of the loss and its gradient (as VDM's low-discrepancy sampler).
+            u0 = np.random.SeedSequence([self.seed, 0x7E]).generate_state(1, np.uint32)[0] / 2.0**32
+            u = (u0 + _PHI * index + _PSI * epoch) % 1.0
+            z = _NORMAL.inv_cdf(min(max(u, 1e-9), 1.0 - 1e-9))
+        t = float(1.0 / (1.0 + math.exp(-(self.t_mean + self.t_std * float(z)))))
+        keep = bool(float(u) >= self.caption_dropout)
         if self.pairing == "ot":
             if x1 is None or len(x1) != n:
                 raise ValueError("pairing='ot' needs the garment's particles")
@@ -72,7 +88,29 @@ class FlowNoise:
 
             _, col = linear_sum_assignment(cdist(x1, x0, "sqeuclidean"))  # rows come back as arange(n)
             x0 = np.ascontiguousarray(x0[col])
+            if self.ot_jitter > 0:
+                # Soften the coupling: (x0_ot + s·e) / sqrt(1 + s²) with fresh e ~ N(0, I) is still
+                # N(0, I) (x0_ot is a permutation of i.i.d. normals), so the flow stays exact, while
+                # training points now lie up to ~s·(1 − t) off the straight OT paths and the target
+                # x1 − x0 leads them back: the model learns to correct drift and to snap to particles.
+                e = torch.randn((n, 6), generator=g, dtype=torch.float32).numpy()
+                x0 = ((x0 + self.ot_jitter * e) / np.float32(math.sqrt(1.0 + self.ot_jitter ** 2))).astype(np.float32)
         return x0, t, keep
+
+
+_PHI = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio conjugate
+_PSI = math.sqrt(2.0) - 1.0
+_NORMAL = statistics.NormalDist()
+_GENERATORS: dict[int, torch.Generator] = {}
+
+
+def _generator(state: np.ndarray) -> torch.Generator:
+    """This process's reusable CPU generator, re-seeded with the 64 bits of ``state`` (2 uint32)."""
+    g = _GENERATORS.get(os.getpid())
+    if g is None:  # one per process: a forked DataLoader worker never shares its parent's
+        g = _GENERATORS[os.getpid()] = torch.Generator()
+    g.manual_seed((int(state[0]) << 32 | int(state[1])) & ((1 << 63) - 1))
+    return g
 
 
 def logit_normal(n: int, mean: float = 0.0, std: float = 1.0, generator: torch.Generator | None = None,

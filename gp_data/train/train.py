@@ -171,7 +171,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
 
     def open_dataset():
         return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
-                              noise=FlowNoise(cfg.seed, cfg.t_mean, cfg.t_std, cfg.caption_dropout, cfg.pairing))
+                              rowgroup_cache_mb=cfg.rowgroup_cache_mb, noise=FlowNoise(cfg.seed, cfg.t_mean, cfg.t_std, cfg.caption_dropout, cfg.pairing,
+                                              cfg.ot_jitter, cfg.t_sampler))
 
     if world > 1 and cfg.cache_dir:  # rank 0 builds the flat cache, the others then open it
         ds = open_dataset() if rank == 0 else None
@@ -183,8 +184,11 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     if len(ds) < world:
         raise ConfigError(f"split {cfg.split!r} of {dataset_dir} has {len(ds)} usable garments, "
                           f"fewer than {world} processes")
-    sampler = TokenBudgetBatchSampler(ds.lengths, cfg.batch_particles, seed=cfg.seed, world_size=world, rank=rank,
-                                      max_points=cfg.max_points, sort_window=cfg.sort_window, with_epoch=True)
+    # repeat > 1: sampler indices j in [0, repeat · G) name garment j mod G with noise of its own (GarmentDataset).
+    sampler = TokenBudgetBatchSampler(np.tile(ds.lengths, cfg.repeat), cfg.batch_particles, seed=cfg.seed,
+                                      world_size=world, rank=rank, max_points=cfg.max_points,
+                                      sort_window=cfg.sort_window, with_epoch=True, shuffle_block=cfg.shuffle_block,
+                                      storage_key=np.tile(ds.storage_key, cfg.repeat))
     loader = torch.utils.data.DataLoader(ds, batch_sampler=sampler, collate_fn=pad_collate,
                                          num_workers=cfg.num_workers, pin_memory=dev.type == "cuda",
                                          persistent_workers=cfg.num_workers > 0)
@@ -289,7 +293,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
                     last_loss = float(tot) / n_global
                     if rank == 0:
                         rec = {"step": step, "epoch": epoch, "loss": last_loss, "grad_norm": float(gn), "lr": lr,
-                               "garments": n_global, "particles": int(ds.lengths[gb].sum()),
+                               "garments": n_global, "particles": int(sampler.lengths[gb].sum()),
                                "elapsed_s": round(time.perf_counter() - t0, 3)}
                         with open(log_path, "a") as f:  # append + close per line: survives a crash
                             f.write(json.dumps(rec) + "\n")
