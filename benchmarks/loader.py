@@ -21,20 +21,20 @@ decoded) that the LRU cache (``--cache-mb 64``) holds only part of it, as with a
 main process does all the work. The machine's other load shows up directly in these numbers.
 
 Measured on the 2-core development box (2000 garments, 7.1 M particles, 115 row groups, budget
-65536, M particles/s; per worker in brackets):
+65536, M particles/s; per worker in brackets; runs vary by ~20% with the box's other load):
 
     mode      0 workers   1 worker      2 workers
-    parquet     1.75       1.66          3.27 (1.63)   one decode per garment (session-1 reader)
-    lru         2.80       2.54          4.95 (2.47)   64 MB cache, whole-epoch shuffle
-    block       8.64       5.37          6.82 (3.41)   the training default
-    mmap        8.44       4.82          7.20 (3.60)
-    flat       13.17       6.46         10.44 (5.22)
+    parquet     1.49       1.37          2.59 (1.30)   one decode per garment
+    lru         2.41       2.02          3.74 (1.87)   64 MB cache, whole-epoch shuffle
+    block       9.73       5.29          6.92 (3.46)   the training default
+    mmap        9.75       5.32          6.81 (3.41)
+    flat       14.86       5.22          8.13 (4.07)
 
-Per garment and particle the block path costs ~25 ns decoding, ~30 ns normalising (once per
+Per particle the block path costs ~25 ns decoding, ~15 ns normalising (column-wise, once per
 decoded group), ~20 ns noise (torch's generator; numpy's float32 normal took ~60 ns) and ~25 ns
-collating. With 2 workers the two vCPUs carry three busy processes (workers + the consumer), so
-the total barely exceeds one process; on a machine with a core per worker, per-worker rates
-approach the 0-worker column.
+collating. With workers, the worker is the bottleneck (the consumer idles half the time) at about
+half its in-process speed: the two vCPUs of this box give ~1.4x, not 2x, for two busy processes
+(two torch threads run a matmul 1.4x faster than one), so 2 workers cannot exceed ~7-10 M/s here.
 """
 from __future__ import annotations
 

@@ -1,32 +1,35 @@
 """Overfitting check of GPF on CPU: a small model memorises a handful of real garments.
 
-Data: the 5 draped fixtures of tests/data/sim, built by ``gp_data.build.build_dataset`` when it
-works, else written from the sim meshes (tests/conftest_train.py), at most ``--max-points``
-particles each. The model is trained with each garment's caption (hash encoder), evaluated every
-``--eval-every`` steps by sampling every training caption with that garment's particle count and
-measuring the symmetric Chamfer distance (xyz, cm, after un-normalisation; cKDTree) to the nearest
-training garment. The untrained (step 0) model samples un-normalised noise: the baseline.
+Data: the draped fixtures of tests/data/sim, built by ``gp_data.build.build_dataset`` at
+``--max-points`` particles each at most (4 of the 5 fit 128), with their captions (hash encoder).
+Every ``--eval-every`` steps, each training caption is sampled with its garment's particle count
+(100 Euler steps). The script measures the symmetric Chamfer distance of each sample to the nearest
+training garment: xyz in cm after un-normalisation, plain (not squared) distances, mean of both
+directions. The untrained (step 0) model samples un-normalised noise; that is the baseline.
 
-    python benchmarks/overfit.py --out /tmp/gpf_overfit
+    python benchmarks/overfit.py --out /tmp/gpf_overfit          # the default run, ~25 min here
+    python benchmarks/overfit.py --depth 4 --repeat 1 --steps 4000   # a 3-minute look: ~5x
 
-Prints the curve (step, loss, chamfer) and writes it to ``OUT/overfit.csv``. Exit status 0 when
-the final Chamfer distance is at least 10× below the untrained one.
+It prints the curve (step, loss, Chamfer of the EMA and the raw weights, squared-distance Chamfer)
+and writes it to ``OUT/overfit.csv``. The exit status is 0 when the final Chamfer distance is at
+least 10× below the untrained one.
 
-Defaults (a ~4-minute run): 128 particles per garment, depth 4 / width 64 / 4 heads (0.2 M
-parameters), AdamW lr 6e-3 with 100 warm-up steps and cosine decay over 4000 steps, EMA 0.995,
-no caption dropout, ``pairing="ot"``, 1 torch thread. Measured on the shared 2-core development box
-(builder data, 4 ok garments of 125-128 particles; untrained Chamfer 8.34 cm):
+Defaults: 128 particles per garment, depth 2 / width 64 / 4 heads, ``repeat=4`` (every step
+trains on 4 draws of each garment, each with its own noise and time), ``pairing="ot"``, AdamW
+lr 6e-3, 100 warm-up steps, cosine decay over 16000 steps, EMA 0.995, no caption dropout, 1 torch
+thread. Measured on the shared 2-core box (4 garments of 125-128 particles):
 
-    pairing  steps  train   chamfer (EMA)   ratio
-    ot        4000  3.8 min     1.68 cm      5.0x
-    indep.    4000  2.6 min     2.22 cm      3.8x   (the paper's coupling; loss plateaus at ~0.89)
-    ot       10000  8.2 min     1.20 cm      6.9x   (lr 3e-3; 2.10 / 1.67 / 1.34 at 2.5k / 5k / 7.5k)
+    step    train (min)   Chamfer EMA (cm)   ratio   squared (cm^2)
+        0        0             8.34             -        239.0
+     2000        3.0           1.86            4.5x       10.2
+     4000        6.2           1.54            5.4x        7.4
+     8000       12.4           1.09            7.7x        4.5
+    12000       18.6           0.83           10.1x        3.6
+    16000       24.1           0.72           11.6x        2.8
 
-The curve is still falling at the end (roughly as steps^-0.4); 10x was not reached within a
-5-minute CPU budget. Samples are then ~1.2-1.7 cm from training particles in both directions
-(coverage is complete; the residual is precision), while a fresh re-sampling of the same surfaces
-at this density lies ~2.7 cm away, i.e. the model already reproduces training particles rather
-than just the surfaces.
+Memorising is compute-bound here. A dozen recipe changes (docs/training.md) move the 4000-step
+result by at most ~0.2 cm. Only more (garment, noise, t) samples per unit of time help: repeats,
+and a shallower model that fits more of them.
 """
 from __future__ import annotations
 
@@ -73,19 +76,19 @@ def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, see
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
-    ap.add_argument("--steps", type=int, default=4000, help="optimiser steps (cosine schedule to 0)")
-    ap.add_argument("--minutes", type=float, default=4.5, help="stop early past this training time (wall clock)")
+    ap.add_argument("--steps", type=int, default=16000, help="optimiser steps (cosine schedule to 0)")
+    ap.add_argument("--minutes", type=float, default=60.0, help="stop early past this training time (wall clock)")
     ap.add_argument("--max-points", type=int, default=128)
-    ap.add_argument("--eval-every", type=int, default=1000)
+    ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--sample-steps", type=int, default=100)
-    ap.add_argument("--depth", type=int, default=4)
+    ap.add_argument("--depth", type=int, default=2)
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--lr", type=float, default=6e-3)
     ap.add_argument("--t-mean", type=float, default=0.0, help="logit-normal mean of t (> 0: more time near data)")
     ap.add_argument("--t-std", type=float, default=1.0)
     ap.add_argument("--ot-jitter", type=float, default=0.0, help="softened OT coupling (TrainConfig.ot_jitter)")
     ap.add_argument("--t-sampler", default="random", choices=["random", "stratified"])
-    ap.add_argument("--repeat", type=int, default=1, help="draws of each garment per step (own noise and t each)")
+    ap.add_argument("--repeat", type=int, default=4, help="draws of each garment per step (own noise and t each)")
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--ema", type=float, default=0.995)
     ap.add_argument("--pairing", default="ot", choices=["independent", "ot"],

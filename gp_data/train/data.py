@@ -100,7 +100,7 @@ def read_manifest(root: str | Path) -> tuple[dict, str]:
 
 
 # ----------------------------------------------------------------------------- normalisation
-_CHUNK = 8192  # rows per float64 pass of Normalizer.normalize (a 320 KiB temporary)
+_CHUNK = 8192  # rows per float64 pass of Normalizer.normalize_columns (a 64 KiB temporary)
 
 
 @dataclass(frozen=True)
@@ -130,19 +130,28 @@ class Normalizer:
         """(..., 6) raw (cm, boundary 0/1) -> (..., 6) float32 model space."""
         p = np.asarray(p)
         flat = p.reshape(-1, p.shape[-1])
-        out = np.empty(flat.shape, dtype=np.float32)
-        m, s = np.asarray(self.mean[:5]), np.asarray(self.std[:5])
-        # float64 arithmetic in chunks of rows whose temporary stays in cache (2x faster on a
-        # 65536-row group than one whole-array temporary; bit-identical).
-        tmp = np.empty((min(_CHUNK, len(flat)), 5), np.float64)
-        for i in range(0, len(flat), _CHUNK):  # a loop over chunks of 8192 rows
-            q, t = flat[i:i + _CHUNK, :5], tmp[: len(flat[i:i + _CHUNK])]
-            t[:] = q
-            t -= m
-            t /= s
-            out[i:i + _CHUNK, :5] = t
-        out[:, 5] = np.where(flat[:, 5] > 0.5, np.float32(1.0), np.float32(-1.0))
-        return out.reshape(p.shape)
+        return self.normalize_columns([flat[:, j] for j in range(len(COLUMNS))]).reshape(p.shape)
+
+    def normalize_columns(self, columns: list[np.ndarray]) -> np.ndarray:
+        """The 6 raw columns (each (n,): u, v, x, y, z in cm, boundary 0/1 or bool) -> (n, 6) float32
+        model space, computed in float64.
+
+        Column by column, in chunks whose float64 temporary stays in cache: 3x faster on a
+        65536-row group than stacking the columns and normalising the whole array at once.
+        """
+        n = len(columns[0])
+        out = np.empty((n, len(COLUMNS)), dtype=np.float32)
+        tmp = np.empty(min(_CHUNK, n), np.float64)
+        for j in range(5):  # a loop over 5 columns and chunks of 8192 rows
+            c, m, s = columns[j], self.mean[j], self.std[j]
+            for i in range(0, n, _CHUNK):
+                t = tmp[: min(_CHUNK, n - i)]
+                t[:] = c[i:i + _CHUNK]
+                t -= m
+                t /= s
+                out[i:i + _CHUNK, j] = t
+        out[:, 5] = np.where(np.asarray(columns[5]) > 0.5, np.float32(1.0), np.float32(-1.0))
+        return out
 
     def denormalize(self, y: np.ndarray) -> np.ndarray:
         """(..., 6) model space -> (..., 6) float32: u, v, x, y, z in cm, boundary 0.0/1.0 (thresholded)."""
@@ -333,11 +342,13 @@ class GarmentDataset(torch.utils.data.Dataset):
             return hit
         cols = VALUE_COLUMNS + (["garment"] if self.check else [])
         t = self._file(k).read_row_group(g, columns=cols, use_threads=False)
-        block = np.empty((t.num_rows, 6), dtype=np.float32)
-        for j, c in enumerate(COLUMNS):
-            block[:, j] = t.column(c).to_numpy(zero_copy_only=False)
+        cols = [t.column(c).to_numpy(zero_copy_only=False) for c in COLUMNS]
         if space == "model":  # one vectorised pass per group, then garments are plain slices
-            block = self.normalizer.normalize(block)
+            block = self.normalizer.normalize_columns(cols)
+        else:
+            block = np.empty((t.num_rows, 6), dtype=np.float32)
+            for j, c in enumerate(cols):
+                block[:, j] = c
         names = t.column("garment").to_numpy(zero_copy_only=False) if self.check else None
         self.decoded_groups += 1
         entry = (block, names)
@@ -392,8 +403,8 @@ class GarmentDataset(torch.utils.data.Dataset):
             i = key.index % len(self)
         else:
             i = int(key)
-        if self.cache_path is None and self.normalize_output:
-            x = self._read_parquet(i, "model")  # normalised per decoded row group, not per garment
+        if self.cache_path is None and self.normalize_output and self.rowgroup_cache_bytes:
+            x = self._read_parquet(i, "model")  # normalised once per cached row group, not per garment
         else:
             p = self.read(i)
             x = self.normalizer.normalize(p) if self.normalize_output else p
