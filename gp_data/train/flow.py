@@ -21,9 +21,10 @@ floating-point summation order.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-import os
 import statistics
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,15 @@ class FlowNoise:
     pairing: str = "independent"
     ot_jitter: float = 0.0
     t_sampler: str = "random"
+
+    def __post_init__(self):
+        if self.pairing not in ("independent", "ot") or self.t_sampler not in ("random", "stratified"):
+            raise ValueError(f"unknown pairing {self.pairing!r} or t_sampler {self.t_sampler!r}")
+
+    @classmethod
+    def from_config(cls, cfg) -> FlowNoise:
+        """The noise of a :class:`~gp_data.train.config.TrainConfig` (its fields of the same names)."""
+        return cls(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cls)})
 
     def draw(self, epoch: int, index: int, n: int, x1: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Returns x0 (n, 6) float32 ~ N(0, I), t in (0, 1) logit-normal, keep-caption flag.
@@ -101,14 +111,18 @@ class FlowNoise:
 _PHI = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio conjugate
 _PSI = math.sqrt(2.0) - 1.0
 _NORMAL = statistics.NormalDist()
-_GENERATORS: dict[int, torch.Generator] = {}
+_LOCAL = threading.local()
 
 
 def _generator(state: np.ndarray) -> torch.Generator:
-    """This process's reusable CPU generator, re-seeded with the 64 bits of ``state`` (2 uint32)."""
-    g = _GENERATORS.get(os.getpid())
-    if g is None:  # one per process: a forked DataLoader worker never shares its parent's
-        g = _GENERATORS[os.getpid()] = torch.Generator()
+    """This thread's reusable CPU generator, re-seeded with the 64 bits of ``state`` (2 uint32).
+
+    Re-seeding is cheap and creating a generator is not; a forked DataLoader worker gets its own
+    copy of the object, so no state is ever shared.
+    """
+    g = getattr(_LOCAL, "generator", None)
+    if g is None:
+        g = _LOCAL.generator = torch.Generator()
     g.manual_seed((int(state[0]) << 32 | int(state[1])) & ((1 << 63) - 1))
     return g
 

@@ -171,8 +171,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
 
     def open_dataset():
         return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
-                              rowgroup_cache_mb=cfg.rowgroup_cache_mb, noise=FlowNoise(cfg.seed, cfg.t_mean, cfg.t_std, cfg.caption_dropout, cfg.pairing,
-                                              cfg.ot_jitter, cfg.t_sampler))
+                              rowgroup_cache_mb=cfg.rowgroup_cache_mb, noise=FlowNoise.from_config(cfg))
 
     if world > 1 and cfg.cache_dir:  # rank 0 builds the flat cache, the others then open it
         ds = open_dataset() if rank == 0 else None
