@@ -322,6 +322,9 @@ def test_block_shuffle_decodes_each_row_group_about_once(tmp_path):
     a, c = by_index(batches[0]), by_index(batches[2])
     assert a.keys() == c.keys() == set(range(len(probe)))
     assert all(torch.equal(a[i][0], c[i][0]) and torch.equal(a[i][1], c[i][1]) for i in a)
+    # normalising whole cached groups equals normalising each garment (cache 0), bit for bit
+    plain = GarmentDataset(root, split="all", rowgroup_cache_mb=0)
+    assert all(torch.equal(plain[i]["particles"], a[i][0]) for i in a)
 
 
 def test_sampler_padding_efficiency_and_merging():
