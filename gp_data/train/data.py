@@ -599,8 +599,9 @@ class TokenBudgetBatchSampler:
         if self.shuffle_block:
             # Shuffle batches only among those of the same block (a batch's block is that of its
             # first garment; win_id is the block's visiting position, so blocks keep their order).
-            pos = {g: w for g, w in zip(order.tolist(), win_id.tolist())}
-            first = np.array([pos[b[0]] for b in merged], dtype=np.int64)
+            block_of = np.empty(len(self.lengths), np.int64)
+            block_of[order] = win_id
+            first = block_of[np.array([b[0] for b in merged], dtype=np.int64)]
             perm = np.lexsort((rng.random(len(merged)), first))
         else:
             perm = rng.permutation(len(merged))
