@@ -150,6 +150,10 @@ def test_stratified_times_keep_the_logit_normal_and_spread_every_batch():
     for u in (norm.cdf(zs.reshape(20, 100)[3, 40:50]), norm.cdf(zs.reshape(20, 100)[:10, 7])):
         assert np.diff(np.sort(np.concatenate([[0.0], u, [1.0]]))).max() < 0.25
     assert strat.draw(0, 1, 50)[0].tolist() == rand.draw(0, 1, 50)[0].tolist()  # the noise is not touched
+    # caption dropout stays independent of t
+    drop = FlowNoise(seed=3, caption_dropout=0.3, t_sampler="stratified")
+    t, keep = map(np.array, zip(*[drop.draw(0, i, 1)[1:] for i in range(3000)]))
+    assert 0.67 < keep.mean() < 0.73 and abs(t[keep].mean() - t[~keep].mean()) < 0.03
 
 
 def test_ot_jitter_keeps_unit_gaussian_noise_closer_than_independent():

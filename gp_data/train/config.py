@@ -74,8 +74,8 @@ class TrainConfig(ConfigFile):
     max_points <= 2048; see gp_data.train.flow.FlowNoise)."""
     ot_jitter: float = 0.0
     """With ``pairing="ot"``: blend fresh noise into the paired noise, (x0 + s·e) / sqrt(1 + s²),
-    which keeps X_0 ~ N(0, I) but trains the model to pull points that drift off their path back
-    to the particles (FlowNoise)."""
+    which keeps X_0 ~ N(0, I) and trains on points off the straight paths (FlowNoise; no gain
+    measured on benchmarks/overfit.py)."""
 
     # --- optimisation ------------------------------------------------------------------
     lr: float = 1e-4

@@ -77,17 +77,17 @@ class FlowNoise:
         """
         g = _generator(np.random.SeedSequence([self.seed, epoch, index]).generate_state(2, np.uint32))
         x0 = torch.randn((n, 6), generator=g, dtype=torch.float32).numpy()
-        z, u = torch.randn(1, generator=g, dtype=torch.float64), torch.rand(1, generator=g, dtype=torch.float64)
+        z, u_keep = torch.randn(1, generator=g, dtype=torch.float64), torch.rand(1, generator=g, dtype=torch.float64)
         if self.t_sampler == "stratified":
             # Low-discrepancy times: u = frac(u0 + φ·index + ψ·epoch) with irrational φ, ψ is
             # uniform over garments and epochs, but any run of consecutive indices (a batch, or the
-            # repeats of a garment) and any garment's successive epochs cover (0, 1) evenly, which
-            # lowers the variance of the loss and its gradient (as VDM's low-discrepancy sampler).
+            # repeats of a garment) and any garment's successive epochs cover (0, 1) evenly, as VDM's
+            # low-discrepancy sampler (no measurable gain on benchmarks/overfit.py, docs/training.md).
             u0 = np.random.SeedSequence([self.seed, 0x7E]).generate_state(1, np.uint32)[0] / 2.0**32
             u = (u0 + _PHI * index + _PSI * epoch) % 1.0
             z = _NORMAL.inv_cdf(min(max(u, 1e-9), 1.0 - 1e-9))
         t = float(1.0 / (1.0 + math.exp(-(self.t_mean + self.t_std * float(z)))))
-        keep = bool(float(u) >= self.caption_dropout)
+        keep = bool(float(u_keep) >= self.caption_dropout)  # independent of t in both samplers
         if self.pairing == "ot":
             if x1 is None or len(x1) != n:
                 raise ValueError("pairing='ot' needs the garment's particles")
@@ -102,7 +102,8 @@ class FlowNoise:
                 # Soften the coupling: (x0_ot + s·e) / sqrt(1 + s²) with fresh e ~ N(0, I) is still
                 # N(0, I) (x0_ot is a permutation of i.i.d. normals), so the flow stays exact, while
                 # training points now lie up to ~s·(1 − t) off the straight OT paths and the target
-                # x1 − x0 leads them back: the model learns to correct drift and to snap to particles.
+                # x1 − x0 leads them back (meant against sampling drift; no gain measured on
+                # benchmarks/overfit.py for s = 0.2, 0.5).
                 e = torch.randn((n, 6), generator=g, dtype=torch.float32).numpy()
                 x0 = ((x0 + self.ot_jitter * e) / np.float32(math.sqrt(1.0 + self.ot_jitter ** 2))).astype(np.float32)
         return x0, t, keep
