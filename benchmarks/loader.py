@@ -14,7 +14,7 @@ ways of reading a garment:
 The default data set is large enough (``--copies 400``: ~7 M particles, ~110 row groups, ~150 MB
 decoded) that the LRU cache (``--cache-mb 64``) holds only part of it, as with a real data set.
 
-    python benchmarks/loader.py                      # a data set of the fixtures × 40 in the builder's layout
+    python benchmarks/loader.py                      # the fixtures × 400 in the builder's shard layout
     python benchmarks/loader.py --dataset DATA_DIR   # any built data set
 
 "particles/s" counts real particles; "per worker" divides by max(1, workers). With 0 workers the

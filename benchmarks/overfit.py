@@ -74,6 +74,8 @@ def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, see
 
 
 def main(argv=None) -> int:
+    from gp_data.train.config import PAIRINGS, T_SAMPLERS  # torch-free
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temporary one)")
     ap.add_argument("--steps", type=int, default=16000, help="optimiser steps (cosine schedule to 0)")
@@ -87,11 +89,11 @@ def main(argv=None) -> int:
     ap.add_argument("--t-mean", type=float, default=0.0, help="logit-normal mean of t (> 0: more time near data)")
     ap.add_argument("--t-std", type=float, default=1.0)
     ap.add_argument("--ot-jitter", type=float, default=0.0, help="softened OT coupling (TrainConfig.ot_jitter)")
-    ap.add_argument("--t-sampler", default="random", choices=["random", "stratified"])
+    ap.add_argument("--t-sampler", default="random", choices=T_SAMPLERS)
     ap.add_argument("--repeat", type=int, default=4, help="draws of each garment per step (own noise and t each)")
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--ema", type=float, default=0.995)
-    ap.add_argument("--pairing", default="ot", choices=["independent", "ot"],
+    ap.add_argument("--pairing", default="ot", choices=PAIRINGS,
                     help="noise coupling (ot: per-garment exact assignment; independent: the paper)")
     ap.add_argument("--workers", type=int, default=0, help="DataLoader workers (OT pairing runs there)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (2 threads on a loaded 2-core box "
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
     ds = GarmentDataset(ds_dir, split="all", normalize=False)
     garments = [{"name": n, "caption": c, "xyz": ds.read(i)[:, 2:5]} for i, (n, c) in
                 enumerate(zip(ds.names, ds.captions))]
-    print(f"data: {ds_dir} ({'builder' if (ds_dir / 'panels.parquet').exists() and 'layout' in json.loads((ds_dir / 'dataset.json').read_text()) else 'sim meshes'}), "
+    print(f"data: {ds_dir} (gpdata build), "
           f"{len(ds)} garments, particles {ds.lengths.tolist()}")
     print("captions:", [g["caption"] for g in garments])
 

@@ -156,6 +156,21 @@ def _first_bad_line(text: bytes, k: int, dtype) -> int:
     return 0
 
 
+def _coordinates(text: bytes, line_no: np.ndarray, k: int, prefix: str, what: str, path) -> np.ndarray:
+    """(n, k) float64 finite coordinates of the ``prefix`` lines (``v`` or ``vt``).
+
+    The number of columns is taken from the first line: v may carry w or colours, vt may carry w;
+    only the first ``k`` are kept.
+    """
+    cols = len(text.split(b"\n", 1)[0].split())
+    if cols < k:
+        raise _err("mesh_parse_error", f"{prefix} lines need {k} coordinates", path, f"line {int(line_no[0]) + 1}")
+    a = _parse_numbers(text, line_no.size, cols, np.float64, prefix, path, line_no)
+    a = np.ascontiguousarray(a[:, :k])
+    _check_finite(a, what, path, line_no)
+    return a
+
+
 def _parse_numbers(text: bytes, n_lines: int, k: int, dtype, what: str, path, line_no) -> np.ndarray:
     """Parse ``n_lines`` lines of ``k`` numbers each into an (n_lines, k) array.
 
@@ -217,19 +232,8 @@ def read_obj(path: str | Path) -> Mesh:
     if tline.size == 0:
         raise _err("mesh_parse_error", "OBJ has no texture coordinates (vt)", path)
 
-    # Columns per line from the first line (v may carry w or colours, vt may carry w).
-    kv = len(vtext.split(b"\n", 1)[0].split())
-    if kv < 3:
-        raise _err("mesh_parse_error", "v lines need 3 coordinates", path, f"line {int(vline[0]) + 1}")
-    v = _parse_numbers(vtext, vline.size, kv, np.float64, "v", path, vline)
-    v = np.ascontiguousarray(v[:, :3])
-    _check_finite(v, "vertex", path, vline)
-    kt = len(ttext.split(b"\n", 1)[0].split())
-    if kt < 2:
-        raise _err("mesh_parse_error", "vt lines need 2 coordinates", path, f"line {int(tline[0]) + 1}")
-    t = _parse_numbers(ttext, tline.size, kt, np.float64, "vt", path, tline)
-    t = np.ascontiguousarray(t[:, :2])
-    _check_finite(t, "texture", path, tline)
+    v = _coordinates(vtext, vline, 3, "v", "vertex", path)
+    t = _coordinates(ttext, tline, 2, "vt", "texture", path)
 
     # Corner layout from the first corner: v/vt (2 numbers) or v/vt/vn (3); v and v//vn lack vt.
     first = ftext.split(b"\n", 1)[0].split()

@@ -557,12 +557,10 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
         for key in ("shards", "garments", "panels", "counts", "config"):
             if key not in info:
                 chk.fail("dataset_json", f"dataset.json has no {key!r} entry")
-        try:
-            from .build import validate_info
+        from .build import validate_info
 
+        try:
             validate_info(info)
-        except ImportError:
-            pass
         except GPDataError as exc:  # names the JSON path
             chk.fail("dataset_json", str(exc))
     if info is None or not chk.checks["dataset_json"]["ok"] and not isinstance(info.get("shards"), list):

@@ -1,23 +1,19 @@
 """Data sets for the gp_data.train tests and benchmarks, made from the real fixtures in tests/data/sim.
 
-``make_dataset(out_dir, max_points=...)`` builds a data set in the ``gp_data/1`` format
-(docs/dataset-format.md). When the real builder (``gp_data.build.build_dataset``) exists it is used;
-until then the data set is written here from REAL geometry: for each draped fixture garment, the
-``_sim.obj`` vertices are the xyz side (cm) and their texture coordinates × 100 the (u, v) side,
-``boundary`` is False, ``panel`` is 0. That pairing is not a packed sewing pattern, but it is real,
-correlated 2D/3D geometry of realistic size and count, which is all the training code needs.
+``make_dataset(out_dir, max_points=...)`` runs the real builder (``gp_data.build.build_dataset``)
+on the draped fixtures. ``write_dataset(out_dir, sim_garments(...))`` writes a ``gp_data/1`` data
+set (docs/dataset-format.md) directly from the fixtures' ``_sim.obj`` geometry (xyz = vertices in cm,
+(u, v) = texture coordinates × 100, no boundary, one panel), in layouts the builder does not
+produce: many copies (loader benchmark), fixed row groups that garments straddle (reader tests).
 
-Switching to the builder is the single ``USE_BUILDER`` line below.
-
-Import the fixtures into a test module with ``from conftest_train import train_dataset``; pytest
-only auto-loads ``conftest.py`` (owned by the lead).
+Import the fixtures into a test module with ``pytest_plugins = ["conftest_train"]``; pytest only
+auto-loads ``conftest.py``.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +22,6 @@ import pyarrow.parquet as pq
 import pytest
 
 SIM_ROOT = Path(__file__).resolve().parent / "data" / "sim"
-
-try:  # the one-line switch: use the real builder as soon as it exists
-    from gp_data.build import build_dataset as _build_dataset  # noqa: F401
-
-    USE_BUILDER = True
-except ImportError:
-    USE_BUILDER = False
 
 PARTICLE_SCHEMA = pa.schema(
     [
@@ -247,28 +236,17 @@ def write_dataset(out_dir: Path, garments: list[dict], garments_per_group: int =
     return out_dir
 
 
-def make_dataset(out_dir: Path, max_points: int = 512, copies: int = 1, use_builder: bool | None = None) -> Path:
-    """A ``gp_data/1`` data set of the 5 draped fixtures with at most ``max_points`` particles each."""
-    if use_builder is None:
-        forced = os.environ.get("GP_DATA_TRAIN_FIXTURE")  # "builder" or "sim" forces one path
-        use_builder = forced == "builder" or (forced != "sim" and USE_BUILDER and copies == 1)
-    if use_builder:
-        from gp_data.build import build_dataset
-        from gp_data.config import BuildConfig
+def make_dataset(out_dir: Path, max_points: int = 512) -> Path:
+    """``gpdata build`` of the 5 draped fixtures with at most ``max_points`` particles each (at least
+    4 must come out ok: the 9-panel skirt cannot be coarsened below ~256)."""
+    from gp_data.build import build_dataset
+    from gp_data.config import BuildConfig
 
-        try:
-            build_dataset(SIM_ROOT, out_dir, config=BuildConfig(max_particles=max_points), jobs=1)
-            if len(pq.read_table(Path(out_dir) / "garments.parquet", filters=[("status", "=", "ok")])) >= 4:
-                return Path(out_dir)
-            reason = "fewer than 4 ok garments"
-        except Exception as e:  # the builder is being written concurrently; training tests need data
-            if os.environ.get("GP_DATA_TRAIN_FIXTURE") == "builder":
-                raise
-            reason = f"{type(e).__name__}: {e}"
-        warnings.warn(f"gp_data.build unusable for the training fixture ({reason}); writing it from the sim meshes",
-                      stacklevel=2)
-        out_dir = Path(out_dir).with_name(Path(out_dir).name + "_sim")
-    return write_dataset(out_dir, sim_garments(max_points=max_points, copies=copies), input_root=str(SIM_ROOT))
+    build_dataset(SIM_ROOT, out_dir, config=BuildConfig(max_particles=max_points), jobs=1)
+    ok = len(pq.read_table(Path(out_dir) / "garments.parquet", filters=[("status", "=", "ok")]))
+    if ok < 4:
+        raise RuntimeError(f"the builder made only {ok} ok garments of the fixtures at max_points={max_points}")
+    return Path(out_dir)
 
 
 @pytest.fixture(scope="session")

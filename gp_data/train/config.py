@@ -28,6 +28,10 @@ MODEL_PRESETS: dict[str, tuple[int, int, int]] = {
 }
 
 TEXT_ENCODERS = ("none", "hash", "minilm", "clip")
+PAIRINGS = ("independent", "ot")
+"""Noise couplings of gp_data.train.flow.FlowNoise."""
+T_SAMPLERS = ("random", "stratified")
+"""Time samplers of gp_data.train.flow.FlowNoise."""
 
 # Fields that may change between a run and its resumption: they steer the process, not the maths
 # (except ``steps`` under lr_schedule="cosine", where a new total re-shapes the remaining decay).
@@ -136,10 +140,10 @@ class TrainConfig(ConfigFile):
             raise ConfigError("caption_dropout must lie in [0, 1]")
         if self.t_std <= 0:
             raise ConfigError("t_std must be > 0")
-        if self.pairing not in ("independent", "ot"):
-            raise ConfigError("pairing must be 'independent' or 'ot'")
-        if self.t_sampler not in ("random", "stratified"):
-            raise ConfigError("t_sampler must be 'random' or 'stratified'")
+        if self.pairing not in PAIRINGS:
+            raise ConfigError(f"pairing must be one of {PAIRINGS}, got {self.pairing!r}")
+        if self.t_sampler not in T_SAMPLERS:
+            raise ConfigError(f"t_sampler must be one of {T_SAMPLERS}, got {self.t_sampler!r}")
         if self.ot_jitter < 0:
             raise ConfigError("ot_jitter must be >= 0")
         if self.pairing == "ot" and self.max_points > 2048:

@@ -275,14 +275,11 @@ class GarmentDataset(torch.utils.data.Dataset):
             if end > self._rg_starts[k][-1] or (self.offsets[mine] < 0).any():
                 raise GarmentError("schema_violation", f"garment rows beyond the shard's {self._rg_starts[k][-1]} rows",
                                    file=str(self.root / self.shards[k]), field="row_offset")
-        self._handles: dict[int, object] = {}
         self.rowgroup_cache_bytes = max(0, int(rowgroup_cache_mb * 2**20))
-        # (shard, group, space) -> ((rows, 6) float32 block, garment names or None), least recent first
-        self._cache: OrderedDict[tuple[int, int, str], tuple] = OrderedDict()
-        self._cache_nbytes = 0
         self.decoded_groups = 0  # row groups decoded by this process (benchmarks, tests)
-        self._pid = os.getpid()
-        self._flat = None
+        # Per process: shard handles, the LRU cache (shard, group, space) -> ((rows, 6) float32
+        # block, garment names or None), least recent first, and the flat cache's memory map.
+        self._reset_handles()
         self.cache_path: Path | None = None
         if cache_dir is not None:
             self.cache_path = self._ensure_flat_cache(Path(cache_dir), split, max_points)
@@ -308,21 +305,28 @@ class GarmentDataset(torch.utils.data.Dataset):
         self._reset_handles()
         return path
 
-    # -- pickling: worker processes re-open shards lazily -----------------------------------
+    # -- pickling and forking: worker processes re-open shards lazily ----------------------
+    @staticmethod
+    def _per_process_state() -> dict:
+        """Open files and decoded data: never pickled, never shared with a forked worker."""
+        return {"_handles": {}, "_cache": OrderedDict(), "_cache_nbytes": 0, "_flat": None, "_pid": os.getpid()}
+
     def __getstate__(self):
         state = self.__dict__.copy()
-        state["_handles"], state["_cache"], state["_flat"], state["_cache_nbytes"] = {}, OrderedDict(), None, 0
+        state.update(self._per_process_state())
         return state
 
     def _reset_handles(self) -> None:
-        self._handles, self._cache, self._cache_nbytes, self._flat = {}, OrderedDict(), 0, None
-        self._pid = os.getpid()
+        self.__dict__.update(self._per_process_state())
+
+    def _own_process(self) -> None:
+        if self._pid != os.getpid():  # forked into a DataLoader worker: drop the parent's handles
+            self._reset_handles()
 
     def _file(self, k: int):
         import pyarrow.parquet as pq
 
-        if self._pid != os.getpid():  # forked into a DataLoader worker: never share file handles
-            self._reset_handles()
+        self._own_process()
         f = self._handles.get(k)
         if f is None:
             f = pq.ParquetFile(self.root / self.shards[k], memory_map=self.memory_map)
@@ -370,12 +374,22 @@ class GarmentDataset(torch.utils.data.Dataset):
     def read(self, i: int) -> np.ndarray:
         """Raw particles of garment ``i``: (n, 6) float32 — u, v, x, y, z (cm), boundary (0/1)."""
         if self.cache_path is not None:
-            if self._pid != os.getpid():
-                self._reset_handles()
+            self._own_process()
             if self._flat is None:
                 self._flat = np.load(self.cache_path, mmap_mode="r")
             return np.array(self._flat[self._flat_start[i]:self._flat_start[i + 1]])
         return self._read_parquet(i)
+
+    def read_model(self, i: int) -> np.ndarray:
+        """Model-space particles of garment ``i``: (n, 6) float32 (see :class:`Normalizer`).
+
+        Straight from the shards with a row-group cache, whole decoded groups are normalised once
+        and garments sliced from them; otherwise (flat cache, or no room for a group) the garment
+        alone is normalised. Both give the same bits.
+        """
+        if self.cache_path is None and self.rowgroup_cache_bytes:
+            return self._read_parquet(i, "model")
+        return self.normalizer.normalize(self.read(i))
 
     def _read_parquet(self, i: int, space: str = "raw") -> np.ndarray:
         k, off, n = int(self.shard_ids[i]), int(self.offsets[i]), int(self.lengths[i])
@@ -403,11 +417,7 @@ class GarmentDataset(torch.utils.data.Dataset):
             i = key.index % len(self)
         else:
             i = int(key)
-        if self.cache_path is None and self.normalize_output and self.rowgroup_cache_bytes:
-            x = self._read_parquet(i, "model")  # normalised once per cached row group, not per garment
-        else:
-            p = self.read(i)
-            x = self.normalizer.normalize(p) if self.normalize_output else p
+        x = self.read_model(i) if self.normalize_output else self.read(i)
         item = {"particles": torch.from_numpy(x), "caption": self.captions[i], "index": i}
         if self.noise is not None and isinstance(key, Key):
             x0, t, keep = self.noise.draw(key.epoch, key.index, len(x), x1=x)

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .config import PAIRINGS, T_SAMPLERS
+
 # ----------------------------------------------------------------------------- noise
 OT_MAX_POINTS = 2048
 """Largest garment for ``pairing="ot"`` (an exact n × n assignment per garment and step, O(n³))."""
@@ -58,7 +60,7 @@ class FlowNoise:
     t_sampler: str = "random"
 
     def __post_init__(self):
-        if self.pairing not in ("independent", "ot") or self.t_sampler not in ("random", "stratified"):
+        if self.pairing not in PAIRINGS or self.t_sampler not in T_SAMPLERS:
             raise ValueError(f"unknown pairing {self.pairing!r} or t_sampler {self.t_sampler!r}")
 
     @classmethod
