@@ -23,8 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gp_data.build import build_dataset
 from gp_data.config import DEFAULT
+from gp_data.dataset.build import build_dataset
 
 SHARED = ROOT.parent / "shared" / "data"
 

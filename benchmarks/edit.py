@@ -1,7 +1,7 @@
 """Objective-guided editing on CPU: time per edit against the particle count, the opt_n trade-off
 between fidelity and diversity, and the Sinkhorn EMD against the exact one.
 
-Data: the 5 draped fixtures of tests/data/sim built by ``gp_data.build.build_dataset`` with at most
+Data: the 5 draped fixtures of tests/data/sim built by ``gp_data.dataset.build.build_dataset`` with at most
 ``--max-points`` particles; a tiny GPF is trained on them for ``--train-steps`` steps (or ``--run``
 reuses a run folder). The observation of every edit is a real garment (the dress rand_R88D5W5AG0):
 
@@ -36,8 +36,8 @@ sys.path.insert(0, str(REPO))
 
 
 def build_and_train(work: Path, max_points: int, steps: int) -> tuple[Path, Path]:
-    from gp_data.build import build_dataset
     from gp_data.config import BuildConfig
+    from gp_data.dataset.build import build_dataset
     from gp_data.train.config import TrainConfig
     from gp_data.train.train import train
 
@@ -91,7 +91,7 @@ def bench_time(run, dress: np.ndarray, sizes, steps: int, seed: int) -> list[dic
 
 
 def bench_opt_n(run, dress: np.ndarray, n: int, samples: int, steps: int, seed: int) -> list[dict]:
-    from gp_data import metrics
+    from gp_data.analysis import metrics
     from gp_data.train import edit as E
 
     obj = E.make_objective("pointcloud", dress[:, 2:5], seed=seed)
@@ -112,7 +112,7 @@ def bench_opt_n(run, dress: np.ndarray, n: int, samples: int, steps: int, seed: 
 def bench_emd(gs: dict[str, np.ndarray], sizes, seed: int) -> list[dict]:
     import torch
 
-    from gp_data import metrics
+    from gp_data.analysis import metrics
     from gp_data.train import objectives as O
 
     names = sorted(gs)

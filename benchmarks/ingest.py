@@ -27,7 +27,7 @@ sys.path.insert(0, str(REPO))
 
 
 def _garments(data: Path, which: str) -> list[Path]:
-    from gp_data import ingest
+    from gp_data.stages import ingest
 
     folders = ingest.find_garments(data / ("garmentcode-sim" if which == "sim" else "garmentcode-box"))
     return [f for f in folders if (f / f"{f.name}_boxmesh.obj").is_file()]
@@ -35,7 +35,7 @@ def _garments(data: Path, which: str) -> list[Path]:
 
 def run_one(data: Path, which: str, prefer: str, repeat: int) -> dict:
     """Benchmark one set in this process; returns a JSON-able dict."""
-    from gp_data import ingest, meshio
+    from gp_data.stages import ingest, meshio
 
     folders = _garments(data, which)
     if not folders:

@@ -18,7 +18,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gp_data import metrics as M
+from gp_data.analysis import metrics as M
 
 
 def garment_vertices() -> list[np.ndarray]:

@@ -1,6 +1,6 @@
 """Overfitting check of GPF on CPU: a small model memorises a handful of real garments.
 
-Data: the draped fixtures of tests/data/sim, built by ``gp_data.build.build_dataset`` at
+Data: the draped fixtures of tests/data/sim, built by ``gp_data.dataset.build.build_dataset`` at
 ``--max-points`` particles each at most (4 of the 5 fit 128), with their captions (hash encoder).
 Every ``--eval-every`` steps, each training caption is sampled with its garment's particle count
 (100 Euler steps). The script measures the symmetric Chamfer distance of each sample to the nearest
@@ -54,10 +54,10 @@ SQUARED = {}  # (run, ema) -> mean squared-distance Chamfer (cm^2) of the last e
 def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, seed: int = 0) -> float:
     """Mean over training captions of the Chamfer distance (cm) of a sample to its nearest training garment.
 
-    Also records the squared-distance Chamfer (cm^2; :func:`gp_data.metrics.chamfer`, the
+    Also records the squared-distance Chamfer (cm^2; :func:`gp_data.analysis.metrics.chamfer`, the
     convention of the generation metrics) of the same nearest garment in ``SQUARED``.
     """
-    from gp_data.metrics import chamfer
+    from gp_data.analysis.metrics import chamfer
     from gp_data.train.sample import chamfer_distance, load_run, sample
 
     run = load_run(run_dir, use_ema=use_ema)

@@ -7,7 +7,7 @@ patterns, with the rigid drape as the 3D side). Prints the yield, the failures b
 the garments and the message), the repulsion steps used, and milliseconds per garment for
 ``pack_garment`` alone, wall clock and CPU time (the load and the filter check are timed
 separately). ``--show DIR``
-draws each failed garment (outline points as particles) with :func:`gp_data.show.draw_garment`.
+draws each failed garment (outline points as particles) with :func:`gp_data.analysis.show.draw_garment`.
 """
 from __future__ import annotations
 
@@ -22,14 +22,15 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gp_data import curves, pack, spec
-from gp_data import filter as gfilter
 from gp_data.config import DEFAULT
 from gp_data.errors import GarmentError
+from gp_data.pattern import curves, spec
+from gp_data.stages import layout_check as gfilter
+from gp_data.stages import pack
 
 
 def _draw(pattern, layout, path, title):
-    from gp_data.show import draw_garment
+    from gp_data.analysis.show import draw_garment
 
     uv, xyz, panel = [], [], []
     for i, (p, pl) in enumerate(zip(pattern.panels, layout.placements)):

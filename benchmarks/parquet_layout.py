@@ -24,8 +24,8 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gp_data.build import build_dataset
-from gp_data.shards import LAYOUT, ShardWriter, read_garment_rows, read_info
+from gp_data.dataset.build import build_dataset
+from gp_data.dataset.shards import LAYOUT, ShardWriter, read_garment_rows, read_info
 
 SHARED = ROOT.parent / "shared" / "data"
 

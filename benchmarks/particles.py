@@ -32,11 +32,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gp_data import ingest, lift, remesh
 from gp_data.config import DEFAULT
 from gp_data.errors import GarmentError
+from gp_data.stages import ingest, lift, remesh
 
-HAS_PACK = importlib.util.find_spec("gp_data.pack") is not None
+HAS_PACK = importlib.util.find_spec("gp_data.stages.pack") is not None
 STAGES = ("ingest", "remesh", "lift") + (("pack",) if HAS_PACK else ())
 
 
@@ -48,7 +48,7 @@ def run_stages(folder: Path, config, on_stage=None):
     out["remesh"] = s = wrap("remesh", lambda: remesh.remesh_garment(g, config))
     out["lift"] = wrap("lift", lambda: lift.lift_with_report(g, s, config))
     if HAS_PACK:
-        from gp_data import pack
+        from gp_data.stages import pack
 
         out["pack"] = wrap("pack", lambda: pack.pack_garment(g.pattern, config))
     return out

@@ -41,11 +41,11 @@ def main(argv=None) -> int:
     ap.add_argument("--source-root", default=None)
     args = ap.parse_args(argv)
 
-    from gp_data import validate
+    from gp_data.analysis import validate
 
     ds = Path(args.dataset or args.out or "")
     if args.build:
-        from gp_data.build import build_dataset
+        from gp_data.dataset.build import build_dataset
 
         if not args.out:
             ap.error("--build needs --out")

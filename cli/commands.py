@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json, library_errors, quiet_option
+from gp_data.cli.common import echo_json, library_errors, quiet_option
 
 ALL: list[click.Command] = []
 
@@ -28,7 +28,7 @@ def inspect(folder, as_json):
     Example:
       gpdata inspect tests/data/sim/rand_0NZAEEONY5 --json
     """
-    from gp_data.ingest import inspect_garment
+    from gp_data.stages.ingest import inspect_garment
 
     report = inspect_garment(folder)
     if as_json:
@@ -82,8 +82,8 @@ def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, 
       gpdata build ../shared/data/garmentcode-sim out/sim --jobs 2
       gpdata build raw/ out/ --backend dask --scheduler tcp://10.0.0.5:8786 --resume
     """
-    from gp_data.build import build_dataset
     from gp_data.config import BuildConfig
+    from gp_data.dataset.build import build_dataset
 
     s = build_dataset(raw_dir, out_dir, BuildConfig.load(config_file), jobs=jobs, backend=backend,
                       scheduler=scheduler, resume=resume, overwrite=overwrite, limit=limit, progress=not quiet)
@@ -113,7 +113,7 @@ def filter_cmd(dataset, out, bbox, xyz_bbox, min_particles, max_particles, split
     Example:
       gpdata filter out/sim out/sim-small --max-particles 4000 --split train
     """
-    from gp_data.dsfilter import filter_dataset
+    from gp_data.dataset.filter import filter_dataset
 
     s = filter_dataset(dataset, out, bbox=bbox, xyz_bbox=xyz_bbox, min_particles=min_particles,
                        max_particles=max_particles, split=split,
@@ -139,7 +139,7 @@ def particles(folder, out_dir, density, max_particles, padding, as_json):
       gpdata particles tests/data/sim/rand_0NZAEEONY5 out/shirt --json
     """
     from gp_data.config import BuildConfig
-    from gp_data.particles import write_garment
+    from gp_data.stages.particles import write_garment
 
     cfg = BuildConfig.load(None, density_cm2=density, max_particles=max_particles, padding_cm=padding)
     r = write_garment(folder, out_dir, cfg)
@@ -167,8 +167,8 @@ def show(source, png, garment):
     Example:
       gpdata show tests/data/sim/rand_R88D5W5AG0 --png dress.png
     """
-    from gp_data.particles import read_particle_arrays, show_source
-    from gp_data.show import draw_garment
+    from gp_data.analysis.show import draw_garment
+    from gp_data.stages.particles import read_particle_arrays, show_source
 
     if source.is_dir() and not (source / "particles.parquet").exists():
         title, arrays = show_source(source)  # a raw garment folder: run the pipeline
@@ -198,7 +198,7 @@ def validate(dataset, html, json_path, sample, seed, source_root, quiet):
     Example:
       gpdata validate out/sim --html report.html --json report.json --sample 0
     """
-    from gp_data.validate import validate_dataset
+    from gp_data.analysis.validate import validate_dataset
 
     r = validate_dataset(dataset, sample=sample, seed=seed, html=html, json_path=json_path,
                          source_root=source_root, progress=not quiet)
@@ -231,7 +231,7 @@ def recover(particles, png, as_json):
       gpdata particles tests/data/sim/rand_0NZAEEONY5 out/shirt
       gpdata recover out/shirt/particles.parquet --png shirt-panels.png
     """
-    from gp_data.recover import recover_from_table
+    from gp_data.pattern.recover import recover_from_table
 
     out = recover_from_table(particles, png=png)
     summary = {g: {"n_panels": len(p), "area_cm2": [round(float(q.area), 2) for q in p]} for g, p in out.items()}

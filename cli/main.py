@@ -4,8 +4,7 @@ from __future__ import annotations
 import click
 
 from gp_data import __version__
-
-from . import commands
+from gp_data.cli import commands
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

@@ -10,7 +10,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ConfigError
+from gp_data.errors import ConfigError
 
 
 class ConfigFile:

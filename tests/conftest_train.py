@@ -1,6 +1,6 @@
 """Data sets for the gp_data.train tests and benchmarks, made from the real fixtures in tests/data/sim.
 
-``make_dataset(out_dir, max_points=...)`` runs the real builder (``gp_data.build.build_dataset``)
+``make_dataset(out_dir, max_points=...)`` runs the real builder (``gp_data.dataset.build.build_dataset``)
 on the draped fixtures. ``write_dataset(out_dir, sim_garments(...))`` writes a ``gp_data/1`` data
 set (docs/dataset-format.md) directly from the fixtures' ``_sim.obj`` geometry (xyz = vertices in cm,
 (u, v) = texture coordinates × 100, no boundary, one panel), in layouts the builder does not
@@ -239,8 +239,8 @@ def write_dataset(out_dir: Path, garments: list[dict], garments_per_group: int =
 def make_dataset(out_dir: Path, max_points: int = 512) -> Path:
     """``gpdata build`` of the 5 draped fixtures with at most ``max_points`` particles each (at least
     4 must come out ok: the 9-panel skirt cannot be coarsened below ~256)."""
-    from gp_data.build import build_dataset
     from gp_data.config import BuildConfig
+    from gp_data.dataset.build import build_dataset
 
     build_dataset(SIM_ROOT, out_dir, config=BuildConfig(max_particles=max_points), jobs=1)
     ok = len(pq.read_table(Path(out_dir) / "garments.parquet", filters=[("status", "=", "ok")]))

@@ -17,11 +17,11 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import DATA, SIM_FIXTURES, SPEC_FIXTURES, shared_dir
 
-from gp_data.build import STAGING, build_dataset, discover, split_of
 from gp_data.config import DEFAULT
+from gp_data.dataset.build import STAGING, build_dataset, discover, split_of
+from gp_data.dataset.shards import ColumnStats, read_garment, read_info, sha256_file
 from gp_data.errors import GPDataError
-from gp_data.particles import process_garment
-from gp_data.shards import ColumnStats, read_garment, read_info, sha256_file
+from gp_data.stages.particles import process_garment
 
 REPO = Path(__file__).resolve().parents[1]
 RAW = DATA  # tests/data: sim/ (5 draped) + specs/ (4 pattern-only), found recursively
@@ -188,7 +188,7 @@ def test_jobs2_and_dask_identical(ref, tmp_path):
 
 def test_kill9_then_resume_identical(ref, tmp_path):
     out = tmp_path / "killed"
-    code = ("import sys; from gp_data.build import build_dataset; "
+    code = ("import sys; from gp_data.dataset.build import build_dataset; "
             "build_dataset(sys.argv[1], sys.argv[2], progress=False, chunk_size=1)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(RAW), str(out)], cwd=REPO)
     first = out / STAGING / "chunk-00000.json"
@@ -208,7 +208,7 @@ def test_kill9_then_resume_identical(ref, tmp_path):
 
 def test_resume_redoes_torn_staging(ref, tmp_path, monkeypatch):
     """Staged chunks whose files do not agree are redone; stray temp files are ignored."""
-    from gp_data import build
+    from gp_data.dataset import build
 
     out = tmp_path / "torn"
 

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from conftest import SHARED, SIM_FIXTURES, SPEC_FIXTURES
 
-from gp_data import captions as C
 from gp_data.errors import GarmentError
+from gp_data.stages import captions as C
 
 TYPES = {"shirt", "dress", "skirt", "pants", "jumpsuit"}
 

@@ -6,7 +6,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import SIM_FIXTURES, SPEC_FIXTURES
 
-from cli.main import main
+from gp_data.cli.main import main
 
 PANEL_KEYS = {"name", "side", "n_mesh_vertices", "area_cm2", "uv_fit_residual_cm", "outline_hausdorff_cm",
               "rigid_residual_cm"}

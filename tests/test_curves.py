@@ -4,7 +4,7 @@ import pytest
 import shapely
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, spec_file
 
-from gp_data import curves, spec
+from gp_data.pattern import curves, spec
 from gp_data.records import Edge, Panel
 
 PATTERNS = [spec.load_pattern(spec_file(f)) for f in SIM_FIXTURES + SPEC_FIXTURES]

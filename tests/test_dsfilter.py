@@ -10,17 +10,17 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import DATA
 
-from gp_data.build import build_dataset
 from gp_data.config import DEFAULT
-from gp_data.dsfilter import filter_dataset
-from gp_data.errors import GPDataError
-from gp_data.shards import (
+from gp_data.dataset.build import build_dataset
+from gp_data.dataset.filter import filter_dataset
+from gp_data.dataset.shards import (
     STAT_COLUMNS,
     ColumnStats,
     read_garment,
     read_info,
     sha256_file,
 )
+from gp_data.errors import GPDataError
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """Objective-guided editing (gp_data.train.edit / objectives): Algorithm 1 on a tiny GPF trained here
-on the real fixtures, the torch objectives against gp_data.metrics, and the observation files."""
+on the real fixtures, the torch objectives against gp_data.analysis.metrics, and the observation files."""
 from __future__ import annotations
 
 import json
@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from conftest_train import make_dataset, one_torch_thread  # noqa: F401  (real fixtures; autouse fixture)
 
-from gp_data import metrics
+from gp_data.analysis import metrics
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.train import edit as E
 from gp_data.train import objectives as O
@@ -21,7 +21,6 @@ from gp_data.train.config import TrainConfig
 from gp_data.train.data import GarmentDataset
 from gp_data.train.sample import load_run, sample, write_ply
 from gp_data.train.train import train
-
 
 N = 256  # particles per edit (the fixtures are built with at most 256)
 STEPS = 40

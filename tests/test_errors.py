@@ -16,9 +16,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import broken_inputs as bi
 
-from gp_data import ingest, meshio
 from gp_data.config import DEFAULT
 from gp_data.errors import CATEGORIES, GarmentError
+from gp_data.stages import ingest, meshio
 
 
 # ----------------------------------------------------------------------------- corruptions

@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 from conftest_train import make_dataset, one_torch_thread  # noqa: F401  (real fixtures; autouse fixture)
 
 from gp_data.errors import GarmentError
-from gp_data.recover import recover_panels
+from gp_data.pattern.recover import recover_panels
 from gp_data.train.config import TrainConfig
 from gp_data.train.evaluate import evaluate_sets, load_sets, pattern_stats
 from gp_data.train.sample import sample, write_ply

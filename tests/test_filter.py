@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, spec_file
 
-from gp_data import filter as gfilter
-from gp_data import pack, spec
 from gp_data.config import DEFAULT
+from gp_data.pattern import spec
+from gp_data.stages import layout_check as gfilter
+from gp_data.stages import pack
 
 
 def _square(x0, y0, side=10.0):

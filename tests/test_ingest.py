@@ -18,9 +18,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import broken_inputs as bi
 
-from gp_data import curves, ingest, meshio
 from gp_data.errors import CATEGORIES, GarmentError
+from gp_data.pattern import curves
 from gp_data.records import Garment
+from gp_data.stages import ingest, meshio
 
 DATA = Path(__file__).resolve().parent / "data"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -11,9 +11,9 @@ from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir
 from scipy.spatial import cKDTree
 from test_remesh import check_samples, curve_distance, near_curve
 
-from gp_data import ingest, lift, remesh
 from gp_data.config import DEFAULT
 from gp_data.errors import GarmentError
+from gp_data.stages import ingest, lift, remesh
 
 SURFACE_TOL_CM = 1e-4
 SEAM_TOL_CM = 0.5

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from gp_data import meshio
 from gp_data.errors import GarmentError
+from gp_data.stages import meshio
 
 DATA = Path(__file__).resolve().parent / "data" / "sim"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"

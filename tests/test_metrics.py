@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from conftest import SIM_FIXTURES
 
-from gp_data import metrics as M
+from gp_data.analysis import metrics as M
 
 
 @cache

@@ -7,10 +7,11 @@ import shapely
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 from scipy.spatial.distance import pdist
 
-from gp_data import curves, pack, spec
-from gp_data import filter as gfilter
 from gp_data.config import DEFAULT
+from gp_data.pattern import curves, spec
 from gp_data.records import Placement
+from gp_data.stages import layout_check as gfilter
+from gp_data.stages import pack
 
 FIXTURES = SIM_FIXTURES + SPEC_FIXTURES
 
@@ -162,7 +163,7 @@ def test_fit_shift_moves_a_side_only_when_that_rescues_it():
 def test_draw_garment_writes_a_png(tmp_path):
     from matplotlib.image import imread
 
-    from gp_data.show import draw_garment
+    from gp_data.analysis.show import draw_garment
 
     pat = _load(SIM_FIXTURES[0])
     layout = pack.pack_garment(pat)

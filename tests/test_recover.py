@@ -1,7 +1,7 @@
 """Particles -> panels recovery (the paper's Delaunay baseline) and its Panel Acc / IoU scores.
 
 Particles come from real specifications: either our own pipeline
-(``gp_data.particles.garment_particles``) or, independently of it, a quality mesh of every
+(``gp_data.stages.particles.garment_particles``) or, independently of it, a quality mesh of every
 panel's exact outline made here with ``triangle`` (outline samples flagged as boundary),
 panels laid side by side with a gap.
 """
@@ -13,10 +13,10 @@ import shapely
 import triangle
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 
-from gp_data import recover as R
-from gp_data.curves import panel_area, panel_outline
 from gp_data.errors import GarmentError
-from gp_data.spec import load_pattern
+from gp_data.pattern import recover as R
+from gp_data.pattern.curves import panel_area, panel_outline
+from gp_data.pattern.spec import load_pattern
 
 FOLDERS = SIM_FIXTURES + SPEC_FIXTURES
 
@@ -46,7 +46,7 @@ def mesh_particles(pattern, spacing=2.5, gap=6.0):
 
 def _pipeline():
     try:
-        from gp_data.particles import garment_particles
+        from gp_data.stages.particles import garment_particles
     except ImportError as exc:  # the particle pipeline is optional for these tests
         pytest.skip(f"particle pipeline not available: {exc}")
     return garment_particles

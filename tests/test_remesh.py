@@ -11,9 +11,10 @@ import shapely
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 from scipy.spatial import cKDTree
 
-from gp_data import curves, remesh, spec
 from gp_data.config import DEFAULT
 from gp_data.errors import GarmentError
+from gp_data.pattern import curves, spec
+from gp_data.stages import remesh
 
 # Panels whose outline holds at most this share of area/density particles must be within
 # 10% of area/density (on all real data the worst such panel is at 1.07; misses start at
@@ -30,7 +31,7 @@ def curve_distance(panel, i: int, pts: np.ndarray):
 
     Straight edges: exact projection. Curves: nearest of 4097 curve samples, then 40
     golden-section steps on the parameter bracket around it (bracket ~1e-12 in t), using
-    :func:`gp_data.curves.edge_points` only: independent of the remesher's sampling.
+    :func:`gp_data.pattern.curves.edge_points` only: independent of the remesher's sampling.
     """
     pts = np.asarray(pts, dtype=np.float64)
     edge = panel.edges[i]
@@ -262,7 +263,7 @@ def test_deterministic_in_process_and_across_processes():
     assert digest(a) == digest(b)
     code = (
         "import hashlib, numpy as np, sys; sys.path.insert(0, 'tests');"
-        "from gp_data import remesh, spec; from test_remesh import digest;"
+        "from gp_data.stages import remesh; from gp_data.pattern import spec; from test_remesh import digest;"
         f"print(digest(remesh.remesh_pattern(spec.load_pattern({str(spec_file(folder))!r}))))"
     )
     root = spec_file(folder).parents[4]

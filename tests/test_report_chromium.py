@@ -31,8 +31,8 @@ def _chromium(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def report_html(tmp_path_factory) -> tuple[Path, dict]:
-    from gp_data.build import build_dataset
-    from gp_data.validate import validate_dataset
+    from gp_data.analysis.validate import validate_dataset
+    from gp_data.dataset.build import build_dataset
 
     tmp = tmp_path_factory.mktemp("report")
     build_dataset(DATA, tmp / "ds", progress=False)

@@ -1,4 +1,4 @@
-"""gp_data.shards: schemas, deterministic atomic Parquet writing, shard/row-group boundaries, stats."""
+"""gp_data.dataset.shards: schemas, deterministic atomic Parquet writing, shard/row-group boundaries, stats."""
 from __future__ import annotations
 
 import json
@@ -9,10 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import SIM_FIXTURES
 
-from gp_data import shards
-from gp_data.meshio import read_obj
-from gp_data.resources import load_schema
-from gp_data.shards import (
+from gp_data.dataset import shards
+from gp_data.dataset.shards import (
     LAYOUT,
     ColumnStats,
     ShardWriter,
@@ -22,6 +20,8 @@ from gp_data.shards import (
     sha256_file,
     write_parquet,
 )
+from gp_data.resources import load_schema
+from gp_data.stages.meshio import read_obj
 
 
 def real_tables(sizes: list[int]) -> list[pa.Table]:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 
-from gp_data import curves, spec
 from gp_data.errors import GarmentError
+from gp_data.pattern import curves, spec
 
 
 @pytest.mark.parametrize("folder", SIM_FIXTURES + SPEC_FIXTURES, ids=lambda p: p.name)

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from conftest import DATA, SHARED, SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 
-from gp_data import pack, spec, tree
 from gp_data.errors import ConfigError
+from gp_data.pattern import spec
+from gp_data.stages import pack, tree
 
 
 def _names(folders):

@@ -16,8 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from gp_data import shards
-from gp_data.validate import (
+from gp_data.analysis.validate import (
     _point_triangle_distance,
     check_integrity,
     garment_geometry,
@@ -25,13 +24,14 @@ from gp_data.validate import (
     surface_distance,
     validate_dataset,
 )
+from gp_data.dataset import shards
 
 DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    from gp_data.build import build_dataset
+    from gp_data.dataset.build import build_dataset
 
     out = tmp_path_factory.mktemp("validate") / "ds"
     build_dataset(DATA, out, progress=False)
@@ -312,8 +312,8 @@ def test_tampered_stats(built, tmp_path):
 
 
 def test_many_shards_and_a_missing_one(tmp_path):
-    from gp_data.build import build_dataset
     from gp_data.config import DEFAULT
+    from gp_data.dataset.build import build_dataset
 
     ds = tmp_path / "ds"
     build_dataset(DATA / "specs", ds, config=DEFAULT.replace(shard_rows=2500), progress=False)

@@ -23,6 +23,6 @@ except ImportError as e:  # pragma: no cover - exercised only without torch
         "gp_data.train needs PyTorch: install the training extra with `pip install gp_data[train]`"
     ) from e
 
-from .config import MODEL_PRESETS, TrainConfig
+from gp_data.train.config import MODEL_PRESETS, TrainConfig
 
 __all__ = ["MODEL_PRESETS", "TrainConfig"]

@@ -15,8 +15,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from ..config import ConfigFile
-from ..errors import ConfigError
+from gp_data.config import ConfigFile
+from gp_data.errors import ConfigError
 
 # (depth, width, heads). small/base/large/xl follow DiT; xl is the paper's LightningDiT-XL size.
 MODEL_PRESETS: dict[str, tuple[int, int, int]] = {

@@ -57,7 +57,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ..errors import ConfigError, GarmentError
+from gp_data.errors import ConfigError, GarmentError
 
 log = logging.getLogger(__name__)
 

@@ -60,10 +60,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ConfigError, GarmentError
-from ..meshio import read_ply_vertices
-from .flow import time_grid
-from .objectives import Objective, Projection, view_matrix
+from gp_data.errors import ConfigError, GarmentError
+from gp_data.stages.meshio import read_ply_vertices
+from gp_data.train.flow import time_grid
+from gp_data.train.objectives import Objective, Projection, view_matrix
 
 
 # ----------------------------------------------------------------------------- tasks
@@ -153,7 +153,7 @@ def read_silhouette(path: str | Path, n_points: int, bounds=None, seed: int = 0)
     """
     from PIL import Image, UnidentifiedImageError
 
-    from ..metrics import resample
+    from gp_data.analysis.metrics import resample
 
     path = Path(path)
     if not path.is_file():
@@ -369,7 +369,7 @@ def _velocity(run, x, t, mask, tokens, tmask, keep, cfg_scale: float, autocast: 
 
 
 def _as_run(run, device: str = "cpu"):
-    from .sample import Run, load_run
+    from gp_data.train.sample import Run, load_run
 
     return run if isinstance(run, Run) else load_run(run, device=device)
 
@@ -404,7 +404,7 @@ def guided_sample(run, n_points: int, objective: Objective, stop_t: float = DEFA
     before its first gradient step (mean-reduced, the units of ``objective``); ``seconds``, ``guided_steps``,
     ``objective_seconds`` (time in L and its gradient), ``settings``.
     """
-    from .sample import _context, _split_sample
+    from gp_data.train.sample import _context, _split_sample
 
     run = _as_run(run, device)
     defaults = LOSS_DEFAULTS[objective.loss]
@@ -543,7 +543,7 @@ def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path
     ``baseline``), ``objective_mean``, ``objective_unguided_mean`` (floats), ``ratio`` (mean guided /
     mean unguided), ``seconds``, ``seconds_unguided``, ``guided_steps``, ``files``.
     """
-    from .sample import _write
+    from gp_data.train.sample import _write
 
     run_dir = Path(run_dir)
     out = Path(out_dir)

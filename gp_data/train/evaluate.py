@@ -2,9 +2,9 @@
 
 :func:`evaluate_sets` computes, on the 3D side, the seed paper's COV, MMD and 1-NNA
 (supplementary "Generation Metrics") with the Chamfer distance between point sets resampled to a
-fixed count (:func:`gp_data.metrics.generation_metrics`: squared-distance Chamfer in cm², one
+fixed count (:func:`gp_data.analysis.metrics.generation_metrics`: squared-distance Chamfer in cm², one
 cKDTree per set, a progress bar over pairs), and on the pattern side the training-free round trip
-of :mod:`gp_data.recover` on every garment's (u, v, boundary) particles: the number of recovered
+of :mod:`gp_data.pattern.recover` on every garment's (u, v, boundary) particles: the number of recovered
 panels, how many of them hold boundary particles, and the share of boundary particles.
 
 Sources (:func:`load_sets`), for both ``generated`` and ``reference``
@@ -15,7 +15,7 @@ Sources (:func:`load_sets`), for both ``generated`` and ``reference``
   ``edit.parquet`` ...): every file with the columns u v x y z boundary (others, e.g.
   ``panels.parquet``, are skipped); each file is split by its ``garment`` column (the file stem
   names a file without one). A folder without such Parquet files is read as PLY files (one set
-  each, :func:`gp_data.meshio.read_ply_vertices`; x y z required, u v boundary optional);
+  each, :func:`gp_data.stages.meshio.read_ply_vertices`; x y z required, u v boundary optional);
 * a Parquet file with a ``garment`` column (one set per garment, in order of first appearance);
 * a PLY file (one set).
 
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import GarmentError
+from gp_data.errors import GarmentError
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,7 @@ def _parquet_sets(path: Path, stem_prefix: bool = False) -> list[tuple[str, np.n
 
 
 def _ply_set(path: Path) -> tuple[str, np.ndarray]:
-    from ..meshio import read_ply_vertices
+    from gp_data.stages.meshio import read_ply_vertices
 
     v = read_ply_vertices(path)
     missing = [c for c in ("x", "y", "z") if c not in v]
@@ -122,7 +122,7 @@ def load_sets(source: str | Path, split: str = "all", max_sets: int | None = Non
         raise GarmentError("missing_file", "evaluation source not found", file=str(p))
     sets: list[tuple[str, np.ndarray]] = []
     if p.is_dir() and (p / "dataset.json").exists():
-        from .data import GarmentDataset
+        from gp_data.train.data import GarmentDataset
 
         ds = GarmentDataset(p, split=split, normalize=False)
         idx = np.arange(len(ds))
@@ -161,10 +161,10 @@ def load_sets(source: str | Path, split: str = "all", max_sets: int | None = Non
 
 # ----------------------------------------------------------------------------- pattern side
 def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, config=None) -> dict:
-    """Round-trip figures of :func:`gp_data.recover.recover_panels` on every set with (u, v, boundary).
+    """Round-trip figures of :func:`gp_data.pattern.recover.recover_panels` on every set with (u, v, boundary).
 
     Per garment the recovery's clusters (= its recovered panels, empty ones included), computed once
-    with :func:`gp_data.recover.recover_triangles`, give
+    with :func:`gp_data.pattern.recover.recover_triangles`, give
 
     * ``n_panels``: recovered panels (``len(recover_panels(uv, boundary))``);
     * ``n_empty``: panels whose triangles were all removed (no area);
@@ -178,7 +178,7 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
     figures (``n_panels`` also as ``n_panels_median`` and a histogram ``n_panels_hist``),
     ``garments_with_boundary`` (share with any boundary particle).
     """
-    from ..recover import DEFAULT_RECOVER, recover_triangles
+    from gp_data.pattern.recover import DEFAULT_RECOVER, recover_triangles
 
     cfg = config or DEFAULT_RECOVER
     rows = []
@@ -225,7 +225,7 @@ def evaluate_sets(generated, reference, n_points: int = 2048, seed: int = 0, pro
     generated, reference : sources of :func:`load_sets` (data-set folder, folder of particle
         files or sample outputs, Parquet file with a ``garment`` column, PLY file), or lists of
         (name, (n, 6) particles) / (n, 3) xyz arrays
-    n_points : every set's xyz is resampled to this many points (:func:`gp_data.metrics.resample`;
+    n_points : every set's xyz is resampled to this many points (:func:`gp_data.analysis.metrics.resample`;
         the paper uses 8,192 surface points per garment)
     seed : resampling (and ``max_sets`` subset) seed
     progress : progress bars (reading, Chamfer pairs, recovery)
@@ -241,7 +241,7 @@ def evaluate_sets(generated, reference, n_points: int = 2048, seed: int = 0, pro
     dict: ``cov`` (%), ``mmd`` (cm², squared-distance Chamfer), ``one_nna`` (%), ``n_generated``,
     ``n_reference``, ``n_points``, ``pattern`` {``generated``, ``reference``}, ``seconds``.
     """
-    from .. import metrics
+    from gp_data.analysis import metrics
 
     t0 = time.perf_counter()
     gen = _as_sets(generated, split, max_sets, seed, progress)

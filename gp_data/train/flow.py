@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .config import PAIRINGS, T_SAMPLERS
+from gp_data.train.config import PAIRINGS, T_SAMPLERS
 
 # ----------------------------------------------------------------------------- noise
 OT_MAX_POINTS = 2048

@@ -213,7 +213,7 @@ class GPF(nn.Module):
 
 def build_model(config, text_dim: int | None = None) -> GPF:
     """A :class:`GPF` sized by a :class:`~gp_data.train.config.TrainConfig`."""
-    from .text import encoder_dim
+    from gp_data.train.text import encoder_dim
 
     depth, width, heads = config.dims
     if text_dim is None:
@@ -234,7 +234,7 @@ def count_parameters(config=None, text_dim: int = 768, **kw) -> int:
 
 def parameter_table(text_dim: int = 768, swiglu: bool = False) -> list[tuple[str, int, int, int, int]]:
     """(preset, depth, width, heads, parameters) for every preset (text tokens of ``text_dim``, CLIP-L size)."""
-    from .config import MODEL_PRESETS
+    from gp_data.train.config import MODEL_PRESETS
 
     return [(name, d, w, h, count_parameters(None, text_dim=text_dim, depth=d, width=w, heads=h, swiglu=swiglu))
             for name, (d, w, h) in MODEL_PRESETS.items()]

@@ -16,7 +16,7 @@ Projections (the paper's forward transformations ``A``)
 Losses
 ------
 * :func:`chamfer` (symmetric) and :func:`one_sided_chamfer` (``a`` inside ``b``: every point of
-  ``a`` to its nearest point of ``b``), squared Euclidean by default like :mod:`gp_data.metrics`.
+  ``a`` to its nearest point of ``b``), squared Euclidean by default like :mod:`gp_data.analysis.metrics`.
   Nearest neighbours are found without gradient by :func:`nearest` (``torch.cdist`` on row blocks
   of ``block`` points: memory ``block × m``, never ``n × m`` beyond one block); the loss is then
   the differentiable distance over the matched pairs, whose gradient equals that of the min.
@@ -34,7 +34,7 @@ Losses
   ``block × m`` arrays). Accuracy and time against the exact EMD are measured by
   ``benchmarks/edit.py`` (see docs/editing.md).
 
-Reductions: ``"mean"`` gives the figures of :mod:`gp_data.metrics` (EMD in cm, squared Chamfer in
+Reductions: ``"mean"`` gives the figures of :mod:`gp_data.analysis.metrics` (EMD in cm, squared Chamfer in
 cm²); ``"sum"`` the per-point sums that the guidance differentiates (the gradient on one point
 then does not shrink with the number of points).
 """
@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..errors import ConfigError
+from gp_data.errors import ConfigError
 
 EMD_EXACT_MAX_AUTO = 256
 """``method="auto"`` uses the exact assignment up to this many points, Sinkhorn above. Measured in
@@ -221,7 +221,7 @@ def one_sided_chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = True, re
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = True, reduction: str = "mean",
             block: int = 2048) -> torch.Tensor:
     """Symmetric Chamfer ``reduce_i min_j |a_i-b_j|² + reduce_j min_i |a_i-b_j|²`` (the
-    :func:`gp_data.metrics.chamfer` convention with ``reduction="mean"``)."""
+    :func:`gp_data.analysis.metrics.chamfer` convention with ``reduction="mean"``)."""
     return one_sided_chamfer(a, b, squared, reduction, block) + one_sided_chamfer(b, a, squared, reduction, block)
 
 
@@ -524,13 +524,13 @@ class Objective:
         EMD compares equal-size sets: the target is resampled to exactly ``n`` points (either
         solver, so their values agree). The Chamfer losses keep up to ``n`` points: the guidance
         sums over observed points, and a much denser observation would multiply the pull on each
-        sample point. Resampling uses :func:`gp_data.metrics.resample` seeded by ``seed`` (cached).
+        sample point. Resampling uses :func:`gp_data.analysis.metrics.resample` seeded by ``seed`` (cached).
         """
         m = len(self.target)
         if (m == n) if self.loss == "emd" else (m <= n):
             return self.target
         if n not in self._resampled:
-            from ..metrics import resample
+            from gp_data.analysis.metrics import resample
 
             self._resampled[n] = resample(self.target, n, np.random.default_rng(self.seed))
         return self._resampled[n]
@@ -581,11 +581,11 @@ class Objective:
         return "balanced" if self.balanced and self.loss != "emd" else "sum"
 
     def value(self, particles: np.ndarray) -> float:
-        """The objective of one finished sample (n, 6) cm as reported (numpy, :mod:`gp_data.metrics`).
+        """The objective of one finished sample (n, 6) cm as reported (numpy, :mod:`gp_data.analysis.metrics`).
 
         EMD: exact assignment up to ``EMD_EXACT_MAX`` points (cm); Chamfer: squared, mean (cm²).
         """
-        from .. import metrics
+        from gp_data.analysis import metrics
 
         pts = self.projection(np.asarray(particles, dtype=np.float64))
         if self.loss == "one_sided_chamfer":

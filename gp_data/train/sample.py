@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ConfigError
-from .config import TrainConfig
-from .data import Normalizer
-from .flow import EMA, euler_sample
-from .models import build_model
-from .text import get_encoder
+from gp_data.errors import ConfigError
+from gp_data.train.config import TrainConfig
+from gp_data.train.data import Normalizer
+from gp_data.train.flow import EMA, euler_sample
+from gp_data.train.models import build_model
+from gp_data.train.text import get_encoder
 
 
 # ----------------------------------------------------------------------------- run loading
@@ -64,7 +64,7 @@ def _checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
 
 def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True, device: str = "cpu") -> Run:
     """The model of a run folder (EMA weights by default), in eval mode on ``device``."""
-    from .train import load_checkpoint
+    from gp_data.train.train import load_checkpoint
 
     run_dir = Path(run_dir)
     ck = load_checkpoint(_checkpoint_path(run_dir, checkpoint))

@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ConfigError
-from .config import RESUMABLE_FIELDS, TrainConfig
-from .data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
-from .flow import EMA, FlowNoise, flow_loss, make_optimizer, make_scheduler
-from .models import build_model
-from .text import get_encoder
+from gp_data.errors import ConfigError
+from gp_data.train.config import RESUMABLE_FIELDS, TrainConfig
+from gp_data.train.data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
+from gp_data.train.flow import EMA, FlowNoise, flow_loss, make_optimizer, make_scheduler
+from gp_data.train.models import build_model
+from gp_data.train.text import get_encoder
 
 log = logging.getLogger(__name__)
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import DEFAULT, BuildConfig
-from .records import Layout, Pattern
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.records import Layout, Pattern
 
 DISTANCE_TOL_CM = 1e-6
 """Slack on the padded-distance test, for floating-point noise only (cm)."""
@@ -31,7 +31,7 @@ def packed_outlines(pattern: Pattern, layout: Layout, max_segment_cm: float | No
     list of (m_i, 2) float64, cm, in (u, v), the side offset included; ``max_segment_cm``
     defaults to ``DEFAULT.curve_max_segment_cm``.
     """
-    from . import curves
+    from gp_data.pattern import curves
 
     seg = DEFAULT.curve_max_segment_cm if max_segment_cm is None else max_segment_cm
     if len(layout.placements) != len(pattern.panels):

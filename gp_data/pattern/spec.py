@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DEFAULT
-from .errors import GarmentError
-from .records import Edge, Panel, Pattern, Stitch, freeze
+from gp_data.config import DEFAULT
+from gp_data.errors import GarmentError
+from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
 CURVE_KINDS = ("quadratic", "cubic", "circle")
 
@@ -32,7 +32,7 @@ def _validator():
     import fastjsonschema
     import jsonschema
 
-    from .resources import load_schema
+    from gp_data.resources import load_schema
 
     schema = load_schema("specification.schema.json")
     return fastjsonschema.compile(schema), jsonschema.Draft7Validator(schema)
@@ -194,7 +194,7 @@ def _reverse_loop(panel: Panel) -> Panel:
 
 def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True) -> Pattern:
     """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
-    from . import curves
+    from gp_data.pattern import curves
 
     validate_schema(doc, source)
     _check_finite(doc, source)

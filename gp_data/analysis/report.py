@@ -7,7 +7,7 @@ into ``#img-status`` (``data-loaded`` / ``data-total``): a headless browser's du
 tells whether every image renders (``tests/test_report_chromium.py``).
 
 Entry point: :func:`write_html(report, path, garments)` with the dict of
-:func:`gp_data.validate.validate_dataset`.
+:func:`gp_data.analysis.validate.validate_dataset`.
 """
 from __future__ import annotations
 
@@ -179,7 +179,7 @@ def garment_png(parts: dict, title: str | None = None) -> str:
     ax.tick_params(labelsize=6)
     ax.spines[["top", "right"]].set_visible(False)
     a3 = fig.add_subplot(gs[1], projection="3d")
-    from .show import scatter_upright
+    from gp_data.analysis.show import scatter_upright
 
     scatter_upright(a3, xyz, zoom=1.25, s=s_in * 0.8, c=col, linewidths=0, depthshade=False, rasterized=True)
     a3.view_init(elev=12, azim=-62)
@@ -354,7 +354,7 @@ def render_html(report: dict, garments: dict | None = None) -> str:
 
     Parameters
     ----------
-    report : the dict of :func:`gp_data.validate.validate_dataset`
+    report : the dict of :func:`gp_data.analysis.validate.validate_dataset`
     garments : {"random": [(per-garment record, particles dict)], "worst": [...]}; a particles
         dict holds uv (n, 2) cm, xyz (n, 3) cm, boundary (n,) bool, panel (n,) int
     """
@@ -384,7 +384,7 @@ def render_html(report: dict, garments: dict | None = None) -> str:
 
 def write_html(report: dict, path, garments: dict | None = None) -> Path:
     """Render :func:`render_html` and write it atomically to ``path``."""
-    from .shards import atomic_write_bytes
+    from gp_data.dataset.shards import atomic_write_bytes
 
     path = Path(path)
     atomic_write_bytes(path, render_html(report, garments).encode("utf-8"))

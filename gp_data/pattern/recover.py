@@ -13,7 +13,7 @@ Implementation (all vectorised; Python loops only over the few clusters):
 2. clustering = connected components of the radius graph ``|p_i - p_j| <= cluster_factor·s``
    (``cKDTree.query_pairs`` + ``scipy.sparse.csgraph.connected_components``): DBSCAN with
    ``min_samples = 1`` (every particle is a core point), clusters under ``min_points`` dropped.
-   Measured on the 312 real garments through :func:`gp_data.particles.garment_particles`: the
+   Measured on the 312 real garments through :func:`gp_data.stages.particles.garment_particles`: the
    largest gap inside a panel (its minimum-spanning-tree bottleneck) is at most 2.14 s and the
    closest particles of two packed panels are at least 4.14 s apart; the default 3 s sits in
    the middle of that window;
@@ -34,7 +34,7 @@ Implementation (all vectorised; Python loops only over the few clusters):
      concave corners and concave hems open up, corners and strips stay;
 4. a panel's region = union of its kept triangles (``shapely.coverage_union_all``).
 
-Measured (clean particles from :func:`gp_data.particles.garment_particles`, truth = packed exact
+Measured (clean particles from :func:`gp_data.stages.particles.garment_particles`, truth = packed exact
 outlines; Panel Acc / Panel IoU):
 
 =====================================  ===============  ===============  ===============
@@ -61,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GarmentError
+from gp_data.errors import GarmentError
 
 BOUNDARY_RULES = ("outline", "long", "paper")
 
@@ -397,7 +397,7 @@ def truth_polygons(pattern, layout, max_segment_cm: float = 0.25) -> list:
     """
     import shapely
 
-    from .curves import panel_outline
+    from gp_data.pattern.curves import panel_outline
 
     out = []
     for panel, pl in zip(pattern.panels, layout.placements):
@@ -410,10 +410,10 @@ def evaluate_garment(folder, config=None, recover_config: RecoverConfig = DEFAUL
     """Run the particle pipeline on one garment folder, recover its panels, score them.
 
     Returns the :func:`score_recovery` dict plus ``garment``, ``n_particles`` and ``spacing``.
-    Raises what :func:`gp_data.particles.garment_particles` raises.
+    Raises what :func:`gp_data.stages.particles.garment_particles` raises.
     """
-    from .config import DEFAULT
-    from .particles import garment_particles
+    from gp_data.config import DEFAULT
+    from gp_data.stages.particles import garment_particles
 
     garment, _, layout, parts = garment_particles(folder, config or DEFAULT)
     uv = parts.uv.astype(np.float64)

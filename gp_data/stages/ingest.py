@@ -26,10 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import curves, meshio, spec
-from .config import DEFAULT, BuildConfig
-from .errors import GarmentError
-from .records import Garment, Panel, PanelMesh, Pattern, freeze
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.errors import GarmentError
+from gp_data.pattern import curves, spec
+from gp_data.records import Garment, Panel, PanelMesh, Pattern, freeze
+from gp_data.stages import meshio
 
 PREFER = ("obj", "ply")
 
@@ -395,7 +396,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     Raises
     ------
     GarmentError
-        Spec categories from :func:`gp_data.spec.load_pattern`; ``missing_file``,
+        Spec categories from :func:`gp_data.pattern.spec.load_pattern`; ``missing_file``,
         ``mesh_parse_error``, ``non_finite``, ``vertex_count_mismatch``,
         ``segmentation_mismatch``, ``uv_fit_failed``, ``outline_mismatch``, ``degenerate_mesh``.
     """

@@ -23,8 +23,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .errors import GPDataError
-from .resources import load_schema
+from gp_data.errors import GPDataError
+from gp_data.resources import load_schema
 
 FORMAT = "gp_data/1"
 PARTICLE_COLUMNS = ("garment", "panel", "u", "v", "x", "y", "z", "boundary")

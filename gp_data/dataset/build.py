@@ -35,10 +35,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from . import __version__
-from .config import DEFAULT, BuildConfig
-from .errors import GPDataError
-from .shards import (
+from gp_data import __version__
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.shards import (
     FORMAT,
     LAYOUT,
     TABLE_LAYOUT,
@@ -56,6 +55,7 @@ from .shards import (
     temp_path,
     write_parquet,
 )
+from gp_data.errors import GPDataError
 
 STAGING = ".staging"
 DEFAULT_CHUNK = 64
@@ -65,11 +65,11 @@ _OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAG
 
 # ----------------------------------------------------------------------------- discovery
 def discover(root: str | Path) -> list[Path]:
-    """The garment folders of ``root`` (:func:`gp_data.ingest.find_garments`) in build order:
+    """The garment folders of ``root`` (:func:`gp_data.stages.ingest.find_garments`) in build order:
     sorted by (folder name, path relative to ``root``), so the order, and hence the shards,
     do not depend on how the input is nested.
     """
-    from .ingest import find_garments
+    from gp_data.stages.ingest import find_garments
 
     root = Path(root)
     return sorted(find_garments(root), key=lambda p: (p.name, _rel(p, root)))
@@ -199,7 +199,7 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
     Writes ``staging/chunk-<index>.arrow`` then ``staging/chunk-<index>.json``, atomically.
     Returns a small summary (counts, worker pid, peak RSS) for progress reporting.
     """
-    from .particles import GarmentResult, process_garment
+    from gp_data.stages.particles import GarmentResult, process_garment
 
     t0 = time.perf_counter()
     staging = Path(staging)
@@ -448,7 +448,7 @@ def validate_info(doc: dict) -> None:
     """Check a dataset.json document against schemas/dataset.schema.json."""
     import jsonschema
 
-    from .resources import load_schema
+    from gp_data.resources import load_schema
 
     try:
         jsonschema.validate(doc, load_schema("dataset.schema.json"))

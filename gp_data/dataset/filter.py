@@ -26,10 +26,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .build import _check_out_dir, _writer_versions, clear_dataset, write_dataset
-from .config import BuildConfig
-from .errors import GPDataError
-from .shards import read_garments, read_info, read_panels, sha256_file
+from gp_data.config import BuildConfig
+from gp_data.dataset.build import (
+    _check_out_dir,
+    _writer_versions,
+    clear_dataset,
+    write_dataset,
+)
+from gp_data.dataset.shards import read_garments, read_info, read_panels, sha256_file
+from gp_data.errors import GPDataError
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 The tree itself is data (``schemas/panel_tree.json``): an ordered list of regular expressions
 over panel names, each naming a *node* such as ``top/torso/sleeve``. A panel's tree path is
-``root/<side>/<node>`` (``side`` from :func:`gp_data.spec.panel_side`), e.g.
+``root/<side>/<node>`` (``side`` from :func:`gp_data.pattern.spec.panel_side`), e.g.
 ``root/front/top/torso/sleeve`` for ``left_sleeve_f``. A name that no rule matches is attached
 directly to its side (``root/<side>``) and reported as a fallback; it is never dropped.
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
+from gp_data.errors import ConfigError
 
 SIDES = ("front", "back")
 
@@ -104,7 +104,7 @@ def parse_tree(doc: dict, source: str = "panel_tree.json") -> PanelTree:
 def _load_cached(path: str | None) -> PanelTree:
     import json
 
-    from .resources import load_schema
+    from gp_data.resources import load_schema
 
     if path is None:
         return parse_tree(load_schema("panel_tree.json"))

@@ -23,11 +23,11 @@
    - the translation puts the panel's area centroid where the view puts it:
      ``t = V·T_xy + A·c − Q·c``, so foreshortened panels start centred on their projection.
 
-   **Orientation.** :func:`gp_data.curves.panel_outline` is counter-clockwise in panel-local
+   **Orientation.** :func:`gp_data.pattern.curves.panel_outline` is counter-clockwise in panel-local
    coordinates, so its packed image is counter-clockwise when ``mirror`` is False and clockwise
    (consistently mirrored) when it is True; in both cases one sees the panel from the side that
    faces the viewer of its garment side, never inside-out relative to the 3D drape.
-3. **Repulsion over the semantic tree** (:mod:`gp_data.tree`, per side): the forest of panels is
+3. **Repulsion over the semantic tree** (:mod:`gp_data.stages.tree`, per side): the forest of panels is
    visited children before parents; at each node, first the child subtrees (siblings) are pushed
    apart, then the children are pushed away from the node's own panel, which stays fixed. A push
    moves a whole subtree (every panel below the child) by one translation, so what was resolved
@@ -73,8 +73,8 @@ import math
 
 import numpy as np
 
-from .config import DEFAULT, BuildConfig
-from .records import Layout, Pattern, Placement
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.records import Layout, Pattern, Placement
 
 PACK_SIMPLIFY_CM = 0.1
 """Douglas-Peucker tolerance of the packing proxy polygons (cm)."""
@@ -396,7 +396,8 @@ def pack_garment(pattern: Pattern, config: BuildConfig = DEFAULT) -> Layout:
     """
     import shapely
 
-    from . import curves, spec, tree
+    from gp_data.pattern import curves, spec
+    from gp_data.stages import tree
 
     panels = pattern.panels
     n = len(panels)

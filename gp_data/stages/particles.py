@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DEFAULT, BuildConfig
-from .errors import GarmentError
-from .records import Garment, Layout, Particles, Samples
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.errors import GarmentError
+from gp_data.records import Garment, Layout, Particles, Samples
 
 PANEL_COLUMNS = ("panel", "name", "side", "tree_path", "angle", "tx", "ty", "mirror", "area_cm2", "n_particles",
                  "fallback")
@@ -86,7 +86,7 @@ def assemble(garment: Garment, samples: Samples, layout: Layout) -> Particles:
 
 
 def panel_table(garment: Garment, samples: Samples, layout: Layout) -> dict:
-    from . import curves
+    from gp_data.pattern import curves
 
     counts = np.bincount(samples.panel, minlength=len(garment.pattern.panels))
     pls = layout.placements
@@ -115,7 +115,7 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
     layout : Layout
     particles : Particles
     """
-    from . import ingest, lift, pack, remesh
+    from gp_data.stages import ingest, lift, pack, remesh
 
     garment = ingest.load_garment(folder, config)
     samples = remesh.remesh_garment(garment, config)
@@ -126,7 +126,7 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
 
 def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_caption: bool = True) -> GarmentResult:
     """:func:`garment_particles` + filtering, with every failure turned into a result row."""
-    from . import filter as gfilter
+    from gp_data.stages import layout_check as gfilter
 
     folder = Path(folder)
     name = folder.name
@@ -137,7 +137,7 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
     caption = None
     if with_caption:
         try:
-            from .captions import caption_from_file
+            from gp_data.stages.captions import caption_from_file
 
             caption = caption_from_file(folder / f"{name}_design_params.yaml")
         except Exception:  # a caption is a nicety; it never fails a garment
@@ -174,7 +174,7 @@ def write_garment(folder: str | Path, out_dir: str | Path, config: BuildConfig =
     where status is ``ok`` / ``overlap`` / ``out_of_bbox`` / ``failed``. Files are written for
     filtered garments too (so they can be looked at), never for failed ones.
     """
-    from . import shards
+    from gp_data.dataset import shards
 
     r = process_garment(folder, config)
     out = Path(out_dir)

@@ -8,14 +8,14 @@ Every edge of a panel runs from vertex ``start`` to vertex ``end`` and is one of
 * ``circle``    -- a circular arc of radius r from s to e (SVG large-arc and sweep flags).
 
 Control points are stored absolute (panel-local cm) in :class:`gp_data.records.Edge`;
-:mod:`gp_data.spec` converts GarmentCode's relative coordinates. Curve parameter
+:mod:`gp_data.pattern.spec` converts GarmentCode's relative coordinates. Curve parameter
 ``t`` runs over [0, 1]; t = 0 and t = 1 give the exact vertices.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .records import Edge, Panel
+from gp_data.records import Edge, Panel
 
 # Gauss-Legendre nodes on [0, 1] for arc length of Bezier edges: 24 panels x 8 nodes
 # integrate the (smooth) speed of real GarmentCode curves to ~1e-10 relative.
@@ -168,7 +168,7 @@ def edge_polyline(panel: Panel, i: int, max_segment_cm: float) -> np.ndarray:
 def edge_order(panel: Panel) -> np.ndarray:
     """Edge indices in loop order, starting at edge 0 (edge k+1 starts where edge k ends).
 
-    Equals ``range(n)`` for GarmentCode's own loops; differs for loops :mod:`gp_data.spec`
+    Equals ``range(n)`` for GarmentCode's own loops; differs for loops :mod:`gp_data.pattern.spec`
     reversed to make them counter-clockwise (edge indices are kept for the stitches).
     """
     nxt = {e.start: k for k, e in enumerate(panel.edges)}
@@ -193,7 +193,7 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     Returns
     -------
     points : (m, 2) float64, cm. Counter-clockwise (spec loops are normalised to CCW by
-        :mod:`gp_data.spec`), first point not repeated; every panel vertex is included exactly.
+        :mod:`gp_data.pattern.spec`), first point not repeated; every panel vertex is included exactly.
     edge_id : (m,) int64. ``points[k] -> points[k+1]`` lies on edge ``edge_id[k]``;
         ``points[k]`` is the start vertex of that edge when it is the edge's first point.
     """

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GarmentError
+from gp_data.errors import GarmentError
 
 SEP = "; "
 
@@ -373,7 +373,7 @@ def vocabulary() -> list[str]:
 
 
 def main(argv=None) -> int:
-    """``python -m gp_data.captions FOLDER...``: print each garment's caption, then phrase counts.
+    """``python -m gp_data.stages.captions FOLDER...``: print each garment's caption, then phrase counts.
 
     A folder holding garment folders (e.g. ``shared/data/gcd-specs``) stands for all of them.
     """

@@ -15,17 +15,17 @@ Three passes, cheapest first:
    loops run over shards and, on a mismatch only, over the garments of a shard.
 2. **Geometry** on a seeded sample of ok garments (``sample=0``: all). With the sources
    reachable (``source_root`` or ``dataset.json``'s ``input_root`` + ``garments.source``):
-   each panel's exact outline (:func:`gp_data.curves.panel_outline`) is placed with the
+   each panel's exact outline (:func:`gp_data.pattern.curves.panel_outline`) is placed with the
    stored placement; placed outlines must not overlap (pairwise intersection area, STRtree
    candidates), every particle must lie inside its own panel's outline (placement undone
    with :meth:`Placement.invert`), and the lifted 3D points must lie on the panel's draped
-   triangles (re-ingested with :func:`gp_data.ingest.load_garment`; rigid garments: on the
+   triangles (re-ingested with :func:`gp_data.stages.ingest.load_garment`; rigid garments: on the
    rigid placement of the panel). Without the sources, panel regions are rebuilt from the
    particles (alpha shape of a Delaunay triangulation) and no particle may fall inside
    another panel's region.
-3. **Recovery** on the same sample: :func:`gp_data.recover.recover_panels` on (u, v,
+3. **Recovery** on the same sample: :func:`gp_data.pattern.recover.recover_panels` on (u, v,
    boundary), scored against the true placed outlines with
-   :func:`gp_data.recover.score_recovery`.
+   :func:`gp_data.pattern.recover.score_recovery`.
 
 The report's ``ok`` is True iff no integrity check failed (the CLI's exit code); geometry
 and recovery problems are listed in ``failures`` and in the HTML report but do not make a
@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from .config import DEFAULT, BuildConfig
-from .errors import ConfigError, GPDataError
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.errors import ConfigError, GPDataError
 
 # What reading a damaged Parquet file can raise (pyarrow's errors derive from these).
 _READ_ERRORS = (pa.ArrowException, OSError, ValueError, KeyError, IndexError, TypeError, NotImplementedError)
@@ -173,7 +173,7 @@ def _table_columns(path: Path, table: str):
     """Read a manifest table; returns (pyarrow Table, problems list)."""
     import pyarrow.parquet as pq
 
-    from . import shards
+    from gp_data.dataset import shards
 
     t = pq.read_table(path)
     expected = shards.arrow_schema(table)
@@ -532,7 +532,7 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
     """
     import pyarrow.parquet as pq
 
-    from . import shards
+    from gp_data.dataset import shards
 
     root = Path(dataset_dir)
     chk = _Checks()
@@ -557,7 +557,7 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
         for key in ("shards", "garments", "panels", "counts", "config"):
             if key not in info:
                 chk.fail("dataset_json", f"dataset.json has no {key!r} entry")
-        from .build import validate_info
+        from gp_data.dataset.build import validate_info
 
         try:
             validate_info(info)
@@ -869,7 +869,7 @@ def content_figures(state: dict) -> dict:
             fb = _np(pt.column("fallback")).astype(bool)
             how = "panels.parquet fallback column"
         else:
-            # gp_data.tree: a name no rule matches is attached to its side root, "root/<side>"
+            # gp_data.stages.tree: a name no rule matches is attached to its side root, "root/<side>"
             tp = pt.column("tree_path").to_pylist()
             fb = np.array([p.count("/") <= 1 for p in tp], dtype=bool)
             how = "tree_path is a bare side root"
@@ -884,7 +884,7 @@ def content_figures(state: dict) -> dict:
 def _near_bbox(state: dict, m: _Manifest, pt, config: BuildConfig) -> dict:
     """Ok garments whose pattern comes within ``padding_cm`` of the per-side bbox.
 
-    ``config.bbox`` holds per side (gp_data.pack): the back layout is shifted in u by the side
+    ``config.bbox`` holds per side (gp_data.stages.pack): the back layout is shifted in u by the side
     offset, so the back panels' u extent is taken after removing it.
     """
     out = {"margin_cm": float(config.padding_cm), "bbox": list(config.bbox), "count": 0, "garments": []}
@@ -892,7 +892,7 @@ def _near_bbox(state: dict, m: _Manifest, pt, config: BuildConfig) -> dict:
     if pbox is None or len(pbox) != pt.num_rows:
         return out
     try:
-        from .pack import default_side_offset
+        from gp_data.stages.pack import default_side_offset
 
         offset = config.side_offset_cm if config.side_offset_cm != 0 else default_side_offset(config)
     except ImportError:
@@ -1020,7 +1020,7 @@ def _spacing(density_cm2: float, uv: np.ndarray) -> float:
 
 
 def _placements(prow: list[dict]):
-    from .records import Placement
+    from gp_data.records import Placement
 
     return [Placement(r["side"], float(r["angle"]), float(r["tx"]), float(r["ty"]), bool(r["mirror"]),
                       r["tree_path"], bool(r.get("fallback", False))) for r in prow]
@@ -1069,8 +1069,8 @@ def garment_geometry(uv, xyz, boundary, panel, panel_rows: list[dict], config: B
     pattern = None
     if folder is not None:
         try:
-            from . import spec
-            from .ingest import garment_files
+            from gp_data.pattern import spec
+            from gp_data.stages.ingest import garment_files
 
             pattern = spec.load_pattern(garment_files(folder)["spec"])
             if len(pattern.panels) != n_pan:
@@ -1082,7 +1082,7 @@ def garment_geometry(uv, xyz, boundary, panel, panel_rows: list[dict], config: B
 
     # --- panel regions in the packed plane ----------------------------------------------
     if pattern is not None:
-        from . import curves
+        from gp_data.pattern import curves
 
         out["outlines"] = "spec"
         local_outlines = [curves.panel_outline(p, config.curve_max_segment_cm)[0] for p in pattern.panels]
@@ -1153,7 +1153,7 @@ def garment_geometry(uv, xyz, boundary, panel, panel_rows: list[dict], config: B
             dist = np.full(len(uv), np.nan)
             meshes = None
             if folder is not None and any(Path(folder).glob("*_boxmesh.*")):
-                from .ingest import load_garment
+                from gp_data.stages.ingest import load_garment
 
                 g = load_garment(folder, config)
                 meshes = g.meshes
@@ -1181,7 +1181,7 @@ def garment_geometry(uv, xyz, boundary, panel, panel_rows: list[dict], config: B
     # --- round-trip recovery ---------------------------------------------------------------
     if recovery:
         try:
-            from . import recover
+            from gp_data.pattern import recover
 
             rec = recover.recover_panels(uv, boundary)
             sc = recover.score_recovery(rec, list(regions))
@@ -1204,7 +1204,7 @@ def _sample_indices(m: _Manifest, sample: int, seed: int) -> np.ndarray:
 
 def read_particles(dataset_dir, m: _Manifest, i: int, files: dict) -> dict:
     """Particle rows of manifest row ``i`` as numpy: uv (n, 2), xyz (n, 3), boundary, panel."""
-    from . import shards
+    from gp_data.dataset import shards
 
     t = shards.read_garment_rows(dataset_dir, m.shard[i], int(m.row_offset[i]), int(m.row_group[i]),
                                  int(m.n_particles[i]), _files=files)
@@ -1388,11 +1388,11 @@ def validate_dataset(dataset_dir, sample: int = 20, seed: int = 0, html=None, js
     }
     report = _jsonable(report)
     if json_path is not None:
-        from .shards import atomic_write_bytes
+        from gp_data.dataset.shards import atomic_write_bytes
 
         atomic_write_bytes(json_path, (json.dumps(report, indent=1, allow_nan=False) + "\n").encode())
     if html is not None:
-        from . import report as html_report
+        from gp_data.analysis import report as html_report
 
         # the sample is random already, but sample=0 is every garment in manifest order: draw again
         rng = np.random.default_rng(seed)

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import DEFAULT, BuildConfig
-from .errors import GarmentError
-from .records import Garment, PanelMesh, Samples, freeze
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.errors import GarmentError
+from gp_data.records import Garment, PanelMesh, Samples, freeze
 
 BARY_EPS = 1e-9
 """Barycentric slack for "inside a triangle" (dimensionless; absorbs round-off on shared edges)."""
@@ -240,7 +240,7 @@ def lift_samples(garment: Garment, samples: Samples, config: BuildConfig = DEFAU
     ----------
     garment : Garment; meshed (exact barycentric lift on the draped / box mesh) or rigid
         (``meshes is None``: xyz = R·(x, y, 0) + T)
-    samples : Samples from :func:`gp_data.remesh.remesh_garment`
+    samples : Samples from :func:`gp_data.stages.remesh.remesh_garment`
     config : ``outline_tol_cm`` bounds the snap distance of particles outside the flat mesh
 
     Returns

@@ -8,7 +8,7 @@ Method
 ------
 * **Spacing.** ``density_cm2`` (pattern area per particle, d) corresponds to an
   equilateral mesh of edge h with d = (sqrt(3)/2) h^2 (5.4 cm^2 <-> h = 2.5 cm).
-* **Outline.** Every edge is sampled from its exact curve (:func:`gp_data.curves.sample_edge`)
+* **Outline.** Every edge is sampled from its exact curve (:func:`gp_data.pattern.curves.sample_edge`)
   with n = max(1, round(L / h)) segments, equally spaced in arc length. The edges of a
   seam (``pattern.stitches``; chained seams are grouped) all get the same n, from the
   mean of their arc lengths, so the two sides of a seam carry the same number of
@@ -43,7 +43,7 @@ Method
 
 Order: particles are grouped panel by panel (in ``pattern.panels`` order); within a panel
 the B outline points come first (counter-clockwise from the start vertex of edge 0, the
-order of :func:`gp_data.curves.panel_outline`), followed by the interior points in
+order of :func:`gp_data.pattern.curves.panel_outline`), followed by the interior points in
 boustrophedon rows of one spacing (:func:`_serpentine`; compresses better than Triangle's
 insertion order). Same input and config => bit-identical output.
 
@@ -57,10 +57,10 @@ import math
 
 import numpy as np
 
-from . import curves
-from .config import DEFAULT, BuildConfig
-from .errors import ConfigError, GarmentError
-from .records import Garment, Pattern, Samples, freeze
+from gp_data.config import DEFAULT, BuildConfig
+from gp_data.errors import ConfigError, GarmentError
+from gp_data.pattern import curves
+from gp_data.records import Garment, Pattern, Samples, freeze
 
 COUNT_TOL = 0.03
 """Relative per-panel count error below which a panel is not re-meshed."""

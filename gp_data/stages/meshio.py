@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GarmentError
-from .records import freeze
+from gp_data.errors import GarmentError
+from gp_data.records import freeze
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+"""The per-garment pipeline: ingest -> remesh -> lift -> pack -> layout check -> particles (plus captions)."""
