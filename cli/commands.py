@@ -72,9 +72,10 @@ def _floats(n):
 @click.option("--limit", type=int, default=None, help="Only the first N garments (sorted).")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), default=None,
               help="BuildConfig as JSON/YAML (keys of gp_data.config.BuildConfig).")
+@click.option("--strict", is_flag=True, help="Exit with status 2 when any garment failed (internal errors always do).")
 @quiet_option
 @library_errors
-def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, config_file, quiet):
+def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, config_file, strict, quiet):
     """Build a garment-particle data set from every garment folder under RAW_DIR.
 
     \b
@@ -92,6 +93,10 @@ def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, 
     click.echo(f"{s.garments} garments ({status}){' — ' + cats if cats else ''}; {s.particles:,} particles in "
                f"{s.shards} shard(s), {s.bytes_per_particle:.2f} B/particle; {s.garments_per_s:.1f} garments/s "
                f"-> {out_dir}")
+    for line in s.problems():
+        click.echo(f"warning: {line}", err=True)
+    if s.category.get("internal_error") or (strict and s.failed):
+        sys.exit(2)
 
 
 @command

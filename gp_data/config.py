@@ -90,6 +90,25 @@ class BuildConfig(ConfigFile):
     outline_tol_cm: float = 0.5
     rigid_tol_cm: float = 1e-3
 
+    # --- guards against hostile input (checked before the work, see docs/guarantees.md) ---
+    max_panel_extent_cm: float = 1000.0
+    """A panel whose outline (vertices, curve controls, arcs) spans more than this is refused as
+    ``too_large`` before any meshing: the layout box is 300 cm a side, so such a panel can never
+    be placed, and meshing it at the build's resolution can take gigabytes."""
+    min_panel_width_cm: float = 0.1
+    """Mean width 2·area/perimeter below which a panel is a sliver (``degenerate_panel``): a
+    tenth of a millimetre-wide strip carries no cloth, only boundary particles."""
+    max_file_mb: float = 512.0
+    """A garment input file larger than this is refused as ``input_too_large`` unread (the
+    largest GarmentCodeData meshes are ~10 MB)."""
+    garment_seconds: float = 600.0
+    """Wall-clock budget of one garment in a worker (0: none); past it the garment fails as
+    ``resource_limit`` and the chunk goes on. Enforced where the worker runs garments on its
+    main thread (in-process, loky, Ray)."""
+    garment_memory_mb: float = 8192.0
+    """Address-space budget (MB) of one garment above what its worker already holds (0: none);
+    an allocation past it fails the garment as ``resource_limit``."""
+
     # --- packing -----------------------------------------------------------------------
     padding_cm: float = 5.0
     pack_steps: int = 500
@@ -119,6 +138,10 @@ class BuildConfig(ConfigFile):
             raise ConfigError("val_fraction must lie in [0, 1)")
         if self.padding_cm < 0 or self.pack_steps < 0:
             raise ConfigError("padding_cm and pack_steps must be >= 0")
+        if not (self.max_panel_extent_cm > 0 and self.min_panel_width_cm >= 0 and self.max_file_mb > 0
+                and self.garment_seconds >= 0 and self.garment_memory_mb >= 0):
+            raise ConfigError("max_panel_extent_cm and max_file_mb must be > 0; min_panel_width_cm, "
+                              "garment_seconds and garment_memory_mb >= 0")
         if self.mesh_format not in ("ply", "obj"):
             raise ConfigError("mesh_format must be 'ply' or 'obj'")
         b = self.bbox

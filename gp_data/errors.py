@@ -27,6 +27,16 @@ CATEGORIES = (
     "lift_failed",
     "overlap",
     "out_of_bbox",
+    # hostile or odd input (issue 16): each is the input's fault, never a bug
+    "duplicate_key",  # a JSON object names the same key twice (last-one-wins would silently pick one)
+    "bad_stitch",  # a stitch from an edge to itself, or the same stitch twice
+    "number_out_of_range",  # a finite number too large for the geometry (1e308, 400-digit literals, units 1e-300)
+    "nesting_too_deep",  # JSON nested deeper than any specification (would exhaust the parser's stack)
+    "input_too_large",  # a file (or one line of it) far larger than its garment can need
+    "too_large",  # the garment's estimated work (panel extent, outline points, particles) is absurd
+    "resource_limit",  # the garment ran past its per-garment time or memory budget
+    "unreadable",  # a file or folder that exists but cannot be read (permissions, a directory, a device, a dangling link)
+    "outside_root",  # a garment folder that is a symbolic link to a place outside the input root
     "internal_error",
 )
 
@@ -77,3 +87,30 @@ class GarmentError(GPDataError):
 
     def __reduce__(self):  # picklable across joblib / dask workers
         return (type(self), (self.category, self.message, self.file, self.field))
+
+
+class BudgetExceeded(GPDataError):
+    """A garment ran past its per-garment time budget (raised inside the worker)."""
+
+
+def classify(exc: BaseException) -> tuple[str, str]:
+    """(category, message) for an exception that escaped a garment's stages.
+
+    Exceptions that only the input can cause get their own category (a vertex of 1e308
+    overflows, a 200,000-deep array recurses, a garment exhausts its budget, a file cannot be
+    read); anything else is ``internal_error``, a bug in gp_data.
+    """
+    text = f"{type(exc).__name__}: {exc}"
+    if isinstance(exc, GarmentError):
+        return exc.category, str(exc)
+    if isinstance(exc, (MemoryError, BudgetExceeded)):
+        what = "memory" if isinstance(exc, MemoryError) else "time"
+        return "resource_limit", f"garment exceeded its {what} budget ({text})"
+    if isinstance(exc, RecursionError):
+        return "nesting_too_deep", f"input nested too deeply ({text})"
+    if isinstance(exc, OverflowError):
+        return "number_out_of_range", f"a number of the input is out of range ({text})"
+    if isinstance(exc, OSError):
+        where = f" [{exc.filename}]" if exc.filename else ""
+        return "unreadable", f"cannot read an input file: {exc.strerror or exc}{where}"
+    return "internal_error", text

@@ -78,10 +78,10 @@ def test_dataset_contract(ref):
     for key in ("garments", "panels"):
         assert sha256_file(ref / info[key]["path"]) == info[key]["sha256"]
     assert total == info["counts"]["particles"] == sum(r["n_particles"] for r in g if r["status"] == "ok")
-    # splits are the hash of the name (no identical inputs among the fixtures)
+    # splits are the hash of the garment's own input (of its id when it has none)
     assert info["duplicates"]["identical_inputs"]["groups"] == 0
     for r in g:
-        assert r["split"] == split_of(r["garment"], DEFAULT.split_seed, DEFAULT.val_fraction)
+        assert r["split"] == split_of(r["input_hash"] or r["garment"], DEFAULT.split_seed, DEFAULT.val_fraction)
         assert (r["shard"] is None) == (r["status"] != "ok")
 
 
@@ -301,7 +301,7 @@ def test_bad_garment_and_duplicates(tmp_path):
     a, b = g[good.name], g[f"{good.name}~2"]
     assert (a["source"], b["source"]) == (f"a/{good.name}", f"b/{good.name}")
     assert a["input_hash"] == b["input_hash"] and b["duplicate_of"] == good.name and a["duplicate_of"] is None
-    assert a["split"] == b["split"] == split_of(good.name, DEFAULT.split_seed, DEFAULT.val_fraction)
+    assert a["split"] == b["split"] == split_of(a["input_hash"], DEFAULT.split_seed, DEFAULT.val_fraction)
     info = read_info(out)
     assert info["duplicates"]["names"]["list"] == [
         {"name": good.name, "ids": [good.name, f"{good.name}~2"], "sources": [a["source"], b["source"]]}]
@@ -313,7 +313,7 @@ def test_bad_garment_and_duplicates(tmp_path):
 
 
 def test_identical_inputs_never_straddle_splits(tmp_path):
-    """With val_fraction high, the copy still follows its group's first garment."""
+    """With val_fraction high, every copy gets the split of their common content."""
     raw = tmp_path / "raw"
     good = SPEC_FIXTURES[0]
     for k in range(6):
@@ -325,7 +325,7 @@ def test_identical_inputs_never_straddle_splits(tmp_path):
     build_dataset(raw, tmp_path / "ds", config=cfg, progress=False)
     g = pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()
     assert [r["garment"] for r in g] == ids
-    assert {r["split"] for r in g} == {split_of(good.name, seed, 0.5)}
+    assert {r["split"] for r in g} == {split_of(g[0]["input_hash"], seed, 0.5)}
     assert all(r["duplicate_of"] == good.name for r in g[1:])
 
 

@@ -33,8 +33,11 @@ DATA = Path(__file__).resolve().parent / "data"
 def built(tmp_path_factory) -> Path:
     from gp_data.dataset.build import build_dataset
 
+    from gp_data.config import DEFAULT
+
     out = tmp_path_factory.mktemp("validate") / "ds"
-    build_dataset(DATA, out, progress=False)
+    # split_seed 1 puts 3 of the 9 fixtures in val (seed 0: none); the split checks need both splits
+    build_dataset(DATA, out, config=DEFAULT.replace(split_seed=1), progress=False)
     return out
 
 

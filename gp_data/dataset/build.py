@@ -55,12 +55,13 @@ from gp_data.dataset.shards import (
     temp_path,
     write_parquet,
 )
+from gp_data.dataset.lock import LOCK_NAME, OutputLock
 from gp_data.errors import GPDataError
 
 STAGING = ".staging"
 DEFAULT_CHUNK = 64
 BACKENDS = ("loky", "dask", "ray")
-_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING}
+_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING, LOCK_NAME}
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -72,7 +73,12 @@ def discover(root: str | Path) -> list[Path]:
     from gp_data.stages.ingest import find_garments
 
     root = Path(root)
-    return sorted(find_garments(root), key=lambda p: (p.name, _rel(p, root)))
+    problems: list = []
+    found = find_garments(root, problems)
+    for p, exc in problems:
+        if p is None or p == root:
+            raise GPDataError(f"cannot list the input root {root}: {exc.strerror or exc}")
+    return sorted(found, key=lambda p: (p.name, _rel(p, root)))
 
 
 def _rel(p: Path, root: Path) -> str:
@@ -139,6 +145,19 @@ class BuildSummary:
     failed: list = field(default_factory=list)
     already_built: bool = False
 
+    def problems(self) -> list[str]:
+        """Lines for the end of a build: failures by category, and internal errors (bugs)."""
+        out = []
+        if self.failed:
+            cats = ", ".join(f"{k} {v}" for k, v in sorted(Counter(c for _, c, _ in self.failed).items()))
+            out.append(f"{len(self.failed)} garment(s) failed ({cats}); their reasons are in garments.parquet "
+                       "('category', 'message')")
+        n_int = self.category.get("internal_error", 0)
+        if n_int:
+            first = next((m for _, c, m in self.failed if c == "internal_error"), "")
+            out.append(f"{n_int} internal error(s): a bug in gp_data, not in the input; please report it: {first}")
+        return out
+
     @property
     def bytes_per_particle(self) -> float:
         return self.bytes / self.particles if self.particles else 0.0
@@ -199,18 +218,25 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
     Writes ``staging/chunk-<index>.arrow`` then ``staging/chunk-<index>.json``, atomically.
     Returns a small summary (counts, worker pid, peak RSS) for progress reporting.
     """
+    from gp_data.dataset.budget import garment_budget
+    from gp_data.errors import classify
     from gp_data.stages.particles import GarmentResult, process_garment
 
     t0 = time.perf_counter()
     staging = Path(staging)
-    rows, tables = [], []
+    rows, tables, stamps = [], [], []
     panels = {c: [] for c in columns("panels")}
     for gid, source in items:
         folder = Path(raw_root) / source
+        stamps.append(input_stamp(folder))
         try:
-            r = process_garment(folder, config)
+            r = _outside_root(folder, Path(raw_root))
+            if r is None:
+                with garment_budget(config.garment_seconds, config.garment_memory_mb, f"garment {gid}"):
+                    r = process_garment(folder, config)
         except Exception as exc:  # noqa: BLE001 -- process_garment never raises by contract; a bug must not stop the build
-            r = GarmentResult(folder.name, "failed", "internal_error", f"{type(exc).__name__}: {exc} [{folder}]")
+            cat, msg = classify(exc)
+            r = GarmentResult(folder.name, "failed", cat, f"{msg} [{folder}]")
         row, table = garment_row(gid, source, r)
         rows.append(row)
         if table is not None:
@@ -232,13 +258,48 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
         commit(tmp, arrow_path)
     finally:
         tmp.unlink(missing_ok=True)
-    meta = {"chunk": index, "plan": plan_hash, "garments": rows, "panels": panels,
+    meta = {"chunk": index, "plan": plan_hash, "garments": rows, "panels": panels, "stamps": stamps,
             "particles": {"path": arrow_path.name, "rows": table.num_rows, "sha256": sha256_file(arrow_path)}}
     atomic_write_json(staging / f"{stem}.json", meta)
     st = Counter(r["status"] for r in rows)
     return {"chunk": index, "garments": len(rows), "ok": st["ok"], "failed": st["failed"],
             "filtered": st["filtered"], "rows": table.num_rows, "pid": os.getpid(),
             "peak_rss_mb": _peak_rss_mb(), "seconds": time.perf_counter() - t0}
+
+
+def _outside_root(folder: Path, root: Path):
+    """A failed GarmentResult for a garment folder that is a symbolic link leaving the input
+    root (or dangling), else None. Such a folder is recorded, never read: the data set must
+    not depend on what lies outside its input."""
+    if not os.path.islink(folder):
+        return None
+    from gp_data.stages.particles import GarmentResult
+
+    real = os.path.realpath(folder)
+    base = os.path.realpath(root)
+    if not os.path.isdir(folder):
+        return GarmentResult(folder.name, "failed", "unreadable", f"garment folder is a dangling symbolic link "
+                             f"[{folder}]")
+    if real != base and not real.startswith(base + os.sep):
+        return GarmentResult(folder.name, "failed", "outside_root", f"garment folder is a symbolic link to {real}, "
+                             f"outside the input root {base} [{folder}]")
+    return None
+
+
+def input_stamp(folder: Path) -> list:
+    """What resume compares to notice an edited garment cheaply: sorted (name, size,
+    mtime_ns) of the folder's entries (one listing and a stat per file; no reading)."""
+    try:
+        out = []
+        for e in sorted(os.scandir(folder), key=lambda e: e.name):
+            try:
+                st = e.stat()
+                out.append([e.name, st.st_size, st.st_mtime_ns])
+            except OSError:
+                out.append([e.name, -1, -1])
+        return out
+    except OSError as exc:
+        return [["?", -1, exc.errno or -1]]
 
 
 def _chunk_meta(staging: Path, index: int, plan_hash: str, check_sha: bool = True) -> dict | None:
@@ -254,6 +315,15 @@ def _chunk_meta(staging: Path, index: int, plan_hash: str, check_sha: bool = Tru
     if check_sha and sha256_file(arrow) != meta["particles"]["sha256"]:
         return None
     return meta
+
+
+def _chunk_current(meta: dict | None, items: list, raw: Path) -> bool:
+    """A staged chunk may be reused: it is valid and its garments' inputs are unchanged since
+    it was staged (same entries, sizes and modification times; see :func:`input_stamp`)."""
+    if meta is None:
+        return False
+    stamps = meta.get("stamps")
+    return stamps is not None and stamps == [input_stamp(raw / src) for _, src in items]
 
 
 def _read_chunk_particles(staging: Path, meta: dict) -> pa.Table:
@@ -331,7 +401,7 @@ def _check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
         return
     if not out.is_dir():
         raise GPDataError(f"output path {out} exists and is not a folder")
-    entries = sorted(p.name for p in out.iterdir())
+    entries = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
     if not entries:
         return
     foreign = [e for e in entries if e not in _OURS and not e.startswith(".dataset.json.tmp-")
@@ -366,9 +436,11 @@ def clear_dataset(out: Path) -> None:
 def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[list[str]]:
     """Fill ``duplicate_of`` and ``split`` of every row (in place); returns identical-input groups.
 
-    Garments with the same non-empty ``input_hash`` form a group; each member's split is the
-    split of the group's first garment (build order), so identical inputs never straddle
-    train and val. Every other garment's split comes from its own id.
+    Garments with the same non-empty ``input_hash`` form a group (``duplicate_of`` names its
+    first garment in build order). A garment's split is a function of its own content alone:
+    of its ``input_hash`` when it has one, else of its id. So identical inputs never straddle
+    train and val, and no other folder of the input (a copy sorting first, junk) can move a
+    garment between splits.
     """
     first: dict[str, str] = {}
     groups: dict[str, list[str]] = {}
@@ -381,7 +453,7 @@ def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[
             else:
                 first[h] = r["garment"]
             groups.setdefault(h, []).append(r["garment"])
-        r["split"] = split_of(r["duplicate_of"] or r["garment"], config.split_seed, config.val_fraction)
+        r["split"] = split_of(h or r["garment"], config.split_seed, config.val_fraction)
     return [g for g in groups.values() if len(g) > 1]
 
 
@@ -544,10 +616,20 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
         raise GPDataError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if jobs < 1:
         raise GPDataError("jobs must be >= 1")
+    if out.exists() and not out.is_dir():
+        raise GPDataError(f"output path {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):  # a second build into OUT refuses here, naming this one
+        summary = _build_locked(raw, out, config, jobs, backend, scheduler, resume, overwrite, limit, progress,
+                                chunk_size, t_start)
+    return summary
+
+
+def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend: str, scheduler, resume: bool,
+                  overwrite: bool, limit, progress: bool, chunk_size, t_start: float) -> BuildSummary:
     _check_out_dir(out, resume, overwrite)
     if overwrite:
         clear_dataset(out)
-    out.mkdir(parents=True, exist_ok=True)
     staging = out / STAGING
 
     folders = discover(raw)
@@ -567,6 +649,10 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
         if not _same_build(out, info, plan):
             raise GPDataError(f"{out} holds a finished data set built with another config or input; "
                               "use overwrite=True to rebuild it")
+        changed = _changed_inputs(out, raw, config)
+        if changed:
+            raise GPDataError(f"{out} is a finished data set but the inputs of {len(changed)} garment(s) changed "
+                              f"since it was built (first: {changed[0]}); use overwrite=True to rebuild it")
         shutil.rmtree(staging, ignore_errors=True)  # leftovers of a kill while staging was being removed
         return _summary_from_info(summary, info, t_start, already=True)
 
@@ -585,7 +671,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
 
     chunk_size = max(1, int(chunk_size))
     chunks = [items[i:i + chunk_size] for i in range(0, len(items), chunk_size)]
-    done = {k for k in range(len(chunks)) if _chunk_meta(staging, k, plan_hash) is not None}
+    done = {k for k in range(len(chunks)) if _chunk_current(_chunk_meta(staging, k, plan_hash), chunks[k], raw)}
     tasks = [(k, chunks[k], str(raw), config, str(staging), plan_hash) for k in range(len(chunks)) if k not in done]
     summary.chunks = len(chunks)
     summary.chunks_done_before = len(done)
@@ -637,6 +723,27 @@ def _same_build(out: Path, info: dict, plan: dict) -> bool:
 
     g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "source"])
     return [list(t) for t in zip(g.column("garment").to_pylist(), g.column("source").to_pylist())] == plan["garments"]
+
+
+def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
+    """Garments of a finished data set whose input files no longer hash to their recorded
+    ``input_hash`` (reads every input once: the cost of hashing the input root)."""
+    import pyarrow.parquet as pq
+
+    from gp_data.stages.particles import hash_inputs
+
+    g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "source", "input_hash"]).to_pylist()
+    changed = []
+    for r in g:
+        if not r["input_hash"]:
+            continue  # recorded without a hash (unreadable folder): nothing to compare
+        try:
+            now = hash_inputs(raw / r["source"], config.max_file_mb * 2**20)
+        except (OSError, GPDataError):
+            now = ""
+        if now != r["input_hash"]:
+            changed.append(r["garment"])
+    return changed
 
 
 def _summary_from_info(summary: BuildSummary, info: dict, t_start: float, already: bool) -> BuildSummary:

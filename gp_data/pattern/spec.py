@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gp_data.config import DEFAULT
+from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
@@ -45,22 +45,100 @@ def _json_path(parts) -> str:
     return out
 
 
-def read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise GarmentError("missing_file", "specification file not found", file=path)
+# Any number in a specification beyond this (cm, degrees, indices, relative control
+# coordinates) is an input error: real patterns stay below 1e4; 1e9 leaves room and still keeps
+# every product and square of coordinates far from float64 overflow.
+MAX_ABS_NUMBER = 1e9
+
+# units_in_meter: 100 for cm, 1000 for mm, 1 for m; anything outside this range is not a unit.
+UNITS_RANGE = (1e-3, 1e6)
+
+
+class _Duplicated(dict):
+    """A JSON object that named a key twice (``key`` is the first repeated one)."""
+
+    key: str = ""
+
+
+def _no_duplicates(pairs):
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen = set()
+        key = next(k for k, _ in pairs if k in seen or seen.add(k))
+        d = _Duplicated(d)
+        d.key = key
+    return d
+
+
+def _find_duplicated(x, path):
+    """JSON path and key of the first object (depth first) that repeated a key, or None."""
+    stack = [(x, path)]
+    while stack:  # iterative: a deep document must not exhaust the stack here either
+        x, p = stack.pop()
+        if isinstance(x, _Duplicated):
+            return p, x.key
+        if isinstance(x, dict):
+            stack.extend((v, p + [k]) for k, v in reversed(list(x.items())))
+        elif isinstance(x, list):
+            stack.extend((v, p + [k]) for k, v in reversed(list(enumerate(x))))
+    return None
+
+
+def read_json(path: Path, max_bytes: float = DEFAULT.max_file_mb * 2**20) -> dict:
+    """The JSON document of a specification file, refusing what a parser should not guess at.
+
+    Raises
+    ------
+    GarmentError
+        ``missing_file``; ``unreadable`` (not a regular file, no permission); ``input_too_large``
+        (more than ``max_bytes``); ``bad_json``; ``duplicate_key`` (an object names a key twice:
+        json's last-one-wins would silently change the garment); ``nesting_too_deep``;
+        ``number_out_of_range`` (an integer literal too long to convert).
+    """
+    import os
+    import stat
+
     try:
-        return json.loads(path.read_bytes())
+        st = os.stat(path)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            raise GarmentError("unreadable", "specification is a dangling symbolic link", file=path) from None
+        raise GarmentError("missing_file", "specification file not found", file=path) from None
+    except OSError as exc:
+        raise GarmentError("unreadable", f"cannot stat the specification: {exc.strerror}", file=path) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise GarmentError("unreadable", "specification is not a regular file", file=path)
+    if st.st_size > max_bytes:
+        raise GarmentError("input_too_large", f"specification is {st.st_size / 2**20:.0f} MB, more than "
+                           f"max_file_mb={max_bytes / 2**20:g}", file=path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(int(max_bytes) + 1)
+    except OSError as exc:
+        raise GarmentError("unreadable", f"cannot read the specification: {exc.strerror}", file=path) from None
+    try:
+        doc = json.loads(raw, object_pairs_hook=_no_duplicates)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise GarmentError("bad_json", f"not valid JSON: {exc}", file=path) from None
+    except RecursionError:
+        raise GarmentError("nesting_too_deep", "JSON nested too deeply to parse", file=path) from None
+    except ValueError as exc:  # Python refuses integer literals of more than 4300 digits
+        raise GarmentError("number_out_of_range", f"number literal out of range: {exc}", file=path) from None
+    dup = _find_duplicated(doc, [])
+    if dup is not None:
+        raise GarmentError("duplicate_key", f"key {dup[1]!r} appears more than once in one object",
+                           file=path, field=_json_path(dup[0] + [dup[1]]))
+    return doc
 
 
-def load_pattern(path: str | Path, check_geometry: bool = True) -> Pattern:
+def load_pattern(path: str | Path, check_geometry: bool = True, config: BuildConfig = DEFAULT) -> Pattern:
     """Read, validate and convert one specification file.
 
     Parameters
     ----------
     path : path of ``<name>_specification.json``
     check_geometry : also check outline simplicity (costs ~1 ms per garment)
+    config : the guards ``max_file_mb``, ``max_panel_extent_cm``, ``min_panel_width_cm``
 
     Returns
     -------
@@ -71,12 +149,13 @@ def load_pattern(path: str | Path, check_geometry: bool = True) -> Pattern:
     GarmentError
         ``missing_file``, ``bad_json``, ``schema_violation``, ``non_finite``,
         ``unknown_curvature``, ``open_edge_loop``, ``degenerate_panel``,
-        ``self_intersecting_panel``.
+        ``self_intersecting_panel``, ``bad_stitch``, ``too_large``, ``number_out_of_range``, and
+        the file categories of :func:`read_json`.
     """
     path = Path(path)
-    doc = read_json(path)
+    doc = read_json(path, config.max_file_mb * 2**20)
     name = path.name[: -len("_specification.json")] if path.name.endswith("_specification.json") else path.stem
-    return parse_pattern(doc, source=str(path), name=name, check_geometry=check_geometry)
+    return parse_pattern(doc, source=str(path), name=name, check_geometry=check_geometry, config=config)
 
 
 def validate_schema(doc: dict, source: str = "") -> None:
@@ -98,20 +177,46 @@ def validate_schema(doc: dict, source: str = "") -> None:
         )
 
 
-def _check_finite(doc: dict, source: str) -> None:
-    """Python's json accepts NaN/Infinity literals; the geometry must not contain them."""
+def _check_numbers(doc: dict, source: str) -> None:
+    """Every number of the pattern and properties finite and within :data:`MAX_ABS_NUMBER`.
 
-    def walk(x, path):
+    Python's json accepts NaN/Infinity literals and integers of any length; neither may reach
+    the geometry (a 1e308 vertex overflows to inf at the first product).
+    """
+    stack = [(doc.get("pattern", {}), ["pattern"]), (doc.get("properties", {}), ["properties"])]
+    while stack:
+        x, path = stack.pop()
+        if isinstance(x, bool):
+            continue
         if isinstance(x, float) and not math.isfinite(x):
             raise GarmentError("non_finite", f"non-finite number {x}", file=source, field=_json_path(path))
-        if isinstance(x, dict):
-            for k, v in x.items():
-                walk(v, path + [k])
+        if isinstance(x, (int, float)):
+            if abs(x) > MAX_ABS_NUMBER:
+                shown = f"{x:.3g}" if isinstance(x, float) else f"an integer of {len(str(abs(x)))} digits"
+                raise GarmentError("number_out_of_range", f"number {shown} is beyond {MAX_ABS_NUMBER:g}",
+                                   file=source, field=_json_path(path))
+        elif isinstance(x, dict):
+            stack.extend((v, path + [k]) for k, v in reversed(list(x.items())))
         elif isinstance(x, list):
-            for k, v in enumerate(x):
-                walk(v, path + [k])
+            stack.extend((v, path + [k]) for k, v in reversed(list(enumerate(x))))
 
-    walk(doc.get("pattern", {}), ["pattern"])
+
+def _check_extent(verts: np.ndarray, edges: list[Edge], limit: float, source: str, where: list) -> None:
+    """Refuse a panel whose outline can span more than ``limit`` cm, before it is discretised.
+
+    The curve bounds are cheap and safe: a Bezier curve lies in the convex hull of its control
+    polygon, and a circular arc in the disc of its radius around its chord's midpoint (a
+    large arc spans ~2r, so a huge radius with the large-arc flag is a huge curve).
+    """
+    pts = [verts] + [e.controls for e in edges if e.controls.size]
+    allp = np.concatenate(pts)
+    span = float((allp.max(axis=0) - allp.min(axis=0)).max())
+    for e in edges:
+        if e.kind == "circle" and e.circle[1]:
+            span = max(span, 2.0 * float(e.circle[0]))
+    if not span <= limit:
+        raise GarmentError("too_large", f"panel spans {span:.4g} cm (max_panel_extent_cm={limit:g}): check "
+                           "properties.units_in_meter and the vertex coordinates", source, _json_path(where))
 
 
 def _rel_to_abs(s: np.ndarray, e: np.ndarray, rel) -> np.ndarray:
@@ -192,14 +297,18 @@ def _reverse_loop(panel: Panel) -> Panel:
     return Panel(panel.name, panel.vertices, tuple(rev), panel.rotation, panel.translation, panel.label)
 
 
-def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True) -> Pattern:
+def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True,
+                  config: BuildConfig = DEFAULT) -> Pattern:
     """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
     from gp_data.pattern import curves
 
     validate_schema(doc, source)
-    _check_finite(doc, source)
+    _check_numbers(doc, source)
     props = doc.get("properties", {})
     units = float(props.get("units_in_meter", 100))
+    if not UNITS_RANGE[0] <= units <= UNITS_RANGE[1]:
+        raise GarmentError("number_out_of_range", f"units_in_meter {units:g} is not a length unit (expected "
+                           f"{UNITS_RANGE[0]:g}..{UNITS_RANGE[1]:g}, 100 for cm)", source, "$.properties.units_in_meter")
     scale = 100.0 / units  # to cm
     rel = props.get("curvature_coords", "relative") == "relative"
     pat = doc["pattern"]
@@ -229,6 +338,7 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
         if len(edges) < 2:
             raise GarmentError("degenerate_panel", "panel has fewer than 2 edges", source, _json_path(where))
         _check_loop(edges, len(verts), source, where)
+        _check_extent(verts, edges, config.max_panel_extent_cm, source, where)
         for k, e in enumerate(edges):
             if np.hypot(*(verts[e.end] - verts[e.start])) < 1e-9:
                 raise GarmentError("degenerate_panel", f"edge {k} has zero length", source,
@@ -241,6 +351,12 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
         area = curves.signed_area(outline)
         if abs(area) < 1e-6:
             raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
+        perimeter = float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
+        width = 2.0 * abs(area) / perimeter
+        if width < config.min_panel_width_cm:
+            raise GarmentError("degenerate_panel", f"panel is a sliver: area {abs(area):.3g} cm^2, mean width "
+                               f"{width:.3g} cm (min_panel_width_cm={config.min_panel_width_cm:g})", source,
+                               _json_path(where))
         if area < 0:
             panel = _reverse_loop(panel)
             outline = outline[::-1]
@@ -251,6 +367,7 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
 
     names = {p.name: p for p in panels}
     stitches = []
+    seen: dict[frozenset, int] = {}
     for k, pair in enumerate(pat.get("stitches", [])):
         ends = []
         for side, s in enumerate(pair[:2]):  # an optional 3rd item is an orientation flag
@@ -262,6 +379,15 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
                 raise GarmentError("schema_violation", f"stitch edge {s['edge']} out of range for panel "
                                    f"{s['panel']!r}", source, where + ".edge")
             ends.append((s["panel"], int(s["edge"])))
+        where = _json_path(["pattern", "stitches", k])
+        if ends[0] == ends[1]:
+            raise GarmentError("bad_stitch", f"stitch joins edge {ends[0][1]} of panel {ends[0][0]!r} to itself",
+                               source, where)
+        key = frozenset(ends)
+        if key in seen:
+            raise GarmentError("bad_stitch", f"stitch repeats stitch {seen[key]} ({ends[0][0]!r} edge {ends[0][1]} "
+                               f"to {ends[1][0]!r} edge {ends[1][1]})", source, where)
+        seen[key] = k
         stitches.append(Stitch(ends[0][0], ends[0][1], ends[1][0], ends[1][1]))
     return Pattern(name or Path(source).stem, tuple(panels), tuple(stitches), str(source), units)
 

@@ -22,6 +22,8 @@ Garments without meshes load as rigid garments (``meshes=None``, 3D side = R·(x
 """
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -46,12 +48,51 @@ MIN_FACE_AREA_FRACTION = 1e-8
 
 # ----------------------------------------------------------------------------- files
 def _pick(folder: Path, name: str, stem: str, prefer: str) -> Path | None:
+    """The first ``<name>_<stem>.<ext>`` that exists in preference order, broken or not: a
+    dangling link or a directory under a mesh's name is reported by :func:`check_file`, never
+    silently skipped (that would turn a draped garment into an undraped one)."""
     order = PREFER if prefer == "obj" else PREFER[::-1]
     for ext in order:
         p = folder / f"{name}_{stem}.{ext}"
-        if p.is_file():
+        if os.path.lexists(p):
             return p
     return None
+
+
+def check_file(path: Path, config: BuildConfig = DEFAULT, what: str = "file") -> int:
+    """Refuse an input file that cannot be read as a regular file of sane size.
+
+    Returns
+    -------
+    int: its size (bytes).
+
+    Raises
+    ------
+    GarmentError
+        ``unreadable`` (dangling link, directory, device, FIFO, no read permission);
+        ``input_too_large`` (more than ``config.max_file_mb``).
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise GarmentError("unreadable", f"{what} is a dangling symbolic link", file=path) from None
+    except OSError as exc:
+        raise GarmentError("unreadable", f"cannot stat the {what}: {exc.strerror}", file=path) from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (device, FIFO or socket)"
+        raise GarmentError("unreadable", f"{what} is {kind}", file=path)
+    if not os.access(path, os.R_OK):
+        raise GarmentError("unreadable", f"{what} is not readable (permission denied)", file=path)
+    if st.st_size > config.max_file_mb * 2**20:
+        raise GarmentError("input_too_large", f"{what} is {st.st_size / 2**20:.0f} MB, more than "
+                           f"max_file_mb={config.max_file_mb:g}", file=path)
+    return int(st.st_size)
+
+
+# Longest plausible segmentation line (bytes): a vertex where many seams meet is labelled
+# "stitch_12,stitch_13,..."; real lines are < 64 bytes. The bound keeps one absurd line from
+# making the label array (fixed-width strings) gigabytes wide.
+MAX_SEGMENTATION_LINE = 1024
 
 
 def garment_files(folder: str | Path, prefer: str = "obj") -> dict[str, Path | None]:
@@ -70,29 +111,65 @@ def garment_files(folder: str | Path, prefer: str = "obj") -> dict[str, Path | N
         "spec": folder / f"{name}_specification.json",
         "box": _pick(folder, name, "boxmesh", prefer),
         "sim": _pick(folder, name, "sim", prefer),
-        "segmentation": seg if seg.is_file() else None,
-        "labels": lab if lab.is_file() else None,
+        "segmentation": seg if os.path.lexists(seg) else None,
+        "labels": lab if os.path.lexists(lab) else None,
     }
 
 
-def find_garments(root: str | Path) -> list[Path]:
+def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
     """Every folder under ``root`` (itself included) holding ``<folder name>_specification.json``.
 
     Works for flat layouts and for GarmentCodeData's
     ``garments_5000_<k>/default_body/data/<name>/``. Hidden folders (``.staging`` of a build
     written inside its input, ``.git``) are skipped. One directory listing per folder, no
     per-file stat: cheap on 130k garments. Sorted by path.
-    """
-    import os
 
+    Nothing is dropped silently: a folder that cannot be listed (no read or execute
+    permission, or inside such a folder) and a symbolic link to a folder are returned too, so
+    that the build gives them a row (``unreadable`` / ``outside_root``). A link to a folder
+    inside ``root`` is followed once (a loop or a second link to the same folder is not).
+
+    problems : list, optional
+        Receives ``(path, OSError)`` for every folder that could not be listed.
+    """
     root = Path(root)
     found = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = [d for d in dirnames if not d.startswith(".")]
-        d = Path(dirpath)
-        if f"{d.name}_specification.json" in filenames:
-            found.append(d)
-    return sorted(found, key=str)
+    seen = {os.path.realpath(root)}
+    real_root = os.path.realpath(root)
+
+    def onerror(exc: OSError):
+        p = Path(exc.filename) if exc.filename else None
+        if p is not None and p != root:
+            found.append(p)  # it gets a row: the build cannot know whether it held a garment
+        if problems is not None:
+            problems.append((p, exc))
+
+    todo = [root]
+    while todo:
+        top = todo.pop()
+        for dirpath, dirnames, filenames in os.walk(top, onerror=onerror):
+            d = Path(dirpath)
+            keep = []
+            for n in dirnames:
+                if n.startswith("."):
+                    continue
+                sub = d / n
+                if os.path.islink(sub):
+                    real = os.path.realpath(sub)
+                    inside = real == real_root or real.startswith(real_root + os.sep)
+                    if not os.path.isdir(sub) or not inside:
+                        found.append(sub)  # dangling or outside: recorded, not walked
+                    elif real not in seen:
+                        seen.add(real)
+                        todo.append(sub)
+                    continue
+                keep.append(n)
+            dirnames[:] = keep
+            if d != root and not os.access(d, os.R_OK | os.X_OK):
+                found.append(d)  # listed but not enterable: its entries cannot be read
+            if f"{d.name}_specification.json" in filenames:
+                found.append(d)
+    return sorted(set(found), key=str)
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -371,6 +448,38 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
     return PanelMesh(panel.name, faces, local, xyz, welded, seam, uv_res, haus, rigid_res)
 
 
+def _check_segmentation_size(path: Path, size: int, box_size: int) -> None:
+    """A segmentation has one short line per vertex; a box mesh spends more than 8 bytes a
+    vertex (OBJ ``v`` lines, PLY records), so more than MAX_SEGMENTATION_LINE bytes of
+    segmentation per 8 bytes of box mesh means a line of absurd length (refused unread)."""
+    if size > MAX_SEGMENTATION_LINE * (box_size // 8 + 1):
+        raise GarmentError("input_too_large", f"segmentation file is {size} bytes for a {box_size}-byte box "
+                           f"mesh: lines longer than {MAX_SEGMENTATION_LINE} bytes", file=path)
+    with open(path, "rb") as f:  # 1 MB blocks: the longest line, never the whole file at once
+        last = -1  # offset of the last newline seen, in file coordinates
+        pos = 0
+        for block in iter(lambda: f.read(1 << 20), b""):
+            nl = np.flatnonzero(np.frombuffer(block, np.uint8) == 10) + pos
+            ends = np.concatenate([nl, [pos + len(block)]])
+            starts = np.concatenate([[last], nl])
+            if int((ends - starts).max()) - 1 > MAX_SEGMENTATION_LINE:
+                raise GarmentError("input_too_large", f"a segmentation line is longer than {MAX_SEGMENTATION_LINE} "
+                                   "bytes", file=path)
+            if nl.size:
+                last = int(nl[-1])
+            pos += len(block)
+
+
+def drape_warnings(folder: str | Path, garment: Garment) -> tuple[str, ...]:
+    """Warnings about a garment that loaded without its drape although its folder says it was
+    simulated (GarmentCode writes ``sim_props.yaml`` next to every draped result)."""
+    folder = Path(folder)
+    if garment.source_kind != "sim" and os.path.lexists(folder / "sim_props.yaml"):
+        return (f"{folder / 'sim_props.yaml'} says the garment was simulated but there is no draped mesh "
+                f"({folder.name}_sim.ply / _sim.obj): built from the {garment.source_kind} geometry",)
+    return ()
+
+
 # ----------------------------------------------------------------------------- entry points
 def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str | None = None,
                  check_labels: bool = False) -> Garment:
@@ -407,7 +516,11 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     if not folder.is_dir():
         raise GarmentError("missing_file", "garment folder not found", file=folder)
     files = garment_files(folder, prefer)
-    pattern = spec.load_pattern(files["spec"])
+    pattern = spec.load_pattern(files["spec"], config=config)
+    sizes = {k: check_file(p, config, k.replace("box", "box mesh").replace("sim", "draped mesh"))
+             for k, p in files.items() if p is not None and k not in ("spec", "labels")}
+    if "segmentation" in sizes and files["box"] is not None:
+        _check_segmentation_size(files["segmentation"], sizes["segmentation"], sizes["box"])
     used = [files["spec"]]
     box_path, sim_path = files["box"], files["sim"]
     if box_path is None:
@@ -436,6 +549,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     used.append(files["segmentation"])
     panel_of_label = _check_segmentation(seg, pattern, box.n_vertices)
     if check_labels and files["labels"] is not None:
+        check_file(files["labels"], config, "vertex labels")
         labels = meshio.read_vertex_labels(files["labels"])
         for key, idx in labels.items():
             if idx.size and (idx.min() < 0 or idx.max() >= box.n_vertices):

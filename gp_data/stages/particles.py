@@ -57,15 +57,31 @@ def input_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.name.startswith(name) and p.name.endswith(keep))
 
 
-def hash_inputs(folder: Path) -> str:
-    """sha256 over (file name suffix, content) of the garment's input files."""
+def hash_inputs(folder: Path, max_bytes: float = DEFAULT.max_file_mb * 2**20) -> str:
+    """sha256 over (file name suffix, content) of the garment's input files.
+
+    A file larger than ``max_bytes`` enters by its size only (the garment fails as
+    ``input_too_large`` anyway; reading it would only cost time). An unreadable
+    ``_design_params.yaml`` enters as a marker: it only feeds the caption, whose failure is a
+    warning. Any other unreadable input raises ``unreadable`` naming it.
+    """
     h = hashlib.sha256()
     name = folder.name
     for p in input_files(folder):
         h.update(p.name[len(name):].encode() + b"\0")
-        with open(p, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
+        try:
+            size = p.stat().st_size
+            if size > max_bytes:
+                h.update(b"size:%d" % size)
+                continue
+            with open(p, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+        except OSError as exc:
+            if p.name.endswith("_design_params.yaml"):
+                h.update(b"unreadable")
+                continue
+            raise GarmentError("unreadable", f"cannot read input file: {exc.strerror or exc}", file=p) from None
     return h.hexdigest()
 
 
@@ -128,29 +144,37 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
     """:func:`garment_particles` + filtering, with every failure turned into a result row."""
     from gp_data.stages import layout_check as gfilter
 
+    from gp_data.errors import classify
+    from gp_data.stages.ingest import drape_warnings
+
     folder = Path(folder)
     name = folder.name
     try:
-        ihash = hash_inputs(folder) if folder.is_dir() else ""
+        ihash = hash_inputs(folder, config.max_file_mb * 2**20) if folder.is_dir() else ""
+    except GarmentError as exc:
+        return GarmentResult(name, "failed", exc.category, str(exc))
     except OSError as exc:
-        return GarmentResult(name, "failed", "missing_file", f"cannot read garment folder: {exc}")
-    caption = None
+        return GarmentResult(name, "failed", "unreadable", f"cannot read garment folder: {exc.strerror or exc} "
+                             f"[{folder}]")
+    caption, warnings = None, []
     if with_caption:
         try:
             from gp_data.stages.captions import caption_from_file
 
             caption = caption_from_file(folder / f"{name}_design_params.yaml")
-        except Exception:  # a caption is a nicety; it never fails a garment
+        except Exception as exc:  # noqa: BLE001 -- a caption is a nicety: keep the particles, say why it is missing
             caption = None
+            warnings.append(f"no caption: {type(exc).__name__}: {exc} [{folder / f'{name}_design_params.yaml'}]")
     try:
         garment, samples, layout, parts = garment_particles(folder, config)
         status, category, message = gfilter.check_layout(garment.pattern, layout, config)
-    except GarmentError as exc:
-        return GarmentResult(name, "failed", exc.category, str(exc), input_hash=ihash, caption=caption)
-    except Exception as exc:  # a bug, not bad input: still recorded, never stops a build
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return GarmentResult(name, "failed", "internal_error", f"{tb} [{folder}]", input_hash=ihash,
-                             caption=caption)
+    except Exception as exc:  # noqa: BLE001 -- bad input and bugs alike become a row, never stop a build
+        category, message = classify(exc)
+        if category == "internal_error":
+            message = f"{traceback.format_exception_only(type(exc), exc)[-1].strip()} [{folder}]"
+        return GarmentResult(name, "failed", category, message, input_hash=ihash, caption=caption,
+                             warnings=tuple(warnings))
+    warnings.extend(drape_warnings(folder, garment))
     return GarmentResult(
         name=name,
         status="ok" if status == "ok" else "filtered",
@@ -163,7 +187,7 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
         input_hash=ihash,
         caption=caption,
         iterations=layout.iterations,
-        warnings=layout.warnings,
+        warnings=tuple(warnings) + tuple(layout.warnings),
     )
 
 
