@@ -31,9 +31,8 @@ DATA = Path(__file__).resolve().parent / "data"
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    from gp_data.dataset.build import build_dataset
-
     from gp_data.config import DEFAULT
+    from gp_data.dataset.build import build_dataset
 
     out = tmp_path_factory.mktemp("validate") / "ds"
     # split_seed 1 puts 3 of the 9 fixtures in val (seed 0: none); the split checks need both splits

@@ -37,6 +37,7 @@ import pyarrow as pa
 
 from gp_data import __version__
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.lock import LOCK_NAME, OutputLock
 from gp_data.dataset.shards import (
     FORMAT,
     LAYOUT,
@@ -55,7 +56,6 @@ from gp_data.dataset.shards import (
     temp_path,
     write_parquet,
 )
-from gp_data.dataset.lock import LOCK_NAME, OutputLock
 from gp_data.errors import GPDataError
 
 STAGING = ".staging"

@@ -72,7 +72,7 @@ class OutputLock:
             os.close(self.fd)  # closing releases the flock
             self.fd = None
 
-    def __enter__(self) -> OutputLock:
+    def __enter__(self):
         return self.acquire()
 
     def __exit__(self, *exc) -> None:

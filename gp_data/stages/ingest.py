@@ -475,8 +475,9 @@ def drape_warnings(folder: str | Path, garment: Garment) -> tuple[str, ...]:
     simulated (GarmentCode writes ``sim_props.yaml`` next to every draped result)."""
     folder = Path(folder)
     if garment.source_kind != "sim" and os.path.lexists(folder / "sim_props.yaml"):
-        return (f"{folder / 'sim_props.yaml'} says the garment was simulated but there is no draped mesh "
-                f"({folder.name}_sim.ply / _sim.obj): built from the {garment.source_kind} geometry",)
+        msg = (f"{folder / 'sim_props.yaml'} says the garment was simulated but there is no draped mesh "
+               f"({folder.name}_sim.ply / _sim.obj): built from the {garment.source_kind} geometry")
+        return (msg,)
     return ()
 
 

@@ -142,9 +142,8 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
 
 def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_caption: bool = True) -> GarmentResult:
     """:func:`garment_particles` + filtering, with every failure turned into a result row."""
-    from gp_data.stages import layout_check as gfilter
-
     from gp_data.errors import classify
+    from gp_data.stages import layout_check as gfilter
     from gp_data.stages.ingest import drape_warnings
 
     folder = Path(folder)
