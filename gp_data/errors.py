@@ -37,6 +37,7 @@ CATEGORIES = (
     "resource_limit",  # the garment ran past its per-garment time or memory budget
     "unreadable",  # a file or folder that exists but cannot be read (permissions, a directory, a device, a dangling link)
     "outside_root",  # a garment folder that is a symbolic link to a place outside the input root
+    "pattern_too_large",  # more panels or edges than the pattern tensor holds (M_MAX, E_MAX)
     "internal_error",
 )
 

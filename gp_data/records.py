@@ -87,12 +87,17 @@ class Panel:
 
 @dataclass(frozen=True)
 class Stitch:
-    """A seam: edge ``edge_a`` of panel ``panel_a`` sewn to edge ``edge_b`` of ``panel_b``."""
+    """A seam: edge ``edge_a`` of panel ``panel_a`` sewn to edge ``edge_b`` of ``panel_b``.
+
+    right_wrong : GarmentCode's optional third stitch item ``"right_wrong"`` (the simulator
+        then joins the edges without swapping their direction)
+    """
 
     panel_a: str
     edge_a: int
     panel_b: str
     edge_b: int
+    right_wrong: bool = False
 
 
 @dataclass(frozen=True)

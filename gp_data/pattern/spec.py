@@ -388,7 +388,8 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
             raise GarmentError("bad_stitch", f"stitch repeats stitch {seen[key]} ({ends[0][0]!r} edge {ends[0][1]} "
                                f"to {ends[1][0]!r} edge {ends[1][1]})", source, where)
         seen[key] = k
-        stitches.append(Stitch(ends[0][0], ends[0][1], ends[1][0], ends[1][1]))
+        right_wrong = len(pair) > 2 and pair[2] == "right_wrong"
+        stitches.append(Stitch(ends[0][0], ends[0][1], ends[1][0], ends[1][1], right_wrong))
     return Pattern(name or Path(source).stem, tuple(panels), tuple(stitches), str(source), units)
 
 
