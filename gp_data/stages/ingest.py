@@ -164,11 +164,18 @@ def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
                         todo.append(sub)
                     continue
                 keep.append(n)
+            spec_name = f"{d.name}_specification.json"
+            if spec_name in keep:  # a folder under the spec's name: the garment's row says so
+                keep.remove(spec_name)
+                filenames.append(spec_name)
             dirnames[:] = keep
             if d != root and not os.access(d, os.R_OK | os.X_OK):
                 found.append(d)  # listed but not enterable: its entries cannot be read
-            if f"{d.name}_specification.json" in filenames:
+            if spec_name in filenames:
                 found.append(d)
+            else:  # outside garment folders, a dangling link may have been one: record it
+                found.extend(d / n for n in filenames if not n.startswith(".") and os.path.islink(d / n)
+                             and not os.path.exists(d / n))
     return sorted(set(found), key=str)
 
 

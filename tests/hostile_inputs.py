@@ -1,0 +1,273 @@
+"""The hostile-input corpus (issue 16): odd or malicious garments made at test time from real ones.
+
+Each case is ``(make, category, file suffix, field)``: ``make(tmp_path)`` copies a real fixture
+into ``tmp_path`` (tests/broken_inputs.py), applies one hostile edit, and returns the garment
+folder; loading it must fail with ``category``, naming ``<folder name><suffix>`` as the file and
+a field starting with ``field`` (None: no field is asserted) as the place. Nothing here is committed as data.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import broken_inputs as bi
+
+SHIRT = bi.SHIRT  # draped, 4 panels
+SPEC_ONLY = "rand_00YONAPXZE"  # pattern-only (rigid) fixture
+SPEC = "_specification.json"
+
+
+def _sim(tmp_path: Path) -> Path:
+    return bi.copy_garment(tmp_path, SHIRT)
+
+
+def _text_edit(folder: Path, old: str, new: str, count: int = 1) -> None:
+    p = bi.path_of(folder, SPEC)
+    text = json.dumps(json.loads(p.read_text()), indent=1)
+    assert old in text, old
+    p.write_text(text.replace(old, new, count))
+
+
+def _panel(doc: dict, name: str = "left_ftorso") -> dict:
+    return doc["pattern"]["panels"][name]
+
+
+# ----------------------------------------------------------------------------- the specification
+def duplicate_units_key(tmp_path):
+    """Issue item 4: last-one-wins would build the garment at half its size, silently."""
+    g = _sim(tmp_path)
+    _text_edit(g, '"units_in_meter": 100', '"units_in_meter": 100, "units_in_meter": 200')
+    return g
+
+
+def duplicate_translation_key(tmp_path):
+    g = _sim(tmp_path)
+    _text_edit(g, '"translation": [', '"translation": [0, 0, 0], "translation": [')
+    return g
+
+
+def self_stitch(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: d["pattern"]["stitches"][0].__setitem__(1, dict(d["pattern"]["stitches"][0][0])))
+    return g
+
+
+def duplicated_stitch(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: d["pattern"]["stitches"].append(list(reversed(d["pattern"]["stitches"][0]))))
+    return g
+
+
+def sliver_panel(tmp_path):
+    """A 1e-4 cm wide panel: 0.002 cm^2 of cloth."""
+    g = bi.copy_garment(tmp_path, SPEC_ONLY, "specs")
+
+    def fn(d):
+        pat = d["pattern"]
+        name = next(n for n, p in pat["panels"].items()
+                    if not any(isinstance(e.get("curvature"), dict) and e["curvature"].get("type") == "circle"
+                               for e in p["edges"]))
+        p = pat["panels"][name]
+        ys = [v[1] for v in p["vertices"]]
+        lo, hi = min(ys), max(ys)
+        p["vertices"] = [[x, lo + (y - lo) * 1e-4 / max(hi - lo, 1e-9)] for x, y in p["vertices"]]
+        for e in p["edges"]:
+            e.pop("curvature", None)
+
+    bi.edit_spec(g, fn)
+    return g
+
+
+def memory_bomb_units(tmp_path):
+    """Issue item 1: units_in_meter 0.01 makes the pattern 100x too large (15 GB, 11 minutes before)."""
+    g = bi.copy_garment(tmp_path, SPEC_ONLY, "specs")
+    bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", 1))
+    return g
+
+
+def tiny_units(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", 1e-300))
+    return g
+
+
+def zero_units(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", 0))
+    return g
+
+
+def negative_units(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", -100))
+    return g
+
+
+def huge_vertex(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: _panel(d)["vertices"][1].__setitem__(0, 1e308))
+    return g
+
+
+def long_integer_literal(tmp_path):
+    """A 400-digit integer: Python parses it, float64 cannot hold it (OverflowError before)."""
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: _panel(d)["vertices"][1].__setitem__(0, 10**400))
+    return g
+
+
+def endless_integer_literal(tmp_path):
+    """A 5000-digit integer: beyond what Python converts from text at all."""
+    g = _sim(tmp_path)
+    _text_edit(g, '"units_in_meter": 100', '"units_in_meter": 1' + "0" * 5000)
+    return g
+
+
+def huge_translation(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: _panel(d)["translation"].__setitem__(1, 1e12))
+    return g
+
+
+def deep_nesting(tmp_path):
+    """Issue item 9: a 200,000-deep nested array (RecursionError before)."""
+    g = _sim(tmp_path)
+    depth = 200_000
+    _text_edit(g, '"units_in_meter": 100', '"units_in_meter": 100, "junk": ' + "[" * depth + "]" * depth)
+    return g
+
+
+def huge_circle(tmp_path):
+    """A large arc of radius 10 km on a 20 cm chord: ~60 km of outline at 0.5 cm."""
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: _panel(d)["edges"][0].__setitem__("curvature",
+                                                                {"type": "circle", "params": [1e6, True, False]}))
+    return g
+
+
+def huge_bezier(tmp_path):
+    g = _sim(tmp_path)
+    bi.edit_spec(g, lambda d: _panel(d)["edges"][0].__setitem__("curvature",
+                                                                {"type": "quadratic", "params": [[0.5, 1e5]]}))
+    return g
+
+
+def spec_is_directory(tmp_path):
+    g = _sim(tmp_path)
+    p = bi.path_of(g, SPEC)
+    p.unlink()
+    p.mkdir()
+    return g
+
+
+def spec_dangling_link(tmp_path):
+    g = _sim(tmp_path)
+    p = bi.path_of(g, SPEC)
+    p.unlink()
+    p.symlink_to(tmp_path / "nowhere.json")
+    return g
+
+
+def spec_is_dev_zero(tmp_path):
+    """An endless file: must be refused unread, never read."""
+    g = _sim(tmp_path)
+    p = bi.path_of(g, SPEC)
+    p.unlink()
+    p.symlink_to("/dev/zero")
+    return g
+
+
+def spec_is_fifo(tmp_path):
+    """Opening a FIFO for reading blocks forever: must be refused unopened."""
+    g = _sim(tmp_path)
+    p = bi.path_of(g, SPEC)
+    p.unlink()
+    os.mkfifo(p)
+    return g
+
+
+# ----------------------------------------------------------------------------- meshes and segmentation
+def _replace(g: Path, suffix: str, how: str, tmp_path: Path) -> Path:
+    p = bi.path_of(g, suffix)
+    p.unlink()
+    if how == "dangling":
+        p.symlink_to(tmp_path / "gone.ply")
+    elif how == "directory":
+        p.mkdir()
+    elif how == "dev_zero":
+        p.symlink_to("/dev/zero")
+    elif how == "fifo":
+        os.mkfifo(p)
+    return g
+
+
+def sim_ply_dangling(tmp_path):
+    """Issue item 3: the drape silently vanished (ok, draped=False) before."""
+    return _replace(_sim(tmp_path), "_sim.ply", "dangling", tmp_path)
+
+
+def sim_ply_directory(tmp_path):
+    return _replace(_sim(tmp_path), "_sim.ply", "directory", tmp_path)
+
+
+def sim_ply_dev_zero(tmp_path):
+    g = _sim(tmp_path)
+    bi.path_of(g, "_sim.obj").unlink()
+    return _replace(g, "_sim.ply", "dev_zero", tmp_path)
+
+
+def sim_obj_fifo(tmp_path):
+    g = _sim(tmp_path)
+    bi.path_of(g, "_sim.ply").unlink()
+    return _replace(g, "_sim.obj", "fifo", tmp_path)
+
+
+def box_ply_dangling(tmp_path):
+    return _replace(_sim(tmp_path), "_boxmesh.ply", "dangling", tmp_path)
+
+
+def segmentation_directory(tmp_path):
+    return _replace(_sim(tmp_path), "_sim_segmentation.txt", "directory", tmp_path)
+
+
+def segmentation_huge_line(tmp_path):
+    """Issue item 9: one 20 MB line (the 100 MB one tried to allocate 640 GiB)."""
+    g = _sim(tmp_path)
+    p = bi.path_of(g, "_sim_segmentation.txt")
+    lines = p.read_text().split("\n")
+    lines[7] = "x" * (20 << 20)
+    p.write_text("\n".join(lines))
+    return g
+
+
+# (make, category, file suffix, field prefix, prefer); field None: not asserted
+CASES = [
+    (duplicate_units_key, "duplicate_key", SPEC, "$.properties.units_in_meter", "ply"),
+    (duplicate_translation_key, "duplicate_key", SPEC, "$.pattern.panels.left_ftorso.translation", "ply"),
+    (self_stitch, "bad_stitch", SPEC, "$.pattern.stitches[0]", "ply"),
+    (duplicated_stitch, "bad_stitch", SPEC, "$.pattern.stitches[", "ply"),
+    (sliver_panel, "degenerate_panel", SPEC, "$.pattern.panels.", "ply"),
+    (memory_bomb_units, "too_large", SPEC, "$.pattern.panels.", "ply"),
+    (tiny_units, "number_out_of_range", SPEC, "$.properties.units_in_meter", "ply"),
+    (zero_units, "schema_violation", SPEC, "$.properties.units_in_meter", "ply"),
+    (negative_units, "schema_violation", SPEC, "$.properties.units_in_meter", "ply"),
+    (huge_vertex, "number_out_of_range", SPEC, "$.pattern.panels.left_ftorso.vertices[1][0]", "ply"),
+    (long_integer_literal, "number_out_of_range", SPEC, "$.pattern.panels.left_ftorso.vertices[1][0]", "ply"),
+    (endless_integer_literal, "number_out_of_range", SPEC, None, "ply"),
+    (huge_translation, "number_out_of_range", SPEC, "$.pattern.panels.left_ftorso.translation[1]", "ply"),
+    (deep_nesting, "nesting_too_deep", SPEC, None, "ply"),
+    (huge_circle, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
+    (huge_bezier, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
+    (spec_is_directory, "unreadable", SPEC, None, "ply"),
+    (spec_dangling_link, "unreadable", SPEC, None, "ply"),
+    (spec_is_dev_zero, "unreadable", SPEC, None, "ply"),
+    (spec_is_fifo, "unreadable", SPEC, None, "ply"),
+    (sim_ply_dangling, "unreadable", "_sim.ply", None, "ply"),
+    (sim_ply_directory, "unreadable", "_sim.ply", None, "ply"),
+    (sim_ply_dev_zero, "unreadable", "_sim.ply", None, "obj"),
+    (sim_obj_fifo, "unreadable", "_sim.obj", None, "obj"),
+    (box_ply_dangling, "unreadable", "_boxmesh.ply", None, "ply"),
+    (segmentation_directory, "unreadable", "_sim_segmentation.txt", None, "ply"),
+    (segmentation_huge_line, "input_too_large", "_sim_segmentation.txt", None, "ply"),
+]

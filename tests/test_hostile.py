@@ -1,0 +1,309 @@
+"""Hostile input (issue 16): every odd garment gets its own category naming its file and field,
+fails in seconds, and changes nothing about the good garments built beside it.
+
+Cases are generated in ``tmp_path`` from real fixtures (tests/hostile_inputs.py). Permission
+cases run the build in a child process without CAP_DAC_OVERRIDE / CAP_DAC_READ_SEARCH when the
+tests run as root (root reads any file otherwise), so they test real permission errors.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import broken_inputs as bi
+import hostile_inputs as hi
+
+from gp_data.config import DEFAULT
+from gp_data.dataset.build import build_dataset
+from gp_data.dataset.shards import read_garment
+from gp_data.errors import CATEGORIES, GarmentError
+from gp_data.stages import ingest
+from gp_data.stages.particles import process_garment
+
+REPO = Path(__file__).resolve().parents[1]
+GOOD = [("sim", hi.SHIRT), ("specs", "rand_023FMIGQK0"), ("specs", "rand_033UAN6C0K")]
+
+
+def rename_garment(folder: Path, new: str) -> Path:
+    """Rename a garment folder and its files' name prefix (a garment is found by its folder name)."""
+    old = folder.name
+    for f in folder.iterdir():
+        if f.name.startswith(old):
+            f.rename(folder / (new + f.name[len(old):]))
+    dst = folder.with_name(new)
+    folder.rename(dst)
+    return dst
+
+
+# ----------------------------------------------------------------------------- one garment at a time
+@pytest.mark.parametrize("make,category,suffix,field,prefer", hi.CASES, ids=[c[0].__name__ for c in hi.CASES])
+def test_hostile_garment(tmp_path, make, category, suffix, field, prefer):
+    g = make(tmp_path)
+    assert category in CATEGORIES
+    t0 = time.perf_counter()
+    with pytest.raises(GarmentError) as info:
+        ingest.load_garment(g, DEFAULT, prefer=prefer)
+    err = info.value
+    assert err.category == category, str(err)
+    assert err.file is not None and Path(err.file).name == f"{g.name}{suffix}", str(err)
+    if field is not None:
+        assert err.field is not None and err.field.startswith(field), str(err)
+    assert g.name in str(err)
+    # the build's per-garment entry point records the same category, without raising
+    r = process_garment(g, DEFAULT.replace(mesh_format=prefer))
+    assert (r.status, r.category) == ("failed", category), r.message
+    assert time.perf_counter() - t0 < 20, "a hostile garment must fail in seconds"
+
+
+def test_memory_bomb_fails_before_meshing(tmp_path):
+    """units_in_meter 1 (a pattern 100x too large): refused from the outline alone, in well under a second."""
+    g = hi.memory_bomb_units(tmp_path)
+    t0 = time.perf_counter()
+    r = process_garment(g)
+    assert (r.status, r.category) == ("failed", "too_large") and "units_in_meter" in r.message
+    assert time.perf_counter() - t0 < 2.0
+
+
+def test_caption_failure_is_a_warning(tmp_path):
+    """Issue item 11: a design_params.yaml that cannot be read leaves the particles and says why."""
+    g = hi._sim(tmp_path)
+    ref = process_garment(g)
+    bi.path_of(g, "_design_params.yaml").write_text("design: [unclosed\n  - : :\n")
+    r = process_garment(g)
+    assert r.status == "ok" and r.caption is None and ref.caption
+    assert any("_design_params.yaml" in w and "no caption" in w for w in r.warnings), r.warnings
+    assert (r.particles.xyz == ref.particles.xyz).all() and (r.particles.uv == ref.particles.uv).all()
+
+
+def test_missing_drape_with_sim_props_is_a_warning(tmp_path):
+    """A simulated garment (sim_props.yaml) without its draped mesh builds from the box mesh, and says so."""
+    g = bi.copy_garment(tmp_path, drop=("_sim.obj", "_sim.ply"))
+    r = process_garment(g)
+    assert r.status == "ok" and not r.draped
+    assert any("sim_props.yaml" in w and "no draped mesh" in w for w in r.warnings), r.warnings
+
+
+def test_resource_budget_fails_the_garment_not_the_chunk(tmp_path):
+    """Past garment_seconds the garment fails as resource_limit and the next garment of the chunk is built."""
+    raw = tmp_path / "raw"
+    bi.copy_garment(raw, hi.SHIRT)
+    shutil.copytree(bi.DATA / "specs" / "rand_023FMIGQK0", raw / "zz" / "rand_023FMIGQK0")
+    s = build_dataset(raw, tmp_path / "ds", config=DEFAULT.replace(garment_seconds=0.05), progress=False,
+                      chunk_size=8)
+    g = {r["garment"]: r for r in pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()}
+    assert g[hi.SHIRT]["category"] == "resource_limit" and "garment_seconds" in g[hi.SHIRT]["message"]
+    assert s.chunks == 1 and s.garments == 2
+    # the alarm is gone: nothing fires after the build
+    time.sleep(0.1)
+
+
+def test_memory_budget(tmp_path):
+    """An address-space budget below what meshing needs: MemoryError becomes resource_limit."""
+    g = hi._sim(tmp_path)
+    from gp_data.dataset.budget import garment_budget
+    from gp_data.errors import classify
+
+    with pytest.raises(MemoryError), garment_budget(0, 64):
+        bytearray(256 << 20)
+    assert classify(MemoryError())[0] == "resource_limit"
+    bytearray(256 << 20)  # the limit is restored after the block
+    assert process_garment(g).status == "ok"
+
+
+# ----------------------------------------------------------------------------- many at once
+def _good_raw(root: Path) -> Path:
+    for kind, name in GOOD:
+        shutil.copytree(bi.DATA / kind / name, root / "good" / name)
+    return root
+
+
+def _mix_raw(root: Path, outside: Path) -> tuple[Path, list[str]]:
+    """Good garments + every hostile case (renamed so they sort before the good ones) + an exact
+    copy of a good garment sorting first + folder-level attacks. Returns (root, expected row ids)."""
+    _good_raw(root)
+    ids = [n for _, n in GOOD]
+    for k, (make, *_rest) in enumerate(hi.CASES):
+        work = root / "a" / f"c{k:02d}"
+        work.mkdir(parents=True)
+        g = make(work)
+        new = f"aa{k:02d}_{make.__name__}"
+        rename_garment(g, new)
+        ids.append(new)
+    # an identical copy that sorts first (issue item 5: it used to move the good one between splits)
+    twin = bi.copy_garment(root / "a" / "twin", hi.SHIRT)
+    ids.append(rename_garment(twin, "aaa_twin").name)
+    # a garment folder that links outside the input root, a dangling link, a loop back to the root
+    far = bi.copy_garment(outside, hi.SHIRT)
+    far = rename_garment(far, "far_away")
+    (root / "b").mkdir()
+    (root / "b" / "far_away").symlink_to(far, target_is_directory=True)
+    (root / "b" / "gone").symlink_to(root / "nothing_here", target_is_directory=True)
+    (root / "b" / "loop").symlink_to(root, target_is_directory=True)
+    ids += ["far_away", "gone"]
+    return root, ids
+
+
+def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
+    good = build_dataset(_good_raw(tmp_path / "good_raw"), tmp_path / "good_ds", progress=False)
+    raw, ids = _mix_raw(tmp_path / "mix_raw", tmp_path / "outside")
+    t0 = time.perf_counter()
+    s = build_dataset(raw, tmp_path / "mix_ds", progress=False)
+    assert time.perf_counter() - t0 < 120
+    rows = {r["garment"]: r for r in pq.read_table(tmp_path / "mix_ds" / "garments.parquet").to_pylist()}
+    assert sorted(rows) == sorted(ids), "every input folder gets exactly one row"
+    assert "internal_error" not in s.category
+    for k, (make, category, suffix, *_r) in enumerate(hi.CASES):
+        r = rows[f"aa{k:02d}_{make.__name__}"]
+        assert (r["status"], r["category"]) == ("failed", category), r["message"]
+        assert f"aa{k:02d}_{make.__name__}{suffix}" in r["message"]
+    assert rows["far_away"]["category"] == "outside_root" and str(tmp_path / "outside") in rows["far_away"]["message"]
+    assert rows["gone"]["category"] == "unreadable"
+    # good garments: same rows (duplicate_of aside, which names the twin), same particles, same splits
+    ref = {r["garment"]: r for r in pq.read_table(tmp_path / "good_ds" / "garments.parquet").to_pylist()}
+    assert good.garments == len(GOOD)
+    for name, a in ref.items():
+        b = rows[name]
+        diff = {c for c in a if a[c] != b[c]}
+        assert diff <= {"duplicate_of", "row_offset", "shard", "row_group"}, (name, diff)
+        assert read_garment(tmp_path / "good_ds", name).equals(read_garment(tmp_path / "mix_ds", name))
+    assert rows[hi.SHIRT]["duplicate_of"] == "aaa_twin" and rows["aaa_twin"]["split"] == ref[hi.SHIRT]["split"]
+
+
+# ----------------------------------------------------------------------------- permissions
+def _drop_dac():
+    """preexec_fn: remove the capabilities that let root ignore file permissions."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+        if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+
+def _run_unprivileged(args: list[str], **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    pre = _drop_dac if os.geteuid() == 0 else None
+    return subprocess.run([sys.executable, "-m", "gp_data.cli.main", *args], capture_output=True, text=True,
+                          env=env, preexec_fn=pre, timeout=300, **kw)
+
+
+def test_permission_cases_get_rows(tmp_path):
+    """Issue item 3: folders without read or execute permission, inside an unreadable parent, an
+    unreadable spec, an unreadable design_params.yaml: each gets a row, none is silent."""
+    raw = tmp_path / "raw"
+    shutil.copytree(bi.DATA / "specs" / "rand_023FMIGQK0", raw / "ok" / "rand_023FMIGQK0")
+    cases = {}
+    for name, how in [("no_read", 0o300), ("no_exec", 0o600), ("parent", None), ("spec", "spec"),
+                      ("caption", "caption")]:
+        g = bi.copy_garment(raw / name, "rand_033UAN6C0K", "specs")
+        g = rename_garment(g, f"p_{name}")
+        cases[name] = g
+    bi.path_of(cases["spec"], hi.SPEC).chmod(0)
+    bi.path_of(cases["caption"], "_design_params.yaml").chmod(0)
+    chmods = [(cases["no_read"], 0o300), (cases["no_exec"], 0o600), (raw / "parent", 0o000)]
+    for p, mode in chmods:
+        p.chmod(mode)
+    try:
+        r = _run_unprivileged(["build", str(raw), str(tmp_path / "ds"), "--quiet"])
+    finally:
+        for p, _ in chmods:
+            p.chmod(0o755)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    rows = {x["garment"]: x for x in pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()}
+    assert rows["rand_023FMIGQK0"]["status"] == "ok"
+    for name in ("no_read", "no_exec", "spec"):
+        assert rows[f"p_{name}"]["category"] == "unreadable", rows[f"p_{name}"]
+    assert rows["parent"]["category"] == "unreadable"  # its garments cannot be seen; the folder is recorded
+    cap = rows["p_caption"]
+    assert cap["status"] == "ok" and cap["caption"] is None and "_design_params.yaml" in cap["warnings"]
+    assert "failed" in r.stderr and "unreadable 4" in r.stderr
+
+
+# ----------------------------------------------------------------------------- concurrency, exit codes
+def test_second_build_refuses_naming_the_holder(tmp_path):
+    """Issue item 7: two builds into one OUT; the second refuses at once, naming the first."""
+    raw = _good_raw(tmp_path / "raw")
+    out = tmp_path / "ds"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "gp_data.cli.main", "build", str(raw), str(out), "--quiet"]
+    first = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lock = out / ".gpdata.lock"
+        t0 = time.perf_counter()
+        while not (lock.exists() and lock.read_text()) and time.perf_counter() - t0 < 60:
+            time.sleep(0.02)
+        t1 = time.perf_counter()
+        second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        assert first.poll() is None, "the first build ended before the second started; the test proves nothing"
+        assert second.returncode == 1
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"pid {first.pid}" in lines[0] and "in use by another build" in lines[0], lines
+        assert time.perf_counter() - t1 < 30
+    finally:
+        out1, err1 = first.communicate(timeout=300)
+    assert first.returncode == 0, err1
+    assert "Traceback" not in err1 + second.stderr
+    assert not (out / ".gpdata.lock").exists()
+    r = subprocess.run([sys.executable, "-m", "gp_data.cli.main", "validate", str(out), "--sample", "0"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_internal_error_exits_nonzero(tmp_path, monkeypatch):
+    """Issue item 9: a build with internal_error rows says so at the end and exits 2."""
+    from click.testing import CliRunner
+
+    from gp_data.cli.main import main
+    from gp_data.stages import remesh
+
+    raw = _good_raw(tmp_path / "raw")
+
+    def bug(*a, **k):
+        raise ZeroDivisionError("simulated bug")  # stands for a defect in gp_data, not in the input
+
+    monkeypatch.setattr(remesh, "remesh_garment", bug)
+    r = CliRunner().invoke(main, ["build", str(raw), str(tmp_path / "ds"), "--quiet"])
+    assert r.exit_code == 2, r.output
+    assert "internal error" in r.output and "simulated bug" in r.output
+    monkeypatch.undo()
+    r = CliRunner().invoke(main, ["build", str(raw), str(tmp_path / "ds2"), "--quiet", "--strict"])
+    assert r.exit_code == 0, r.output
+
+
+# ----------------------------------------------------------------------------- resume sees changed inputs
+def test_resume_redoes_chunks_whose_inputs_changed(tmp_path, monkeypatch):
+    """Issue item 6: a garment made invalid after it was staged does not stay ok on resume."""
+    from gp_data.dataset import build
+
+    raw = _good_raw(tmp_path / "raw")
+    out = tmp_path / "ds"
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt  # stop after staging every chunk
+
+    monkeypatch.setattr(build, "_assemble", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build_dataset(raw, out, progress=False, chunk_size=1)
+    monkeypatch.undo()
+    victim = raw / "good" / "rand_033UAN6C0K"
+    p = bi.path_of(victim, hi.SPEC)
+    p.write_text(p.read_text()[:100])
+    s = build_dataset(raw, out, resume=True, progress=False)
+    assert s.chunks_done_before == len(GOOD) - 1
+    g = {r["garment"]: r for r in pq.read_table(out / "garments.parquet").to_pylist()}
+    assert g["rand_033UAN6C0K"]["category"] == "bad_json"
+    # a finished data set: --resume re-hashes the inputs and refuses when they changed
+    p.write_text(json.dumps({"pattern": {}}))
+    from gp_data.errors import GPDataError
+
+    with pytest.raises(GPDataError, match="inputs of 1 garment"):
+        build_dataset(raw, out, resume=True, progress=False)
