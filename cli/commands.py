@@ -361,3 +361,9 @@ def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, qui
     else:
         click.echo(f"COV {r['cov']:.1f}%  MMD {r['mmd']:.4g} cm2  1-NNA {r['one_nna']:.1f}%  "
                    f"({r['n_generated']} generated vs {r['n_reference']} reference, {n_points} points)")
+
+
+# sewing-pattern commands live in their own module
+from gp_data.cli import patterns as _patterns
+
+ALL.extend(_patterns.COMMANDS)

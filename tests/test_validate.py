@@ -94,7 +94,7 @@ def test_clean_dataset_passes_every_check(built, clean_report):
     assert report["ok"] is True
     assert _failing(report) == set()
     expected_checks = {"dataset_json", "files", "shard_schema", "shard_rows", "manifest_schema", "manifest_rows",
-                       "counts", "finite", "boundary", "panel_index", "splits", "stats"}
+                       "counts", "finite", "boundary", "panel_index", "splits", "stats", "patterns", "pattern_outlines"}
     assert set(report["integrity"]) == expected_checks
     assert [f for f in report["failures"] if f["kind"] == "integrity"] == []
     # the JSON on disk is strict JSON and is the returned report

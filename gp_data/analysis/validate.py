@@ -1358,6 +1358,9 @@ def validate_dataset(dataset_dir, sample: int = 20, seed: int = 0, html=None, js
     root = Path(dataset_dir)
     t0 = time.perf_counter()
     checks, failures, state = check_integrity(root, progress=progress)
+    from gp_data.analysis.pattern_checks import check_patterns
+
+    check_patterns(root, state, checks, failures, sample=sample, seed=seed)
     t_int = time.perf_counter() - t0
     figures = content_figures(state)
     t1 = time.perf_counter()

@@ -56,12 +56,14 @@ from gp_data.dataset.shards import (
     temp_path,
     write_parquet,
 )
-from gp_data.errors import GPDataError
+from gp_data.errors import GarmentError, GPDataError
+from gp_data.pattern.table import PATTERNS_PATH, STITCHES_PATH, pattern_entry, write_pattern_tables
 
 STAGING = ".staging"
 DEFAULT_CHUNK = 64
 BACKENDS = ("loky", "dask", "ray")
-_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING, LOCK_NAME}
+_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING, LOCK_NAME,
+         PATTERNS_PATH, STITCHES_PATH}
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -224,7 +226,7 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
 
     t0 = time.perf_counter()
     staging = Path(staging)
-    rows, tables, stamps = [], [], []
+    rows, tables, stamps, patterns = [], [], [], []
     panels = {c: [] for c in columns("panels")}
     for gid, source in items:
         folder = Path(raw_root) / source
@@ -240,6 +242,7 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
         row, table = garment_row(gid, source, r)
         rows.append(row)
         if table is not None:
+            _stage_pattern(gid, r, row, patterns)
             tables.append(table)
             n_pan = row["n_panels"]
             panels["garment"].extend([gid] * n_pan)
@@ -259,12 +262,23 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
     finally:
         tmp.unlink(missing_ok=True)
     meta = {"chunk": index, "plan": plan_hash, "garments": rows, "panels": panels, "stamps": stamps,
+            "patterns": patterns,
             "particles": {"path": arrow_path.name, "rows": table.num_rows, "sha256": sha256_file(arrow_path)}}
     atomic_write_json(staging / f"{stem}.json", meta)
     st = Counter(r["status"] for r in rows)
     return {"chunk": index, "garments": len(rows), "ok": st["ok"], "failed": st["failed"],
             "filtered": st["filtered"], "rows": table.num_rows, "pid": os.getpid(),
             "peak_rss_mb": _peak_rss_mb(), "seconds": time.perf_counter() - t0}
+
+
+def _stage_pattern(gid: str, r, row: dict, patterns: list) -> None:
+    """Add an ok garment's pattern tensor to the chunk; a pattern that does not fit is a warning."""
+    if r.pattern is None:
+        return
+    try:
+        patterns.append(pattern_entry(gid, r.pattern))
+    except GarmentError as exc:
+        row["warnings"] = "\n".join(filter(None, [row["warnings"], f"no pattern tensor: {exc}"]))
 
 
 def _outside_root(folder: Path, root: Path):
@@ -468,7 +482,7 @@ def counts_of(rows: list[dict], n_particles: int) -> dict:
 
 
 def write_dataset(out: Path, rows: list[dict], panels: pa.Table, garment_tables, info: dict,
-                  shard_rows: int, after_counts: dict | None = None) -> dict:
+                  shard_rows: int, after_counts: dict | None = None, patterns: list | None = None) -> dict:
     """Write shards, garments.parquet, panels.parquet, then dataset.json (last, atomically).
 
     rows : garments rows in build order (every column but shard / row_offset / row_group)
@@ -476,6 +490,8 @@ def write_dataset(out: Path, rows: list[dict], panels: pa.Table, garment_tables,
         in build order
     info : the dataset.json fields before "counts" (format, writer, config, input root, ...)
     after_counts : fields placed right after "counts" (e.g. duplicates)
+    patterns : :func:`gp_data.pattern.table.pattern_entry` records of the ok garments (build
+        order), written as patterns.parquet + stitches.parquet; None writes no pattern tables
     Returns the dataset.json document.
     """
     remove_temps(out)
@@ -511,6 +527,11 @@ def write_dataset(out: Path, rows: list[dict], panels: pa.Table, garment_tables,
     doc["shards"] = shards
     doc["garments"] = {"path": "garments.parquet", **g}
     doc["panels"] = {"path": "panels.parquet", **pn}
+    if patterns is not None:
+        ok = {r["garment"] for r in rows if r["status"] == "ok"}
+        train = {r["garment"] for r in rows if r["status"] == "ok" and r["split"] == "train"}
+        doc["patterns"] = write_pattern_tables(out, [e for e in patterns if e["garment"] in ok], train,
+                                               write_parquet, TABLE_LAYOUT)
     validate_info(doc)
     atomic_write_json(out / "dataset.json", doc)
     return doc
@@ -572,7 +593,8 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
         "names": {"count": len(plan["duplicate_names"]), "list": plan["duplicate_names"]},
         "identical_inputs": {"groups": len(groups), "garments": sum(len(g) for g in groups), "list": groups},
     }
-    return write_dataset(out, rows, panels, tables(), info, config.shard_rows, {"duplicates": dups})
+    patterns = [e for m in metas for e in m.get("patterns", [])]
+    return write_dataset(out, rows, panels, tables(), info, config.shard_rows, {"duplicates": dups}, patterns)
 
 
 # ----------------------------------------------------------------------------- entry point

@@ -19,7 +19,7 @@ import numpy as np
 
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
-from gp_data.records import Garment, Layout, Particles, Samples
+from gp_data.records import Garment, Layout, Particles, Pattern, Samples
 
 PANEL_COLUMNS = ("panel", "name", "side", "tree_path", "angle", "tx", "ty", "mirror", "area_cm2", "n_particles",
                  "fallback")
@@ -47,6 +47,7 @@ class GarmentResult:
     caption: str | None = None
     iterations: int = 0
     warnings: tuple[str, ...] = ()
+    pattern: Pattern | None = None  # the parsed spec (the build stores its pattern tensor)
 
 
 def input_files(folder: Path) -> list[Path]:
@@ -187,6 +188,7 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
         caption=caption,
         iterations=layout.iterations,
         warnings=tuple(warnings) + tuple(layout.warnings),
+        pattern=garment.pattern,
     )
 
 

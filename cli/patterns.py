@@ -1,0 +1,42 @@
+"""Sewing-pattern commands: ``gpdata export`` (a stored pattern tensor as a GarmentCode spec)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from gp_data.cli.common import echo_json, library_errors
+
+COMMANDS: list[click.Command] = []
+
+
+@click.command()
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("garment_id")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@library_errors
+def export(dataset, garment_id, out, as_json):
+    """Write GARMENT_ID's sewing pattern, decoded from the pattern tensor stored in DATASET, as a
+    GarmentCode specification OUT.json (simulation input for GarmentCode).
+
+    \b
+    Example:
+      gpdata build tests/data/sim out/sample
+      gpdata export out/sample rand_0NZAEEONY5 shirt_specification.json
+    """
+    from gp_data.pattern.spec import load_pattern
+    from gp_data.pattern.table import export_garment
+
+    path = export_garment(dataset, garment_id, out)
+    p = load_pattern(path)
+    summary = {"garment": garment_id, "spec": str(path), "panels": len(p.panels),
+               "edges": sum(len(x.edges) for x in p.panels), "stitches": len(p.stitches)}
+    if as_json:
+        echo_json(summary)
+    else:
+        click.echo(f"{garment_id}: {summary['panels']} panels, {summary['edges']} edges, "
+                   f"{summary['stitches']} stitches -> {path}")
+
+
+COMMANDS.append(export)
