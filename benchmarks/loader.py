@@ -96,7 +96,7 @@ def main(argv=None) -> int:
         # <= 65536 rows, zstd level 9, byte-stream-split floats
         root = write_dataset(tmp / "data", sim_garments(copies=a.copies), max_group_rows=65536,
                              compression_level=9, byte_stream_split=True)
-    probe = GarmentDataset(root, split="all")
+    probe = GarmentDataset(root, split="all", verify=False)
     n_groups = sum(len(s) - 1 for s in probe._rg_starts)
     print(f"data set {root}: {len(probe)} garments, {int(probe.lengths.sum())} particles, "
           f"{len(probe.shards)} shard(s), {n_groups} row groups, mean garment {probe.lengths.mean():.0f} particles")
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
         kw = {"memory_map": mode == "mmap", "cache_dir": tmp / "cache" if mode == "flat" else None,
               "rowgroup_cache_mb": 0.0 if mode == "parquet" else a.cache_mb}
         block = a.shuffle_block if mode in ("block", "mmap") else 0
-        ds = GarmentDataset(root, split="all", max_points=8192, noise=FlowNoise(seed=0), **kw)
+        ds = GarmentDataset(root, split="all", max_points=8192, noise=FlowNoise(seed=0), **kw, verify=False)
         for w in a.workers:
             rate, prate, _ = run(ds, a.budget, w, a.epochs, shuffle_block=block)
             print(f"{mode:8s} {w:7d} {rate / 1e6:10.2f} M {rate / max(1, w) / 1e6:9.2f} M {prate / 1e6:9.2f} M",

@@ -26,7 +26,10 @@ from gp_data.train.flow import FlowNoise
 
 @pytest.fixture(scope="module")
 def straddling_dataset(tmp_path_factory):
-    """Real fixtures at full resolution, shards of ~9k rows and fixed 1000-row groups (garments straddle)."""
+    """Real fixtures at full resolution, shards of ~9k rows and fixed 1000-row groups (garments straddle).
+
+    Written by conftest_train.write_dataset, not the builder, so it is not a valid build
+    (no writer versions, no panels): the reader tests open it with verify=False."""
     from conftest_train import (  # after pytest_plugins registered the module
         sim_garments,
         write_dataset,
@@ -51,22 +54,22 @@ def _all_rows(root):
 
 
 def test_reads_exact_rows_across_row_groups(straddling_dataset, tmp_path):
-    ds = GarmentDataset(straddling_dataset, split="all", normalize=False, check=True)
+    ds = GarmentDataset(straddling_dataset, split="all", normalize=False, check=True, verify=False)
     ref = _all_rows(straddling_dataset)
     assert len(ds) == 5 and len(ds.shards) >= 2
     assert any(len(s) > 2 for s in ds._rg_starts)  # several row groups per shard
     for i, name in enumerate(ds.names):
         np.testing.assert_array_equal(ds.read(i), ref[name])
     # memory-mapped handles, and the flat decoded cache, read the same values
-    dm = GarmentDataset(straddling_dataset, split="all", normalize=False, memory_map=True)
+    dm = GarmentDataset(straddling_dataset, split="all", normalize=False, memory_map=True, verify=False)
     for i in range(len(dm)):
         np.testing.assert_array_equal(dm.read(i), ref[dm.names[i]])
     cache = tmp_path / "cache"
-    dc = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache)
+    dc = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache, verify=False)
     assert dc.cache_path.exists() and len(list(cache.iterdir())) == 1  # no temporary left behind
     for i in range(len(dc)):
         np.testing.assert_array_equal(dc.read(i), ref[dc.names[i]])
-    again = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache)
+    again = GarmentDataset(straddling_dataset, split="all", normalize=False, cache_dir=cache, verify=False)
     assert again.cache_path == dc.cache_path
     torch.testing.assert_close(again[3]["particles"], torch.from_numpy(ref[again.names[3]]))
 
@@ -305,13 +308,14 @@ def test_block_shuffle_decodes_each_row_group_about_once(tmp_path):
     from conftest_train import sim_garments, write_dataset
 
     root = write_dataset(tmp_path / "d", sim_garments(max_points=800, copies=12), garments_per_group=3)
-    probe = GarmentDataset(root, split="all")
+    probe = GarmentDataset(root, split="all", verify=False)
     n_groups = sum(len(x) - 1 for x in probe._rg_starts)
     group_mb = max(int(probe.lengths.sum()) * 24 / n_groups, 1) / 2**20
     budget = 2 * int(probe.lengths.max())
     decoded, batches = {}, {}
     for block in (0, 2):
-        ds = GarmentDataset(root, split="all", rowgroup_cache_mb=4.5 * group_mb, noise=FlowNoise(seed=1))
+        ds = GarmentDataset(root, split="all", rowgroup_cache_mb=4.5 * group_mb, noise=FlowNoise(seed=1),
+                            verify=False)
         s = TokenBudgetBatchSampler(ds.lengths, budget, seed=3, with_epoch=True, shuffle_block=block,
                                     storage_key=ds.storage_key)
         batches[block] = [pad_collate([ds[k] for k in b]) for b in s]
@@ -327,7 +331,7 @@ def test_block_shuffle_decodes_each_row_group_about_once(tmp_path):
     assert a.keys() == c.keys() == set(range(len(probe)))
     assert all(torch.equal(a[i][0], c[i][0]) and torch.equal(a[i][1], c[i][1]) for i in a)
     # normalising whole cached groups equals normalising each garment (cache 0), bit for bit
-    plain = GarmentDataset(root, split="all", rowgroup_cache_mb=0)
+    plain = GarmentDataset(root, split="all", rowgroup_cache_mb=0, verify=False)
     assert all(torch.equal(plain[i]["particles"], a[i][0]) for i in a)
 
 

@@ -57,7 +57,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from gp_data.errors import ConfigError, GarmentError
+from gp_data.errors import ConfigError, GarmentError, GPDataError
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +99,59 @@ def read_manifest(root: str | Path) -> tuple[dict, str]:
     return manifest, hashlib.sha256(raw).hexdigest()
 
 
+class DatasetRejected(GPDataError):
+    """The data set fails the integrity checks of ``gpdata validate``: training refuses it."""
+
+
+# (real path, dataset.json sha256, files' (name, size, mtime_ns, inode)) -> verified in this process
+_VERIFIED: set[tuple] = set()
+
+
+def _files_state(root: Path) -> tuple:
+    """What changes when any file of the data set is replaced, edited, added or removed."""
+    out = []
+    for p in [root / "dataset.json", root / "garments.parquet", root / "panels.parquet",
+              *sorted((root / "particles").glob("*"))]:
+        try:
+            st = p.stat()
+            out.append((p.name, st.st_size, st.st_mtime_ns, st.st_ino))
+        except OSError:
+            out.append((p.name, -1, -1, -1))
+    return tuple(out)
+
+
+def verify_dataset(root: str | Path, fingerprint: str) -> None:
+    """Refuse a data set that ``gpdata validate`` refuses, before any of it is used.
+
+    Runs the integrity pass of :func:`gp_data.analysis.validate.check_integrity` (file sizes and
+    sha256 against dataset.json, no unlisted shard, schemas, every row accounted for, finite
+    values, splits, statistics recomputed from the rows) once per process and data-set state:
+    a second dataset object on the same unchanged files (the val split, a resumed run in the
+    same process) costs one stat per file. DataLoader workers receive the verified object and do
+    not verify again. The cost is one column-wise read of every shard (docs/guarantees.md
+    gives the figures).
+
+    Raises
+    ------
+    DatasetRejected
+        Naming the first failing check and what it found.
+    """
+    root = Path(root)
+    key = (os.path.realpath(root), fingerprint, _files_state(root))
+    if key in _VERIFIED:
+        return
+    from gp_data.analysis.validate import check_integrity
+
+    checks, _, _ = check_integrity(root)
+    bad = [(name, c["message"]) for name, c in checks.items() if not c["ok"]]
+    if bad:
+        name, msg = bad[0]
+        more = f" (and {len(bad) - 1} more failing check(s))" if len(bad) > 1 else ""
+        raise DatasetRejected(f"data set {root} fails validation, refusing to train on it: {name}: {msg}{more}; "
+                              f"`gpdata validate {root}` lists everything")
+    _VERIFIED.add(key)
+
+
 # ----------------------------------------------------------------------------- normalisation
 _CHUNK = 8192  # rows per float64 pass of Normalizer.normalize_columns (a 64 KiB temporary)
 
@@ -115,9 +168,24 @@ class Normalizer:
 
     @classmethod
     def from_manifest(cls, manifest: dict) -> Normalizer:
+        """From dataset.json ``stats``; a constant column (std 0) is left unscaled (std 1).
+
+        Raises
+        ------
+        DatasetRejected
+            A missing or non-finite mean or std of u, v, x, y, z (the model would see NaN).
+        """
         s = manifest["stats"]
-        std = [float(x) if float(x) > 0 and math.isfinite(float(x)) else 1.0 for x in s["std"]]
-        return cls(tuple(float(x) for x in s["mean"]), tuple(std))
+        try:
+            mean = [float(x) for x in s["mean"]]
+            std = [float(x) for x in s["std"]]
+        except (TypeError, ValueError):
+            raise DatasetRejected(f"dataset.json stats hold a missing value: mean {s['mean']}, std {s['std']}") from None
+        if not all(map(math.isfinite, mean[:5] + std[:5])) or min(std[:5]) < 0:
+            raise DatasetRejected(f"dataset.json stats of u, v, x, y, z are not finite and non-negative: mean "
+                                  f"{mean[:5]}, std {std[:5]}")
+        std = [x if x > 0 and math.isfinite(x) else 1.0 for x in std]
+        return cls(tuple(mean), tuple(std))
 
     def to_dict(self) -> dict:
         return {"columns": list(COLUMNS), "mean": list(self.mean), "std": list(self.std), "boundary": "pm1"}
@@ -205,6 +273,9 @@ class GarmentDataset(torch.utils.data.Dataset):
         first use, in shard order so each row group is decoded once) and serve reads from a
         memory map of it. Random access then costs a copy instead of decoding a whole row group
         (benchmarks/loader.py). 24 bytes per particle of disk.
+    verify : bool
+        Refuse the data set unless it passes ``gpdata validate``'s integrity checks
+        (:func:`verify_dataset`, once per process). False only for benchmarks of the reader.
 
     Items are dicts: ``particles`` (n, 6) float32 tensor, ``caption`` str ("" when none),
     ``index`` int, and with noise ``x0`` (n, 6) float32, ``t`` float, ``keep`` bool.
@@ -212,11 +283,13 @@ class GarmentDataset(torch.utils.data.Dataset):
 
     def __init__(self, root: str | Path, split: str = "train", max_points: int | None = None,
                  normalize: bool = True, noise=None, memory_map: bool = False, check: bool = False,
-                 cache_dir: str | Path | None = None, rowgroup_cache_mb: float = 128.0):
+                 cache_dir: str | Path | None = None, rowgroup_cache_mb: float = 128.0, verify: bool = True):
         import pyarrow.parquet as pq
 
         self.root = Path(root)
         self.manifest, self.fingerprint = read_manifest(self.root)
+        if verify:
+            verify_dataset(self.root, self.fingerprint)
         self.normalizer = Normalizer.from_manifest(self.manifest)
         self.normalize_output = bool(normalize)
         self.noise = noise
@@ -353,6 +426,8 @@ class GarmentDataset(torch.utils.data.Dataset):
             block = np.empty((t.num_rows, 6), dtype=np.float32)
             for j, c in enumerate(cols):
                 block[:, j] = c
+        if not np.isfinite(block[:, :5]).all():  # never hand NaN to the model, verified or not
+            raise DatasetRejected(f"{self.root / self.shards[k]}: row group {g} holds non-finite values")
         names = t.column("garment").to_numpy(zero_copy_only=False) if self.check else None
         self.decoded_groups += 1
         entry = (block, names)

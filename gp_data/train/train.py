@@ -46,6 +46,8 @@ from gp_data.train.text import get_encoder
 log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "gp_data.train/1"
+# What every reader of a checkpoint needs, and the type each must have.
+CHECKPOINT_KEYS = {"step": int, "model": dict, "config": dict, "normalizer": dict, "text_dim": int}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -77,9 +79,22 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"no checkpoint at {path}")
-    ck = torch.load(path, map_location=map_location, weights_only=True)
-    if ck.get("format") != CHECKPOINT_FORMAT:
+    import pickle
+
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, AttributeError,
+            KeyError, IndexError, UnicodeDecodeError) as exc:
+        # weights_only refuses code; whatever else torch says (its advice to load with
+        # weights_only=False included) must not reach the user as the way out
+        raise ConfigError(f"{path} is not a readable {CHECKPOINT_FORMAT} checkpoint ({type(exc).__name__}; "
+                          "corrupt, truncated, or not written by gp_data)") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    bad = [f"{k} ({'missing' if k not in ck else type(ck[k]).__name__})" for k, t in CHECKPOINT_KEYS.items()
+           if not isinstance(ck.get(k), t)]
+    if bad:
+        raise ConfigError(f"{path} is a damaged {CHECKPOINT_FORMAT} checkpoint: wrong or missing {', '.join(bad)}")
     return ck
 
 
