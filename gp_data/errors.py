@@ -38,6 +38,7 @@ CATEGORIES = (
     "unreadable",  # a file or folder that exists but cannot be read (permissions, a directory, a device, a dangling link)
     "outside_root",  # a garment folder that is a symbolic link to a place outside the input root
     "pattern_too_large",  # more panels or edges than the pattern tensor holds (M_MAX, E_MAX)
+    "worker_lost",  # the worker running the garment died every time (crash, OOM kill); see dataset/backends.py
     "internal_error",
 )
 

@@ -6,8 +6,8 @@ Design (why it is resumable and byte-identical whatever the parallelism):
    by several folders get ids ``name``, ``name~2``, ... in that order. The sorted list is cut
    into fixed chunks (contiguous blocks, ``chunk_size`` garments). The plan (config, input
    root, garment list, chunk size) is written to ``OUT/.staging/plan.json``.
-2. **Work.** Each chunk is processed by one worker (in-process, joblib loky processes, Dask
-   through joblib's dask backend, or Ray), which writes ``chunk-NNNNN.arrow`` (particle rows
+2. **Work.** Each chunk is processed by one worker (in-process, loky processes, a Dask or a
+   Ray cluster: :mod:`gp_data.dataset.backends`), which writes ``chunk-NNNNN.arrow`` (particle rows
    of its ok garments) then ``chunk-NNNNN.json`` (garment rows, panel rows, the arrow file's
    sha256), each atomically. A chunk is done iff its JSON exists and matches its arrow file.
 3. **Assemble.** In the driver, in chunk order: duplicates and splits are decided over the
@@ -31,12 +31,14 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
 
 from gp_data import __version__
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.backends import check_backend, run_tasks
 from gp_data.dataset.lock import LOCK_NAME, OutputLock
 from gp_data.dataset.shards import (
     FORMAT,
@@ -57,11 +59,15 @@ from gp_data.dataset.shards import (
     write_parquet,
 )
 from gp_data.errors import GarmentError, GPDataError
-from gp_data.pattern.table import PATTERNS_PATH, STITCHES_PATH, pattern_entry, write_pattern_tables
+from gp_data.pattern.table import (
+    PATTERNS_PATH,
+    STITCHES_PATH,
+    pattern_entry,
+    write_pattern_tables,
+)
 
 STAGING = ".staging"
 DEFAULT_CHUNK = 64
-BACKENDS = ("loky", "dask", "ray")
 _OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING, LOCK_NAME,
          PATTERNS_PATH, STITCHES_PATH}
 
@@ -213,41 +219,74 @@ def _peak_rss_mb() -> float:
     return kb / (1 << 20) if sys.platform == "darwin" else kb / 1024
 
 
-def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, staging: str, plan_hash: str) -> dict:
-    """Process one chunk of garments and stage its results (runs in a worker).
+class GarmentOutput(NamedTuple):
+    """What a worker sends back for one garment."""
 
-    items : [(garment id, source relative to raw_root)]
-    Writes ``staging/chunk-<index>.arrow`` then ``staging/chunk-<index>.json``, atomically.
-    Returns a small summary (counts, worker pid, peak RSS) for progress reporting.
+    row: dict
+    """garments row (without split/placement columns)"""
+    table: pa.Table | None
+    """particle rows of an ok garment"""
+    panels: dict
+    """panel columns (empty lists unless ok)"""
+    stamp: list
+    """:func:`input_stamp` of its folder"""
+    patterns: list
+    """its :func:`gp_data.pattern.table.pattern_entry` (0 or 1)"""
+
+
+def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> GarmentOutput:
+    """Process one garment (runs in a worker).
+
+    ``process_garment`` never raises by contract; an exception (a bug, or the garment's time
+    or memory budget) becomes a categorised failed row rather than a stopped build.
     """
     from gp_data.dataset.budget import garment_budget
     from gp_data.errors import classify
     from gp_data.stages.particles import GarmentResult, process_garment
 
-    t0 = time.perf_counter()
-    staging = Path(staging)
-    rows, tables, stamps, patterns = [], [], [], []
+    folder = Path(raw_root) / source
+    stamp = input_stamp(folder)
+    try:
+        r = _outside_root(folder, Path(raw_root))
+        if r is None:
+            with garment_budget(config.garment_seconds, config.garment_memory_mb, f"garment {gid}"):
+                r = process_garment(folder, config)
+    except Exception as exc:  # noqa: BLE001 -- see the docstring
+        cat, msg = classify(exc)
+        r = GarmentResult(folder.name, "failed", cat, f"{msg} [{folder}]")
+    row, table = garment_row(gid, source, r)
     panels = {c: [] for c in columns("panels")}
-    for gid, source in items:
-        folder = Path(raw_root) / source
-        stamps.append(input_stamp(folder))
-        try:
-            r = _outside_root(folder, Path(raw_root))
-            if r is None:
-                with garment_budget(config.garment_seconds, config.garment_memory_mb, f"garment {gid}"):
-                    r = process_garment(folder, config)
-        except Exception as exc:  # noqa: BLE001 -- process_garment never raises by contract; a bug must not stop the build
-            cat, msg = classify(exc)
-            r = GarmentResult(folder.name, "failed", cat, f"{msg} [{folder}]")
-        row, table = garment_row(gid, source, r)
-        rows.append(row)
-        if table is not None:
-            _stage_pattern(gid, r, row, patterns)
-            tables.append(table)
-            n_pan = row["n_panels"]
-            panels["garment"].extend([gid] * n_pan)
-            for c in columns("panels")[1:]:
-                panels[c].extend(r.panels[c])
+    patterns: list = []
+    if table is not None:
+        _stage_pattern(gid, r, row, patterns)
+        panels["garment"] = [gid] * row["n_panels"]
+        for c in columns("panels")[1:]:
+            panels[c] = list(r.panels[c])
+    return GarmentOutput(row, table, panels, stamp, patterns)
+
+
+def lost_garment_row(gid: str, source: str, raw_root: str, reason: str) -> GarmentOutput:
+    """The failed row of a garment whose worker died every time it ran it (``worker_lost``)."""
+    from gp_data.stages.particles import GarmentResult
+
+    r = GarmentResult(Path(source).name, "failed", "worker_lost",
+                      f"the worker processing garment {gid!r} died every time ({reason}) [{source}]")
+    row, _ = garment_row(gid, source, r)
+    return GarmentOutput(row, None, {c: [] for c in columns("panels")}, input_stamp(Path(raw_root) / source), [])
+
+
+def stage_chunk(index: int, results: list, staging: str | Path, plan_hash: str) -> dict:
+    """Write ``staging/chunk-<index>.arrow`` then ``staging/chunk-<index>.json`` (atomically).
+
+    results : [GarmentOutput] in the chunk's garment order
+    Returns a small summary (counts, pid, peak RSS) for progress reporting.
+    """
+    staging = Path(staging)
+    rows = [r.row for r in results]
+    tables = [r.table for r in results if r.table is not None]
+    panels = {c: [v for r in results for v in r.panels[c]] for c in columns("panels")}
+    stamps = [r.stamp for r in results]
+    patterns = [e for r in results for e in r.patterns]
     stem = f"chunk-{index:05d}"
     arrow_path = staging / f"{stem}.arrow"
     schema = columns_table({c: [] for c in columns("particles")}, "particles").schema
@@ -268,7 +307,20 @@ def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, s
     st = Counter(r["status"] for r in rows)
     return {"chunk": index, "garments": len(rows), "ok": st["ok"], "failed": st["failed"],
             "filtered": st["filtered"], "rows": table.num_rows, "pid": os.getpid(),
-            "peak_rss_mb": _peak_rss_mb(), "seconds": time.perf_counter() - t0}
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, staging: str, plan_hash: str) -> dict:
+    """Process one chunk of garments and stage its results (runs in a worker).
+
+    items : [(garment id, source relative to raw_root)]
+    Returns :func:`stage_chunk`'s summary plus the seconds it took.
+    """
+    t0 = time.perf_counter()
+    results = [garment_task(gid, source, raw_root, config) for gid, source in items]
+    s = stage_chunk(index, results, staging, plan_hash)
+    s["seconds"] = time.perf_counter() - t0
+    return s
 
 
 def _stage_pattern(gid: str, r, row: dict, patterns: list) -> None:
@@ -347,66 +399,28 @@ def _read_chunk_particles(staging: Path, meta: dict) -> pa.Table:
 
 # ----------------------------------------------------------------------------- execution
 def _run_chunks(tasks: list[tuple], jobs: int, backend: str, scheduler, on_done) -> None:
-    """Run ``process_chunk(*task)`` for every task; ``on_done(summary)`` as each finishes."""
-    if not tasks:
-        return
-    if backend not in BACKENDS:
-        raise GPDataError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    if backend == "loky" and jobs == 1:
-        for t in tasks:  # in-process: no worker start-up, easy to debug, same staging bytes
-            on_done(process_chunk(*t))
-        return
-    import joblib
+    """Run ``process_chunk(*task)`` for every task on ``backend``; ``on_done(summary)`` as each is staged.
 
-    def run(n_jobs):
-        par = joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered", pre_dispatch="2*n_jobs")
-        for s in par(joblib.delayed(process_chunk)(*t) for t in tasks):
-            on_done(s)
+    A chunk the backend gave up on (its worker died every time: a garment that crashes or
+    exhausts its worker) is redone garment by garment on the same backend; a garment that is
+    lost again on its own becomes a ``worker_lost`` failed row, and the driver stages the
+    chunk. Every garment thus ends as exactly one row, whatever happens to the workers.
+    """
+    lost: list[tuple] = []
+    run_tasks(process_chunk, tasks, lambda i, s: on_done(s), lambda i, why: lost.append(tasks[i]),
+              jobs=jobs, backend=backend, scheduler=scheduler)
+    for index, items, raw_root, config, staging, plan_hash in lost:
+        results: list = [None] * len(items)
 
-    if backend == "loky":
-        with joblib.parallel_config(backend="loky"):
-            run(jobs)
-    elif backend == "dask":
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            raise GPDataError("backend='dask' needs dask.distributed: pip install gp_data[dask]") from None
-        cluster = client = None
-        try:
-            if scheduler is None:
-                cluster = LocalCluster(n_workers=max(1, jobs), processes=True, threads_per_worker=1,
-                                       dashboard_address=None)
-                client = Client(cluster)
-            elif isinstance(scheduler, str):
-                client = Client(scheduler)
-            else:
-                client = scheduler  # an existing distributed.Client
-            with joblib.parallel_config(backend="dask", client=client) if hasattr(joblib, "parallel_config") \
-                    else joblib.parallel_backend("dask", client=client):
-                n = sum(client.nthreads().values()) or 1
-                run(n)
-        finally:
-            if client is not None and client is not scheduler:
-                client.close()
-            if cluster is not None:
-                cluster.close()
-    else:  # ray
-        try:
-            import ray
-            from ray.util.joblib import register_ray
-        except ImportError:
-            raise GPDataError("backend='ray' needs Ray: pip install gp_data[ray]") from None
-        started = False
-        if not ray.is_initialized():
-            ray.init(address=scheduler) if scheduler else ray.init(num_cpus=max(1, jobs))
-            started = True
-        try:
-            register_ray()
-            with joblib.parallel_config(backend="ray"):
-                run(jobs if scheduler is None else -1)
-        finally:
-            if started:
-                ray.shutdown()
+        def done(j, res, results=results):
+            results[j] = res
+
+        def gone(j, why, results=results, items=items, raw_root=raw_root):
+            results[j] = lost_garment_row(items[j][0], items[j][1], raw_root, why)
+
+        run_tasks(garment_task, [(gid, src, raw_root, config) for gid, src in items], done, gone,
+                  jobs=jobs, backend=backend, scheduler=scheduler)
+        on_done(stage_chunk(index, results, staging, plan_hash))
 
 
 # ----------------------------------------------------------------------------- out dir
@@ -609,7 +623,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     out_dir : output folder; must be missing or empty unless ``resume`` or ``overwrite``
     config : BuildConfig, stored verbatim in dataset.json
     jobs : worker processes (loky), or LocalCluster workers (dask without ``scheduler``)
-    backend : ``"loky"`` (joblib processes), ``"dask"`` (joblib's dask backend) or ``"ray"``
+    backend : ``"loky"`` (local processes), ``"dask"`` or ``"ray"`` (see :mod:`gp_data.dataset.backends`)
     scheduler : dask scheduler address / ``distributed.Client``, or Ray address; the workers
         must see ``raw_dir`` and ``out_dir`` at the same paths (they write staging files)
     resume : finish an interrupted build in ``out_dir`` (only unfinished chunks are redone)
@@ -634,8 +648,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
         raise GPDataError(f"input root {raw} is not a folder")
     raw = raw.resolve()
     out = Path(out_dir)
-    if backend not in BACKENDS:
-        raise GPDataError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_backend(backend)
     if jobs < 1:
         raise GPDataError("jobs must be >= 1")
     if out.exists() and not out.is_dir():
