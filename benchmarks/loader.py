@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     if root is None:
         from conftest_train import sim_garments, write_dataset
 
-        # the builder's shard layout (gp_data/shards.py LAYOUT): whole garments in row groups of
+        # the builder's shard layout (gp_data/dataset/format.py LAYOUT): whole garments in row groups of
         # <= 65536 rows, zstd level 9, byte-stream-split floats
         root = write_dataset(tmp / "data", sim_garments(copies=a.copies), max_group_rows=65536,
                              compression_level=9, byte_stream_split=True)

@@ -25,7 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gp_data.dataset.build import build_dataset
-from gp_data.dataset.shards import LAYOUT, ShardWriter, read_garment_rows, read_info
+from gp_data.dataset.format import LAYOUT
+from gp_data.dataset.reader import read_garment_rows, read_info
+from gp_data.dataset.writer import ShardWriter
 
 SHARED = ROOT.parent / "shared" / "data"
 
@@ -49,7 +51,7 @@ def variants() -> list[tuple[str, dict]]:
 def garments(ds: Path) -> list[pa.Table]:
     g = pq.read_table(ds / "garments.parquet").to_pylist()
     files: dict = {}
-    return [read_garment_rows(ds, r["shard"], r["row_offset"], r["row_group"], r["n_particles"], _files=files)
+    return [read_garment_rows(ds, r["shard"], r["row_offset"], r["n_particles"], files=files)
             for r in g if r["shard"] is not None]
 
 
@@ -71,7 +73,7 @@ def measure(tables: list[pa.Table], layout: dict, tmp: Path, repeat: int) -> dic
         full.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         p = placed[mid]
-        got = read_garment_rows(out, p.shard, p.row_offset, p.row_group, tables[mid].num_rows)
+        got = read_garment_rows(out, p.shard, p.row_offset, tables[mid].num_rows)
         one.append(time.perf_counter() - t0)
         assert got.equals(tables[mid])
     for s in shards:

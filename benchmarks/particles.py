@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gp_data.config import DEFAULT
+from gp_data.dataset.io import write_text
 from gp_data.errors import GarmentError
 from gp_data.stages import ingest, lift, remesh
 
@@ -148,9 +149,7 @@ def main(argv=None) -> int:
             print(f"{k:>8}: median {v[len(v) // 2]:.1f} ms, max {v[-1]:.1f} ms")
     print(f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     if args.json is not None:
-        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, args.json)
+        write_text(args.json, json.dumps(rows, indent=1))
     return 0
 
 

@@ -173,16 +173,17 @@ def show(source, png, garment):
       gpdata show tests/data/sim/rand_R88D5W5AG0 --png dress.png
     """
     from gp_data.analysis.show import draw_garment
-    from gp_data.stages.particles import read_particle_arrays, show_source
+    from gp_data.dataset.reader import read_particles
+    from gp_data.stages.particles import show_source
 
     if source.is_dir() and not (source / "particles.parquet").exists():
-        title, arrays = show_source(source)  # a raw garment folder: run the pipeline
+        title, p = show_source(source)  # a raw garment folder: run the pipeline
     else:
-        arrays = read_particle_arrays(source, garment)
+        p = read_particles(source, garment)
         title = garment or (source.stem if source.is_file() else source.name)
 
-    draw_garment(arrays["uv"], arrays["xyz"], arrays["boundary"], arrays["panel"], png, title=title)
-    click.echo(f"{title}: {len(arrays['uv'])} particles -> {png}")
+    draw_garment(p.uv, p.xyz, p.boundary, p.panel, png, title=title)
+    click.echo(f"{title}: {len(p)} particles -> {png}")
 
 
 @command

@@ -21,20 +21,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from gp_data.dataset.format import arrow_schema
+
 SIM_ROOT = Path(__file__).resolve().parent / "data" / "sim"
 
-PARTICLE_SCHEMA = pa.schema(
-    [
-        ("garment", pa.string()),
-        ("panel", pa.int16()),
-        ("u", pa.float32()),
-        ("v", pa.float32()),
-        ("x", pa.float32()),
-        ("y", pa.float32()),
-        ("z", pa.float32()),
-        ("boundary", pa.bool_()),
-    ]
-)
+PARTICLE_SCHEMA = arrow_schema("particles")  # the one particle schema
 
 
 def _sha256(path: Path) -> str:

@@ -19,7 +19,9 @@ from conftest import DATA, SIM_FIXTURES, SPEC_FIXTURES, shared_dir
 
 from gp_data.config import DEFAULT
 from gp_data.dataset.build import STAGING, build_dataset, discover, split_of
-from gp_data.dataset.shards import ColumnStats, read_garment, read_info, sha256_file
+from gp_data.dataset.io import sha256_file
+from gp_data.dataset.reader import read_garment, read_info
+from gp_data.dataset.writer import ColumnStats
 from gp_data.errors import GPDataError
 from gp_data.stages.particles import process_garment
 

@@ -13,13 +13,10 @@ from conftest import DATA
 from gp_data.config import DEFAULT
 from gp_data.dataset.build import build_dataset
 from gp_data.dataset.filter import filter_dataset
-from gp_data.dataset.shards import (
-    STAT_COLUMNS,
-    ColumnStats,
-    read_garment,
-    read_info,
-    sha256_file,
-)
+from gp_data.dataset.format import VALUE_COLUMNS
+from gp_data.dataset.io import sha256_file
+from gp_data.dataset.reader import read_garment, read_info
+from gp_data.dataset.writer import ColumnStats
 from gp_data.errors import GPDataError
 
 
@@ -136,7 +133,7 @@ def test_count_split_status_criteria(src, tmp_path):
     # no criteria: the same particles (and stats) as the source
     assert all_particles(tmp_path / "c4").equals(all_particles(src))
     assert read_info(tmp_path / "c4")["stats"] == read_info(src)["stats"]
-    assert read_info(tmp_path / "c4")["stats"]["columns"] == list(STAT_COLUMNS)
+    assert read_info(tmp_path / "c4")["stats"]["columns"] == list(VALUE_COLUMNS)
 
 
 def test_failed_garments_have_no_box_and_refusals(src, tmp_path):

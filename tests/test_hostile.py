@@ -25,7 +25,7 @@ import hostile_inputs as hi
 
 from gp_data.config import DEFAULT
 from gp_data.dataset.build import build_dataset
-from gp_data.dataset.shards import read_garment
+from gp_data.dataset.reader import read_garment
 from gp_data.errors import CATEGORIES, GarmentError
 from gp_data.stages import ingest
 from gp_data.stages.particles import process_garment

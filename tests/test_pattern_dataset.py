@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import DATA, spec_file
 
-from gp_data.dataset import shards
+from gp_data.dataset.io import sha256_file, write_json
 from gp_data.errors import GPDataError
 from gp_data.pattern import table as PT
 from gp_data.pattern import tensor as T
@@ -86,8 +86,8 @@ def _reseal(ds, key):
     info = json.loads((ds / "dataset.json").read_text())
     e = info["patterns"][key]
     e["bytes"] = (ds / e["path"]).stat().st_size
-    e["sha256"] = shards.sha256_file(ds / e["path"])
-    shards.atomic_write_json(ds / "dataset.json", info)
+    e["sha256"] = sha256_file(ds / e["path"])
+    write_json(ds / "dataset.json", info)
 
 
 def test_validate_checks_patterns(built, tmp_path):

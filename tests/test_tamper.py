@@ -21,7 +21,9 @@ pytest_plugins = ["conftest_train"]
 
 from gp_data.analysis.validate import validate_dataset
 from gp_data.config import DEFAULT
-from gp_data.dataset import shards
+from gp_data.dataset.format import LAYOUT, TABLE_LAYOUT
+from gp_data.dataset.io import sha256_file
+from gp_data.dataset.writer import write_parquet
 from gp_data.errors import GPDataError
 from gp_data.train.config import TrainConfig
 from gp_data.train.data import GarmentDataset
@@ -52,7 +54,7 @@ def _reseal(ds, rel):
     info = _info(ds)
     e = next(e for e in [info["garments"], info["panels"], *info["shards"]] if e["path"] == rel)
     e["bytes"] = (ds / rel).stat().st_size
-    e["sha256"] = shards.sha256_file(ds / rel)
+    e["sha256"] = sha256_file(ds / rel)
     _write_info(ds, info)
 
 
@@ -64,7 +66,7 @@ def _edit_shard(ds, fn):
     """Rewrite the first shard through fn(table) -> table with the writer's settings, resealed."""
     rel = _shard(ds)
     t = pq.read_table(ds / rel)
-    shards.write_parquet(ds / rel, fn(t), shards.LAYOUT)
+    write_parquet(ds / rel, fn(t), LAYOUT)
     _reseal(ds, rel)
 
 
@@ -74,7 +76,7 @@ def _set_col(t, name, values):
 
 def _edit_garments(ds, fn):
     t = pq.read_table(ds / "garments.parquet")
-    shards.write_parquet(ds / "garments.parquet", fn(t), shards.TABLE_LAYOUT)
+    write_parquet(ds / "garments.parquet", fn(t), TABLE_LAYOUT)
     _reseal(ds, "garments.parquet")
 
 

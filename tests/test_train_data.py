@@ -12,6 +12,7 @@ torch = pytest.importorskip("torch")
 
 pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_dataset)
 
+from gp_data.dataset.reader import read_info_fingerprint
 from gp_data.errors import GarmentError
 from gp_data.train.data import (
     GarmentDataset,
@@ -19,7 +20,6 @@ from gp_data.train.data import (
     Normalizer,
     TokenBudgetBatchSampler,
     pad_collate,
-    read_manifest,
 )
 from gp_data.train.flow import FlowNoise
 
@@ -41,7 +41,7 @@ def straddling_dataset(tmp_path_factory):
 
 def _all_rows(root):
     """garment name -> (n, 6) float32 of the shards, read in full (the reference)."""
-    man, _ = read_manifest(root)
+    man, _ = read_info_fingerprint(root)
     out = {}
     for s in man["shards"]:
         t = pq.read_table(root / s["path"])
@@ -76,7 +76,7 @@ def test_reads_exact_rows_across_row_groups(straddling_dataset, tmp_path):
 
 def test_normalizer_round_trip_and_stats(train_dataset):
     ds = GarmentDataset(train_dataset, split="all", normalize=False)
-    _, fp = read_manifest(train_dataset)
+    _, fp = read_info_fingerprint(train_dataset)
     assert fp == __import__("hashlib").sha256((train_dataset / "dataset.json").read_bytes()).hexdigest()
     nz = ds.normalizer
     raw = np.concatenate([ds.read(i) for i in range(len(ds))])

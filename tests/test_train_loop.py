@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -16,6 +15,7 @@ torch = pytest.importorskip("torch")
 
 pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_dataset)
 
+from gp_data.dataset.format import arrow_schema
 from gp_data.errors import ConfigError
 from gp_data.train.config import TrainConfig
 from gp_data.train.data import GarmentDataset
@@ -144,18 +144,13 @@ def test_torchrun_two_processes_match_one(train_dataset, straight_run, tmp_path)
         assert d.max() <= CFG.lr / 2 and d.mean() <= 1e-6, k
 
 
-SHARD_SCHEMA = pa.schema([("garment", pa.string()), ("panel", pa.int16()), ("u", pa.float32()),
-                          ("v", pa.float32()), ("x", pa.float32()), ("y", pa.float32()), ("z", pa.float32()),
-                          ("boundary", pa.bool_())])
-
-
 def test_sample_writes_shard_schema_and_ply(straight_run, tmp_path):
     out = sample(straight_run, n_points=50, caption="shirt", steps=4, seed=3, cfg_scale=2.0, n_samples=2,
                  out_dir=tmp_path)
     assert out["particles"].shape == (2, 50, 6) and out["particles"].dtype == np.float32
     assert out["boundary"].dtype == bool and out["xyz"].shape == (2, 50, 3)
     t = pq.read_table(out["parquet"])
-    assert t.schema.equals(SHARD_SCHEMA)
+    assert t.schema.equals(arrow_schema("particles"))
     assert t.num_rows == 100 and set(t.column("garment").to_pylist()) == {"sample_00000", "sample_00001"}
     assert set(t.column("panel").to_pylist()) == {-1}
     np.testing.assert_array_equal(t.column("x").to_numpy()[:50], out["xyz"][0, :, 0])

@@ -24,7 +24,9 @@ from gp_data.analysis.validate import (
     surface_distance,
     validate_dataset,
 )
-from gp_data.dataset import shards
+from gp_data.dataset.format import TABLE_LAYOUT, writer_options
+from gp_data.dataset.io import sha256_file, write_json
+from gp_data.dataset.writer import write_parquet
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -63,8 +65,8 @@ def _reseal(ds: Path, rel: str) -> None:
     entries = [info["garments"], info["panels"], *info["shards"]]
     (e,) = [e for e in entries if e["path"] == rel]
     e["bytes"] = p.stat().st_size
-    e["sha256"] = shards.sha256_file(p)
-    shards.atomic_write_json(ds / "dataset.json", info)
+    e["sha256"] = sha256_file(p)
+    write_json(ds / "dataset.json", info)
 
 
 def _rewrite_shard(ds: Path, rel: str, fn) -> None:
@@ -72,7 +74,7 @@ def _rewrite_shard(ds: Path, rel: str, fn) -> None:
     p = ds / rel
     pf = pq.ParquetFile(p)
     tmp = p.with_name(p.name + ".new")
-    with pq.ParquetWriter(tmp, pf.schema_arrow, **shards.writer_options()) as w:
+    with pq.ParquetWriter(tmp, pf.schema_arrow, **writer_options()) as w:
         for k in range(pf.metadata.num_row_groups):
             t = fn(pf.read_row_group(k), k)
             w.write_table(t, row_group_size=t.num_rows)
@@ -211,7 +213,7 @@ def test_deleted_manifest_row(built, tmp_path):
     rows = g.to_pylist()
     victim = [r for r in rows if r["status"] == "ok"][2]["garment"]
     keep = pa.array([r["garment"] != victim for r in rows])
-    shards.write_parquet(ds / "garments.parquet", g.filter(keep), shards.TABLE_LAYOUT)
+    write_parquet(ds / "garments.parquet", g.filter(keep), TABLE_LAYOUT)
     _reseal(ds, "garments.parquet")
     r = validate_dataset(ds, sample=1, progress=False)
     assert r["ok"] is False
@@ -295,7 +297,7 @@ def test_identical_inputs_across_splits(built, tmp_path):
     hashes = [r["input_hash"] if r["garment"] != va[0]["garment"] else tr[0]["input_hash"] for r in rows]
     g = g.set_column(g.schema.get_field_index("input_hash"), g.schema.field("input_hash"),
                      pa.array(hashes, pa.string()))
-    shards.write_parquet(ds / "garments.parquet", g, shards.TABLE_LAYOUT)
+    write_parquet(ds / "garments.parquet", g, TABLE_LAYOUT)
     _reseal(ds, "garments.parquet")
     r = validate_dataset(ds, sample=1, progress=False)
     sp = r["integrity"]["splits"]
@@ -307,7 +309,7 @@ def test_tampered_stats(built, tmp_path):
     ds = _copy(built, tmp_path)
     info = _info(ds)
     info["stats"]["std"][3] *= 1.001  # y
-    shards.atomic_write_json(ds / "dataset.json", info)
+    write_json(ds / "dataset.json", info)
     r = validate_dataset(ds, sample=1, progress=False)
     assert r["ok"] is False and _failing(r) == {"stats"}
     assert "stats.std[y]" in r["integrity"]["stats"]["message"]
@@ -441,9 +443,9 @@ def test_html_report_is_self_contained_and_lists_failures(built, tmp_path):
     ds = _copy(built, tmp_path)
     g = pq.read_table(ds / "garments.parquet")
     victim = next(r for r in g.to_pylist() if r["status"] == "ok")["garment"]
-    shards.write_parquet(ds / "garments.parquet", g.filter(pa.array([r != victim for r in
+    write_parquet(ds / "garments.parquet", g.filter(pa.array([r != victim for r in
                                                                       g.column("garment").to_pylist()])),
-                         shards.TABLE_LAYOUT)
+                         TABLE_LAYOUT)
     _reseal(ds, "garments.parquet")
     html = tmp_path / "r.html"
     r = validate_dataset(ds, sample=2, html=html, progress=False, thumbnails=2)

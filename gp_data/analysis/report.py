@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data.dataset.io import write_bytes
+
 # Panel colours: matplotlib's tab10, cycled (saturated; neighbours rarely share a colour).
 _CMAP = "tab10"
 _DPI = 100
@@ -384,8 +386,6 @@ def render_html(report: dict, garments: dict | None = None) -> str:
 
 def write_html(report: dict, path, garments: dict | None = None) -> Path:
     """Render :func:`render_html` and write it atomically to ``path``."""
-    from gp_data.dataset.shards import atomic_write_bytes
-
     path = Path(path)
-    atomic_write_bytes(path, render_html(report, garments).encode("utf-8"))
+    write_bytes(path, render_html(report, garments).encode("utf-8"))
     return path

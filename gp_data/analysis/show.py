@@ -6,11 +6,11 @@ Agg canvas directly (no pyplot, no global backend switch), and writes the PNG at
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from gp_data.dataset.io import atomic_write
 
 
 def _check(uv, xyz, boundary, panel):
@@ -112,13 +112,6 @@ def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
 
     path = Path(path_png)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path

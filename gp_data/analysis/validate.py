@@ -43,6 +43,10 @@ import numpy as np
 import pyarrow as pa
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.format import FORMAT, PARTICLE_COLUMNS, VALUE_COLUMNS, arrow_schema
+from gp_data.dataset.io import sha256_file, write_bytes
+from gp_data.dataset.reader import read_garment_rows
+from gp_data.dataset.writer import validate_info
 from gp_data.errors import ConfigError, GPDataError
 
 # What reading a damaged Parquet file can raise (pyarrow's errors derive from these).
@@ -50,7 +54,6 @@ _READ_ERRORS = (pa.ArrowException, OSError, ValueError, KeyError, IndexError, Ty
 
 # Particle float columns and the columns of dataset.json ``stats`` (docs/dataset-format.md).
 FLOATS = ("u", "v", "x", "y", "z")
-STAT_COLUMNS = ("u", "v", "x", "y", "z", "boundary")
 
 # Tolerance of the geometry checks (cm): the outline polyline is a chord approximation of the
 # exact curves (sagitta of a 0.5 cm chord on a 5 cm radius: 0.006 cm) and positions are
@@ -173,10 +176,9 @@ def _table_columns(path: Path, table: str):
     """Read a manifest table; returns (pyarrow Table, problems list)."""
     import pyarrow.parquet as pq
 
-    from gp_data.dataset import shards
 
     t = pq.read_table(path)
-    expected = shards.arrow_schema(table)
+    expected = arrow_schema(table)
     problems = []
     have = {f.name: f.type for f in t.schema}
     for f in expected:
@@ -336,10 +338,10 @@ class _Acc:
         # dataset.json stats are over the ok train rows: count, sum, sum of squares, min, max
         # per STAT column (float64; numpy's pairwise sums keep the error ~1e-15 relative)
         self.st_n = 0
-        self.st_sum = np.zeros(len(STAT_COLUMNS))
-        self.st_sq = np.zeros(len(STAT_COLUMNS))
-        self.st_lo = np.full(len(STAT_COLUMNS), np.inf)
-        self.st_hi = np.full(len(STAT_COLUMNS), -np.inf)
+        self.st_sum = np.zeros(len(VALUE_COLUMNS))
+        self.st_sq = np.zeros(len(VALUE_COLUMNS))
+        self.st_lo = np.full(len(VALUE_COLUMNS), np.inf)
+        self.st_hi = np.full(len(VALUE_COLUMNS), -np.inf)
         self.st_nonfinite: set[str] = set()
 
 
@@ -371,7 +373,7 @@ def _check_shard_content(chk: _Checks, shard: str, t, m: _Manifest, pidx: _Panel
     n_train = int(train_row.sum())
     if n_train:
         acc.st_n += n_train
-        for k, c in enumerate(STAT_COLUMNS):
+        for k, c in enumerate(VALUE_COLUMNS):
             a = _np(t.column(c))[train_row].astype(np.float64)
             if not np.isfinite(a).all():
                 acc.st_nonfinite.add(c)
@@ -487,9 +489,9 @@ def _check_stats(chk: _Checks, stats: dict, acc: _Acc, with_rows: np.ndarray, m:
         chk.fail("stats", f"dataset.json stats.n_particles = {stats.get('n_particles')}, the shards hold {n} ok "
                  "train rows")
         return
-    cols = stats.get("columns") or list(STAT_COLUMNS)
-    if list(cols) != list(STAT_COLUMNS):
-        chk.fail("stats", f"dataset.json stats.columns = {cols}, expected {list(STAT_COLUMNS)}")
+    cols = stats.get("columns") or list(VALUE_COLUMNS)
+    if list(cols) != list(VALUE_COLUMNS):
+        chk.fail("stats", f"dataset.json stats.columns = {cols}, expected {list(VALUE_COLUMNS)}")
         return
     if n == 0:
         if any(v is not None for key in ("mean", "std", "min", "max") for v in stats.get(key) or []):
@@ -532,7 +534,6 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
     """
     import pyarrow.parquet as pq
 
-    from gp_data.dataset import shards
 
     root = Path(dataset_dir)
     chk = _Checks()
@@ -552,12 +553,11 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
         except (OSError, ValueError) as exc:
             chk.fail("dataset_json", f"{info_path} is not valid JSON: {exc}")
     if info is not None:
-        if info.get("format") != shards.FORMAT:
-            chk.fail("dataset_json", f"dataset.json format is {info.get('format')!r}, expected {shards.FORMAT!r}")
+        if info.get("format") != FORMAT:
+            chk.fail("dataset_json", f"dataset.json format is {info.get('format')!r}, expected {FORMAT!r}")
         for key in ("shards", "garments", "panels", "counts", "config"):
             if key not in info:
                 chk.fail("dataset_json", f"dataset.json has no {key!r} entry")
-        from gp_data.dataset.build import validate_info
 
         try:
             validate_info(info)
@@ -589,7 +589,7 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
         size = p.stat().st_size
         if "bytes" in e and size != e["bytes"]:
             chk.fail("files", f"{rel}: {size} bytes, dataset.json says {e['bytes']} (truncated or replaced)")
-        if "sha256" in e and shards.sha256_file(p) != e["sha256"]:
+        if "sha256" in e and sha256_file(p) != e["sha256"]:
             chk.fail("files", f"{rel}: sha256 differs from dataset.json (the file was modified or corrupted)")
         readable[rel] = True
     listed = {s.get("path") for s in info.get("shards", [])}
@@ -660,7 +660,7 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
 
     n_panel_rows = pt.num_rows if pt is not None else 0
     acc = _Acc(m.n, n_panel_rows)
-    expected_schema = shards.arrow_schema("particles")
+    expected_schema = arrow_schema("particles")
     total_rows = 0
     checked: set[str] = set()
     for s in tqdm(info.get("shards", []), desc="validate shards", unit="shard", disable=not progress):
@@ -705,7 +705,7 @@ def check_integrity(dataset_dir, progress: bool = False) -> tuple[dict, list, di
             continue
         if t.num_rows != nrows:
             chk.fail("shard_rows", f"{rel}: decoded {t.num_rows} rows, metadata says {nrows}")
-        missing = [c for c in shards.PARTICLE_COLUMNS if c not in t.column_names]
+        missing = [c for c in PARTICLE_COLUMNS if c not in t.column_names]
         if missing:
             chk.fail("shard_schema", f"{rel}: missing columns {missing}; content checks skipped")
             continue
@@ -1204,10 +1204,8 @@ def _sample_indices(m: _Manifest, sample: int, seed: int) -> np.ndarray:
 
 def read_particles(dataset_dir, m: _Manifest, i: int, files: dict) -> dict:
     """Particle rows of manifest row ``i`` as numpy: uv (n, 2), xyz (n, 3), boundary, panel."""
-    from gp_data.dataset import shards
 
-    t = shards.read_garment_rows(dataset_dir, m.shard[i], int(m.row_offset[i]), int(m.row_group[i]),
-                                 int(m.n_particles[i]), _files=files)
+    t = read_garment_rows(dataset_dir, m.shard[i], int(m.row_offset[i]), int(m.n_particles[i]), files=files)
     col = {c: _np(t.column(c)) for c in t.column_names}
     draped = True
     if "draped" in m.table.column_names:
@@ -1391,9 +1389,7 @@ def validate_dataset(dataset_dir, sample: int = 20, seed: int = 0, html=None, js
     }
     report = _jsonable(report)
     if json_path is not None:
-        from gp_data.dataset.shards import atomic_write_bytes
-
-        atomic_write_bytes(json_path, (json.dumps(report, indent=1, allow_nan=False) + "\n").encode())
+        write_bytes(json_path, (json.dumps(report, indent=1, allow_nan=False) + "\n").encode())
     if html is not None:
         from gp_data.analysis import report as html_report
 

@@ -36,40 +36,35 @@ from typing import NamedTuple
 import numpy as np
 import pyarrow as pa
 
-from gp_data import __version__
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.dataset.backends import check_backend, run_tasks
-from gp_data.dataset.lock import LOCK_NAME, OutputLock
-from gp_data.dataset.shards import (
+from gp_data.dataset.format import (
     FORMAT,
-    LAYOUT,
-    TABLE_LAYOUT,
-    ColumnStats,
-    ShardWriter,
-    atomic_write_json,
+    STAGING,
+    TABLES,
     columns,
     columns_table,
-    commit,
-    dumps_json,
     particle_table,
+)
+from gp_data.dataset.io import (
+    atomic_write,
+    dumps_json,
     remove_temps,
-    rows_table,
     sha256_file,
-    temp_path,
-    write_parquet,
+    write_json,
+)
+from gp_data.dataset.lock import OutputLock
+from gp_data.dataset.reader import is_dataset, read_garments, read_info
+from gp_data.dataset.writer import (
+    check_out_dir,
+    clear_dataset,
+    write_dataset,
+    writer_versions,
 )
 from gp_data.errors import GarmentError, GPDataError
-from gp_data.pattern.table import (
-    PATTERNS_PATH,
-    STITCHES_PATH,
-    pattern_entry,
-    write_pattern_tables,
-)
+from gp_data.pattern.table import pattern_entry
 
-STAGING = ".staging"
 DEFAULT_CHUNK = 64
-_OURS = {"dataset.json", "garments.parquet", "panels.parquet", "particles", STAGING, LOCK_NAME,
-         PATTERNS_PATH, STITCHES_PATH}
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -291,19 +286,15 @@ def stage_chunk(index: int, results: list, staging: str | Path, plan_hash: str) 
     arrow_path = staging / f"{stem}.arrow"
     schema = columns_table({c: [] for c in columns("particles")}, "particles").schema
     table = pa.concat_tables(tables).combine_chunks() if tables else schema.empty_table()
-    tmp = temp_path(arrow_path)
-    try:
-        # Arrow IPC with lz4: staging is written once and read once, speed matters more than size.
-        opts = pa.ipc.IpcWriteOptions(compression="lz4")
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema, options=opts) as w:
-            w.write_table(table)
-        commit(tmp, arrow_path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    # Arrow IPC with lz4: staging is written once and read once, speed matters more than size.
+    opts = pa.ipc.IpcWriteOptions(compression="lz4")
+    with atomic_write(arrow_path) as tmp, pa.OSFile(str(tmp), "wb") as sink, \
+            pa.ipc.new_file(sink, table.schema, options=opts) as w:
+        w.write_table(table)
     meta = {"chunk": index, "plan": plan_hash, "garments": rows, "panels": panels, "stamps": stamps,
             "patterns": patterns,
             "particles": {"path": arrow_path.name, "rows": table.num_rows, "sha256": sha256_file(arrow_path)}}
-    atomic_write_json(staging / f"{stem}.json", meta)
+    write_json(staging / f"{stem}.json", meta)
     st = Counter(r["status"] for r in rows)
     return {"chunk": index, "garments": len(rows), "ok": st["ok"], "failed": st["failed"],
             "filtered": st["filtered"], "rows": table.num_rows, "pid": os.getpid(),
@@ -423,43 +414,6 @@ def _run_chunks(tasks: list[tuple], jobs: int, backend: str, scheduler, on_done)
         on_done(stage_chunk(index, results, staging, plan_hash))
 
 
-# ----------------------------------------------------------------------------- out dir
-def _check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise GPDataError(f"output path {out} exists and is not a folder")
-    entries = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
-    if not entries:
-        return
-    foreign = [e for e in entries if e not in _OURS and not e.startswith(".dataset.json.tmp-")
-               and not (e.startswith(".") and ".tmp-" in e)]
-    if not (resume or overwrite):
-        raise GPDataError(f"output folder {out} is not empty; pass resume=True (--resume) to finish an "
-                          "interrupted build there, or overwrite=True (--overwrite) to replace it")
-    if foreign:
-        raise GPDataError(f"refusing to {'overwrite' if overwrite else 'resume in'} {out}: it holds files that "
-                          f"are not part of a gp_data data set: {', '.join(foreign[:5])}")
-
-
-def clear_dataset(out: Path) -> None:
-    """Remove a data set's files (dataset.json first: the folder stops being a data set at once)."""
-    (out / "dataset.json").unlink(missing_ok=True)
-    remove_temps(out)
-    for name in ("garments.parquet", "panels.parquet"):
-        (out / name).unlink(missing_ok=True)
-    parts = out / "particles"
-    if parts.is_dir():
-        for p in parts.iterdir():
-            if p.is_file() and (p.suffix == ".parquet" or ".tmp-" in p.name):
-                p.unlink()
-        try:
-            parts.rmdir()
-        except OSError:
-            pass
-    shutil.rmtree(out / STAGING, ignore_errors=True)
-
-
 # ----------------------------------------------------------------------------- assembly
 def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[list[str]]:
     """Fill ``duplicate_of`` and ``split`` of every row (in place); returns identical-input groups.
@@ -483,89 +437,6 @@ def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[
             groups.setdefault(h, []).append(r["garment"])
         r["split"] = split_of(h or r["garment"], config.split_seed, config.val_fraction)
     return [g for g in groups.values() if len(g) > 1]
-
-
-def counts_of(rows: list[dict], n_particles: int) -> dict:
-    st = Counter(r["status"] for r in rows)
-    cat = Counter(r["category"] for r in rows if r["category"] is not None)
-    sp = Counter(r["split"] for r in rows if r["status"] == "ok")
-    return {"garments": len(rows), "particles": int(n_particles),
-            "status": {k: st.get(k, 0) for k in ("ok", "filtered", "failed")},
-            "category": {k: cat[k] for k in sorted(cat)},
-            "split": {k: sp.get(k, 0) for k in ("train", "val")}}
-
-
-def write_dataset(out: Path, rows: list[dict], panels: pa.Table, garment_tables, info: dict,
-                  shard_rows: int, after_counts: dict | None = None, patterns: list | None = None) -> dict:
-    """Write shards, garments.parquet, panels.parquet, then dataset.json (last, atomically).
-
-    rows : garments rows in build order (every column but shard / row_offset / row_group)
-    garment_tables : iterator of (row index, particle table) for the rows that have particles,
-        in build order
-    info : the dataset.json fields before "counts" (format, writer, config, input root, ...)
-    after_counts : fields placed right after "counts" (e.g. duplicates)
-    patterns : :func:`gp_data.pattern.table.pattern_entry` records of the ok garments (build
-        order), written as patterns.parquet + stitches.parquet; None writes no pattern tables
-    Returns the dataset.json document.
-    """
-    remove_temps(out)
-    remove_temps(out / "particles")
-    for r in rows:
-        r["shard"], r["row_offset"], r["row_group"] = None, -1, -1
-    writer = ShardWriter(out, shard_rows, LAYOUT)
-    stats = ColumnStats()
-    n_particles = 0
-    try:
-        for i, t in garment_tables:
-            r = rows[i]
-            placed = writer.add(t)
-            r["shard"], r["row_offset"], r["row_group"] = placed.shard, placed.row_offset, placed.row_group
-            n_particles += t.num_rows
-            if r["status"] == "ok" and r["split"] == "train":
-                stats.add_table(t)
-        shards = writer.close()
-    except BaseException:
-        writer.abort()
-        raise
-    keep = {s["path"] for s in shards}
-    for p in sorted((out / "particles").iterdir()):  # shards of an earlier, larger build here
-        if p.is_file() and f"particles/{p.name}" not in keep:
-            p.unlink()
-    g = write_parquet(out / "garments.parquet", rows_table(rows, "garments"), TABLE_LAYOUT)
-    pn = write_parquet(out / "panels.parquet", panels, TABLE_LAYOUT)
-    doc = dict(info)
-    doc["counts"] = counts_of(rows, n_particles)
-    doc.update(after_counts or {})
-    doc["stats"] = stats.to_dict()
-    doc["layout"] = {"shard_rows": int(shard_rows), **LAYOUT}
-    doc["shards"] = shards
-    doc["garments"] = {"path": "garments.parquet", **g}
-    doc["panels"] = {"path": "panels.parquet", **pn}
-    if patterns is not None:
-        ok = {r["garment"] for r in rows if r["status"] == "ok"}
-        train = {r["garment"] for r in rows if r["status"] == "ok" and r["split"] == "train"}
-        doc["patterns"] = write_pattern_tables(out, [e for e in patterns if e["garment"] in ok], train,
-                                               write_parquet, TABLE_LAYOUT)
-    validate_info(doc)
-    atomic_write_json(out / "dataset.json", doc)
-    return doc
-
-
-def validate_info(doc: dict) -> None:
-    """Check a dataset.json document against schemas/dataset.schema.json."""
-    import jsonschema
-
-    from gp_data.resources import load_schema
-
-    try:
-        jsonschema.validate(doc, load_schema("dataset.schema.json"))
-    except jsonschema.ValidationError as exc:
-        where = "$" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in exc.absolute_path)
-        raise GPDataError(f"dataset.json does not match its schema at {where}: {exc.message}") from None
-
-
-def _writer_versions() -> dict:
-    return {"gp_data": __version__, "pyarrow": pa.__version__}
 
 
 def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: int) -> dict:
@@ -597,7 +468,7 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
 
     info = {
         "format": FORMAT,
-        "writer": _writer_versions(),
+        "writer": writer_versions(),
         "config": plan["config"],
         "input_root": plan["input_root"],
         "limit": plan["limit"],
@@ -662,7 +533,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
 
 def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend: str, scheduler, resume: bool,
                   overwrite: bool, limit, progress: bool, chunk_size, t_start: float) -> BuildSummary:
-    _check_out_dir(out, resume, overwrite)
+    check_out_dir(out, resume, overwrite)
     if overwrite:
         clear_dataset(out)
     staging = out / STAGING
@@ -673,14 +544,14 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
     items, dup_names = garment_ids(folders, raw)
     if chunk_size is None:
         chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
-    plan = {"format": FORMAT, "writer": _writer_versions(), "config": config.to_dict(), "input_root": str(raw),
+    plan = {"format": FORMAT, "writer": writer_versions(), "config": config.to_dict(), "input_root": str(raw),
             "limit": limit, "garments": [list(it) for it in items], "duplicate_names": dup_names,
             "chunk_size": int(chunk_size)}
     plan_path = staging / "plan.json"
 
     summary = BuildSummary(out_dir=str(out))
-    if resume and (out / "dataset.json").is_file() and not plan_path.is_file():
-        info = json.loads((out / "dataset.json").read_text())
+    if resume and is_dataset(out) and not plan_path.is_file():
+        info = read_info(out)
         if not _same_build(out, info, plan):
             raise GPDataError(f"{out} holds a finished data set built with another config or input; "
                               "use overwrite=True to rebuild it")
@@ -700,7 +571,7 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
                               "pyarrow/gp_data version differ); use overwrite=True to start again")
     else:
         staging.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(plan_path, plan)
+        write_json(plan_path, plan)
     remove_temps(staging)
     plan_hash = hashlib.sha256(dumps_json(plan)).hexdigest()
 
@@ -754,20 +625,16 @@ def _same_build(out: Path, info: dict, plan: dict) -> bool:
             or info.get("limit") != plan["limit"] or info.get("filter") is not None
             or info.get("writer") != plan["writer"]):
         return False
-    import pyarrow.parquet as pq
-
-    g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "source"])
+    g = read_garments(out, ["garment", "source"])
     return [list(t) for t in zip(g.column("garment").to_pylist(), g.column("source").to_pylist())] == plan["garments"]
 
 
 def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
     """Garments of a finished data set whose input files no longer hash to their recorded
     ``input_hash`` (reads every input once: the cost of hashing the input root)."""
-    import pyarrow.parquet as pq
-
     from gp_data.stages.particles import hash_inputs
 
-    g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "source", "input_hash"]).to_pylist()
+    g = read_garments(out, ["garment", "source", "input_hash"]).to_pylist()
     changed = []
     for r in g:
         if not r["input_hash"]:
@@ -791,10 +658,8 @@ def _summary_from_info(summary: BuildSummary, info: dict, t_start: float, alread
     summary.bytes = sum(s["bytes"] for s in info["shards"])
     summary.already_built = already
     out = Path(summary.out_dir)
-    if (out / "garments.parquet").is_file():
-        import pyarrow.parquet as pq
-
-        g = pq.ParquetFile(out / "garments.parquet").read(columns=["garment", "status", "category", "message"])
+    if (out / TABLES["garments"].path).is_file():
+        g = read_garments(out, ["garment", "status", "category", "message"])
         summary.failed = [(r["garment"], r["category"], r["message"]) for r in g.to_pylist() if r["status"] == "failed"]
     summary.seconds = time.perf_counter() - t_start
     return summary

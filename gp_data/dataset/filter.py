@@ -27,13 +27,20 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from gp_data.config import BuildConfig
-from gp_data.dataset.build import (
-    _check_out_dir,
-    _writer_versions,
+from gp_data.dataset.format import DATASET_JSON
+from gp_data.dataset.io import sha256_file
+from gp_data.dataset.reader import (
+    read_garments,
+    read_info,
+    read_panels,
+    row_group_starts,
+)
+from gp_data.dataset.writer import (
+    check_out_dir,
     clear_dataset,
     write_dataset,
+    writer_versions,
 )
-from gp_data.dataset.shards import read_garments, read_info, read_panels, sha256_file
 from gp_data.errors import GPDataError
 
 
@@ -121,7 +128,7 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     info = read_info(src)
     if out.resolve() == src.resolve():
         raise GPDataError("filter output folder must differ from the input data set")
-    _check_out_dir(out, resume=False, overwrite=overwrite)
+    check_out_dir(out, resume=False, overwrite=overwrite)
     if overwrite:
         clear_dataset(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,25 +143,24 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
 
     summary = FilterSummary(out_dir=str(out), garments_in=g.num_rows, shards_in=len(info["shards"]))
     read_groups: set[tuple[str, int]] = set()
-    opened: dict[str, pq.ParquetFile] = {}
+    opened: dict[str, tuple] = {}  # shard -> (ParquetFile, row-group starts)
 
     # where each kept garment's rows are in the source (write_dataset re-places the rows)
     where = [(i, r["garment"], r["shard"], r["row_group"], r["row_offset"], r["n_particles"])
              for i, r in enumerate(rows) if r["shard"] is not None]
 
     def tables():
-        cache_key, cache_tab, cache_start = None, None, 0
+        key, rows_of_group, start = None, None, 0
         for i, gid, shard, group, offset, n in where:
-            if (shard, group) != cache_key:
-                pf = opened.get(shard)
-                if pf is None:
-                    pf = opened[shard] = pq.ParquetFile(src / shard)
-                md = pf.metadata
-                cache_start = sum(md.row_group(k).num_rows for k in range(group))
-                cache_tab = pf.read_row_group(group)
-                cache_key = (shard, group)
-                read_groups.add(cache_key)
-            t = cache_tab.slice(offset - cache_start, n)
+            if shard not in opened:
+                pf = pq.ParquetFile(src / shard)
+                opened[shard] = (pf, row_group_starts(pf))
+            pf, starts = opened[shard]
+            if (shard, group) != key:  # kept garments of a group are consecutive: decode it once
+                key, start = (shard, group), int(starts[group])
+                rows_of_group = pf.read_row_group(group)
+                read_groups.add(key)
+            t = rows_of_group.slice(offset - start, n)
             if t.num_rows != n or (n and t.column("garment")[0].as_py() != gid):
                 raise GPDataError(f"{src}: the manifest row of {gid!r} does not match {shard}")
             yield i, t
@@ -180,11 +186,11 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
                 "split": _values(split), "status": _values(status)}
     head = {
         "format": info["format"],
-        "writer": _writer_versions(),
+        "writer": writer_versions(),
         "config": info["config"],
         "input_root": info["input_root"],
         "limit": info.get("limit"),
-        "filter": {"source": str(src.resolve()), "source_sha256": sha256_file(src / "dataset.json"),
+        "filter": {"source": str(src.resolve()), "source_sha256": sha256_file(src / DATASET_JSON),
                    "criteria": criteria},
     }
     config = BuildConfig.from_dict(info["config"])

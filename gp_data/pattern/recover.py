@@ -61,6 +61,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data.dataset.io import atomic_write
+from gp_data.dataset.reader import read_table
 from gp_data.errors import GarmentError
 
 BOUNDARY_RULES = ("outline", "long", "paper")
@@ -428,21 +430,7 @@ def _columns(path_or_table) -> dict:
     """Columns u, v, boundary (+ garment) of a particle table as numpy arrays."""
     t = path_or_table
     if isinstance(t, (str, Path)):
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        p = Path(t)
-        if p.is_dir():
-            shard_dir = p / "particles" if (p / "particles").is_dir() else p
-            files = sorted(shard_dir.glob("*.parquet"))
-        else:
-            files = [p] if p.is_file() else []
-        if not files:
-            raise GarmentError("missing_file", "no particle parquet file found", file=str(p))
-        try:
-            t = pa.concat_tables([pq.read_table(f, columns=["garment", "u", "v", "boundary"]) for f in files])
-        except (OSError, pa.ArrowException) as exc:
-            raise GarmentError("schema_violation", f"not a readable particle shard: {exc}", file=str(p)) from None
+        t = read_table(t, columns=["garment", "u", "v", "boundary"])
     if hasattr(t, "uv") and hasattr(t, "boundary") and hasattr(t, "garment"):  # a Particles record
         uv = np.asarray(t.uv, dtype=np.float64)
         return {"u": uv[:, 0], "v": uv[:, 1], "boundary": np.asarray(t.boundary, bool),
@@ -518,9 +506,6 @@ def recover_from_table(path_or_table, png: str | Path | None = None,
 
 def plot_recovery(uv, boundary, panels: list, path: str | Path, title: str = "", truth: list | None = None):
     """Write a PNG: recovered panel regions (coloured), particles (boundary black), truth outlines."""
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -552,13 +537,9 @@ def plot_recovery(uv, boundary, panels: list, path: str | Path, title: str = "",
     ax.set_title(f"{title}  ({len(panels)} panels)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
+        with atomic_write(path) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

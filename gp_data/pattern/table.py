@@ -15,12 +15,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from gp_data.dataset.format import TABLES
+from gp_data.dataset.io import sha256_file
+from gp_data.dataset.reader import read_info
 from gp_data.errors import GPDataError
-from gp_data.pattern.tensor import D, E_MAX, M_MAX, VALID, PatternTensor, encode_pattern
+from gp_data.pattern.tensor import E_MAX, M_MAX, VALID, D, PatternTensor, encode_pattern
 from gp_data.records import Pattern
 
-PATTERNS_PATH = "patterns.parquet"
-STITCHES_PATH = "stitches.parquet"
+PATTERNS_PATH = TABLES["patterns"].path
+STITCHES_PATH = TABLES["stitches"].path
 TENSOR_SIZE = M_MAX * (E_MAX + 1) * D
 
 PATTERNS_SCHEMA = pa.schema([
@@ -80,7 +83,7 @@ def tensor_stats(tensors: np.ndarray) -> dict:
         r = r[r[:, VALID] > 0.5]
         if len(r):
             out[key] = {"mean": r.mean(0).tolist(), "std": r.std(0).tolist(), "min": r.min(0).tolist(),
-                        "max": r.max(0).tolist(), "rows": int(len(r))}
+                        "max": r.max(0).tolist(), "rows": len(r)}
         else:
             z = [0.0] * D
             out[key] = {"mean": z, "std": z, "min": z, "max": z, "rows": 0}
@@ -126,8 +129,6 @@ def write_pattern_tables(out: Path, entries: list[dict], train: set[str], write_
 
 # ----------------------------------------------------------------------------- reading
 def _verified(dataset: Path, entry: dict) -> Path:
-    from gp_data.dataset.shards import sha256_file
-
     path = dataset / entry["path"]
     if not path.is_file():
         raise GPDataError(f"{path} is missing (dataset.json lists it)")
@@ -154,8 +155,6 @@ def read_patterns(dataset: str | Path, garment: str | None = None) -> dict:
     GPDataError : not a data set, built without patterns, a file that fails its hash, an
         unknown garment.
     """
-    from gp_data.dataset.shards import read_info
-
     dataset = Path(dataset)
     info = read_info(dataset)
     if "patterns" not in info:
@@ -184,8 +183,6 @@ def read_pattern(dataset: str | Path, garment: str) -> PatternTensor:
 
 def read_stitches(dataset: str | Path, garment: str | None = None) -> pa.Table:
     """stitches.parquet of a data set (all garments, or one), hash-verified."""
-    from gp_data.dataset.shards import read_info
-
     dataset = Path(dataset)
     info = read_info(dataset)
     if "patterns" not in info:

@@ -411,10 +411,10 @@ def write_specification(pattern: Pattern, path: str | Path) -> Path:
     ``gp_data.pattern.spec.load_pattern`` reads it back to the same outlines, stitches and
     placement; GarmentCode's box mesher takes it as simulation input.
     """
-    from gp_data.dataset.shards import atomic_write_bytes
+    from gp_data.dataset.io import write_bytes
 
     path = Path(path)
-    atomic_write_bytes(path, (json.dumps(pattern_to_spec(pattern), indent=1) + "\n").encode())
+    write_bytes(path, (json.dumps(pattern_to_spec(pattern), indent=1) + "\n").encode())
     return path
 
 

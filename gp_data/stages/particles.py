@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.format import TABLE_LAYOUT, columns_table, particle_table
+from gp_data.dataset.writer import write_parquet
 from gp_data.errors import GarmentError
 from gp_data.records import Garment, Layout, Particles, Pattern, Samples
 
@@ -199,45 +201,21 @@ def write_garment(folder: str | Path, out_dir: str | Path, config: BuildConfig =
     where status is ``ok`` / ``overlap`` / ``out_of_bbox`` / ``failed``. Files are written for
     filtered garments too (so they can be looked at), never for failed ones.
     """
-    from gp_data.dataset import shards
-
     r = process_garment(folder, config)
     out = Path(out_dir)
     if r.particles is not None:
         out.mkdir(parents=True, exist_ok=True)
         p = r.particles
-        shards.write_parquet(out / "particles.parquet", shards.particle_table(r.name, p.panel, p.uv, p.xyz, p.boundary))
+        write_parquet(out / "particles.parquet", particle_table(r.name, p.panel, p.uv, p.xyz, p.boundary))
         cols = dict(r.panels, garment=[r.name] * len(r.panels["panel"]))
-        shards.write_parquet(out / "panels.parquet", shards.columns_table(cols, "panels"), shards.TABLE_LAYOUT)
+        write_parquet(out / "panels.parquet", columns_table(cols, "panels"), TABLE_LAYOUT)
     status = r.status if r.status != "filtered" else r.category
     return {"garment": r.name, "status": status, "category": r.category, "message": r.message,
             "n_particles": 0 if r.particles is None else len(r.particles), "draped": r.draped}
 
 
-def read_particle_arrays(path: str | Path, garment: str | None = None) -> dict:
-    """Particle columns of one garment of a particles Parquet file (or a folder holding
-    ``particles.parquet``) as numpy arrays: ``garment`` (default: the first in the file)."""
-    import pyarrow.compute as pc
-    import pyarrow.parquet as pq
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "particles.parquet"
-    t = pq.read_table(path)
-    if "garment" in t.column_names and t.num_rows:
-        garment = t.column("garment")[0].as_py() if garment is None else garment
-        t = t.filter(pc.equal(t.column("garment"), garment))
-    col = lambda c: t.column(c).to_numpy()
-    return {
-        "uv": np.stack([col("u"), col("v")], 1),
-        "xyz": np.stack([col("x"), col("y"), col("z")], 1),
-        "boundary": col("boundary").astype(bool),
-        "panel": col("panel") if "panel" in t.column_names else np.zeros(t.num_rows, np.int16),
-    }
-
-
-def show_source(folder: str | Path, config: BuildConfig = DEFAULT) -> tuple[str, dict]:
-    """(title, particle arrays) of a raw garment folder, computed with the pipeline."""
+def show_source(folder: str | Path, config: BuildConfig = DEFAULT) -> tuple[str, Particles]:
+    """(title, particles) of a raw garment folder, computed with the pipeline."""
     _, _, _, p = garment_particles(folder, config)
     title = f"{p.garment} ({len(p)} particles{', draped' if p.draped else ', not draped'})"
-    return title, {"uv": p.uv, "xyz": p.xyz, "boundary": p.boundary, "panel": p.panel}
+    return title, p

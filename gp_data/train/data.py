@@ -2,7 +2,6 @@
 
 Pieces
 ------
-:func:`read_manifest`        dataset.json + its sha256 fingerprint (stored in every checkpoint)
 :class:`Normalizer`          per-column standardisation with the data set's train statistics
 :class:`GarmentDataset`      one garment per item, read straight from its shard rows
 :class:`TokenBudgetBatchSampler`  global batches of ~a particle budget, split across ranks
@@ -43,8 +42,6 @@ How the gradient average then equals the per-garment mean is explained in :mod:`
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import math
 import os
@@ -57,46 +54,18 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from gp_data.dataset.format import DATASET_JSON, PARTICLES_DIR, TABLES, VALUE_COLUMNS
+from gp_data.dataset.io import atomic_write
+from gp_data.dataset.reader import (
+    groups_of_rows,
+    read_info_fingerprint,
+    row_group_starts,
+)
 from gp_data.errors import ConfigError, GarmentError, GPDataError
 
 log = logging.getLogger(__name__)
 
-FORMAT = "gp_data/1"
-COLUMNS = ("u", "v", "x", "y", "z", "boundary")
-VALUE_COLUMNS = list(COLUMNS)
-
-
-# ----------------------------------------------------------------------------- manifest
-def read_manifest(root: str | Path) -> tuple[dict, str]:
-    """Read ``dataset.json``.
-
-    Returns
-    -------
-    manifest : dict
-    fingerprint : str, sha256 of the dataset.json bytes (identifies the data set in checkpoints)
-    """
-    path = Path(root) / "dataset.json"
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise GarmentError("missing_file", "no dataset.json: not a built data set (or an unfinished build)",
-                           file=str(path)) from None
-    try:
-        manifest = json.loads(raw)
-    except json.JSONDecodeError as e:
-        raise GarmentError("bad_json", f"dataset.json is not JSON: {e}", file=str(path)) from e
-    if manifest.get("format") != FORMAT:
-        raise GarmentError("schema_violation", f"format is {manifest.get('format')!r}, expected {FORMAT!r}",
-                           file=str(path), field="$.format")
-    stats = manifest.get("stats") or {}
-    for key in ("mean", "std"):
-        if len(stats.get(key) or []) != len(COLUMNS):
-            raise GarmentError("schema_violation", f"stats.{key} must hold {len(COLUMNS)} numbers",
-                               file=str(path), field=f"$.stats.{key}")
-    if list(stats.get("columns", COLUMNS)) != list(COLUMNS):
-        raise GarmentError("schema_violation", f"stats.columns must be {list(COLUMNS)}",
-                           file=str(path), field="$.stats.columns")
-    return manifest, hashlib.sha256(raw).hexdigest()
+COLUMNS = VALUE_COLUMNS  # the six channels of every (n, 6) particle array, in this order
 
 
 class DatasetRejected(GPDataError):
@@ -110,8 +79,8 @@ _VERIFIED: set[tuple] = set()
 def _files_state(root: Path) -> tuple:
     """What changes when any file of the data set is replaced, edited, added or removed."""
     out = []
-    for p in [root / "dataset.json", root / "garments.parquet", root / "panels.parquet",
-              *sorted((root / "particles").glob("*"))]:
+    for p in [root / DATASET_JSON, *(root / t.path for t in TABLES.values() if t.path),
+              *sorted((root / PARTICLES_DIR).glob("*"))]:
         try:
             st = p.stat()
             out.append((p.name, st.st_size, st.st_mtime_ns, st.st_ino))
@@ -287,7 +256,7 @@ class GarmentDataset(torch.utils.data.Dataset):
         import pyarrow.parquet as pq
 
         self.root = Path(root)
-        self.manifest, self.fingerprint = read_manifest(self.root)
+        self.manifest, self.fingerprint = read_info_fingerprint(self.root)
         if verify:
             verify_dataset(self.root, self.fingerprint)
         self.normalizer = Normalizer.from_manifest(self.manifest)
@@ -338,10 +307,7 @@ class GarmentDataset(torch.utils.data.Dataset):
             if not path.exists():
                 raise GarmentError("missing_file", "shard listed in garments.parquet is missing", file=str(path),
                                    field="shard")
-            md = pq.ParquetFile(path).metadata
-            counts = np.array([md.row_group(i).num_rows for i in range(md.num_row_groups)], np.int64)
-            starts = np.concatenate([[0], np.cumsum(counts)])
-            self._rg_starts.append(starts)
+            self._rg_starts.append(row_group_starts(pq.ParquetFile(path)))
         for k in range(len(self.shards)):
             mine = self.shard_ids == k
             end = (self.offsets[mine] + self.lengths[mine]).max(initial=0)
@@ -366,15 +332,14 @@ class GarmentDataset(torch.utils.data.Dataset):
             if mm.shape == (total, 6) and mm.dtype == np.float32:
                 return path
         cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(total, 6))
-        start = np.concatenate([[0], np.cumsum(self.lengths)])
-        # Shard order, so the one-group cache decodes every row group exactly once.
-        for i in np.lexsort((self.offsets, self.shard_ids)).tolist():  # loop over garments
-            out[start[i]:start[i + 1]] = self._read_parquet(i)
-        out.flush()
-        del out
-        os.replace(tmp, path)
+        with atomic_write(path) as tmp:
+            out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(total, 6))
+            start = np.concatenate([[0], np.cumsum(self.lengths)])
+            # Shard order, so the one-group cache decodes every row group exactly once.
+            for i in np.lexsort((self.offsets, self.shard_ids)).tolist():  # loop over garments
+                out[start[i]:start[i + 1]] = self._read_parquet(i)
+            out.flush()
+            del out
         self._reset_handles()
         return path
 
@@ -417,7 +382,7 @@ class GarmentDataset(torch.utils.data.Dataset):
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
-        cols = VALUE_COLUMNS + (["garment"] if self.check else [])
+        cols = list(VALUE_COLUMNS) + (["garment"] if self.check else [])
         t = self._file(k).read_row_group(g, columns=cols, use_threads=False)
         cols = [t.column(c).to_numpy(zero_copy_only=False) for c in COLUMNS]
         if space == "model":  # one vectorised pass per group, then garments are plain slices
@@ -469,11 +434,9 @@ class GarmentDataset(torch.utils.data.Dataset):
     def _read_parquet(self, i: int, space: str = "raw") -> np.ndarray:
         k, off, n = int(self.shard_ids[i]), int(self.offsets[i]), int(self.lengths[i])
         starts = self._rg_starts[k]
-        g0 = int(np.searchsorted(starts, off, side="right") - 1)
-        g1 = int(np.searchsorted(starts, off + n, side="left"))  # exclusive
         out = np.empty((n, 6), dtype=np.float32)
         pos = 0
-        for g in range(g0, g1):  # usually one group; a garment may straddle a group boundary
+        for g in groups_of_rows(starts, off, n):  # usually one group; a garment may straddle a group boundary
             a = max(off, starts[g]) - starts[g]
             b = min(off + n, starts[g + 1]) - starts[g]
             block, names = self._row_group(k, g, space)

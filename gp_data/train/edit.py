@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,6 +59,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gp_data.dataset.format import VALUE_COLUMNS
+from gp_data.dataset.io import atomic_write, write_bytes, write_text
+from gp_data.dataset.reader import read_table, select_garment
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.stages.meshio import read_ply_vertices
 from gp_data.train.flow import time_grid
@@ -262,9 +264,8 @@ def write_silhouette(path: str | Path, points: np.ndarray, bounds=None, resoluti
                       else " ".join(f"{x:.9g}" for x in view_matrix(view).reshape(-1)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    Image.fromarray((mask * 255).astype(np.uint8), mode="L").save(tmp, format="PNG", pnginfo=info)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        Image.fromarray((mask * 255).astype(np.uint8), mode="L").save(tmp, format="PNG", pnginfo=info)
     return {"path": str(path), "bounds": list(bounds), "size": [h, w], "pixels": int(mask.sum())}
 
 
@@ -281,33 +282,22 @@ def _view_from_text(text: str | None):
 def read_particle_file(path: str | Path, garment: str | None = None) -> tuple[str, dict[str, np.ndarray]]:
     """One garment's columns of a particle Parquet file: (garment name, {column: (n,) float64}).
 
-    ``garment`` selects it when the file holds several (default: the first in file order).
+    ``garment`` selects it when the file holds several (default: the first in file order); read
+    with :func:`gp_data.dataset.reader.read_table`.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     path = Path(path)
     if not path.is_file():
         raise GarmentError("missing_file", "observation file not found", file=str(path))
-    try:
-        t = pq.read_table(path)
-    except (OSError, pa.ArrowException) as e:
-        raise GarmentError("schema_violation", f"not a readable Parquet file: {e}", file=str(path)) from None
+    t = read_table(path)
     name = ""
     if "garment" in t.column_names and t.num_rows:
-        g = t.column("garment").to_numpy(zero_copy_only=False).astype(str)
-        name = g[0] if garment is None else garment
-        rows = np.flatnonzero(g == name)
-        if len(rows) == 0:
-            raise GarmentError("schema_violation", f"no rows of garment {garment!r}", file=str(path), field="garment")
-        t = t.take(pa.array(rows))
+        name = t.column("garment")[0].as_py() if garment is None else garment
+        t = select_garment(t, name, path)
     elif garment is not None:
         raise GarmentError("schema_violation", "file has no garment column to select from", file=str(path),
                            field="garment")
-    cols = {}
-    for c in ("u", "v", "x", "y", "z", "boundary"):
-        if c in t.column_names:
-            cols[c] = t.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+    cols = {c: t.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+            for c in VALUE_COLUMNS if c in t.column_names}
     return name, cols
 
 
@@ -505,11 +495,7 @@ def _write_points_ply(path: Path, pts: np.ndarray) -> Path:
         p = np.concatenate([p, np.zeros((len(p), 1), np.float32)], axis=1)
     header = (f"ply\nformat binary_little_endian 1.0\ncomment gp_data edit observation (cm)\n"
               f"element vertex {len(p)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(np.ascontiguousarray(p, dtype="<f4").tobytes())
-    os.replace(tmp, path)
+    write_bytes(path, header.encode("ascii") + np.ascontiguousarray(p, dtype="<f4").tobytes())
     return path
 
 
@@ -585,9 +571,7 @@ def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path
         "seconds": g["seconds"], "seconds_unguided": None if u is None else u["seconds"],
         "guided_steps": g["guided_steps"], "files": files,
     }
-    tmp = out / f".edit.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=2, default=_json_default))
-    os.replace(tmp, out / "edit.json")
+    write_text(out / "edit.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
 
 

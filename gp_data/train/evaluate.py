@@ -30,45 +30,26 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data.dataset.format import VALUE_COLUMNS
+from gp_data.dataset.reader import garment_runs, read_table
 from gp_data.errors import GarmentError
 
 log = logging.getLogger(__name__)
 
-PARTICLE_COLUMNS = ("u", "v", "x", "y", "z", "boundary")
-
-
 # ----------------------------------------------------------------------------- loading
-def _group_rows(names: np.ndarray) -> list[tuple[str, np.ndarray]]:
-    """(name, row indices) per distinct name, in order of first appearance (vectorised)."""
-    if len(names) == 0:
-        return []
-    uniq, first, inverse = np.unique(names, return_index=True, return_inverse=True)
-    order = np.argsort(inverse, kind="stable")
-    counts = np.bincount(inverse, minlength=len(uniq))
-    groups = np.split(order, np.cumsum(counts)[:-1])
-    return [(str(uniq[k]), groups[k]) for k in np.argsort(first, kind="stable")]
-
-
 def _parquet_sets(path: Path, stem_prefix: bool = False) -> list[tuple[str, np.ndarray]]:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    try:
-        t = pq.read_table(path)
-    except (OSError, pa.ArrowException) as e:
-        raise GarmentError("schema_violation", f"not a readable Parquet file: {e}", file=str(path)) from None
+    t = read_table(path)
     missing = [c for c in ("x", "y", "z") if c not in t.column_names]
     if missing:
         raise GarmentError("schema_violation", f"particle file lacks column(s) {missing}", file=str(path),
                            field=",".join(missing))
     n = t.num_rows
     cols = np.full((n, 6), np.nan, dtype=np.float64)
-    for j, c in enumerate(PARTICLE_COLUMNS):
+    for j, c in enumerate(VALUE_COLUMNS):
         if c in t.column_names:
             cols[:, j] = t.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
     if "garment" in t.column_names:
-        names = t.column("garment").to_numpy(zero_copy_only=False).astype(str)
-        groups = _group_rows(names)
+        groups = garment_runs(t.column("garment").to_numpy(zero_copy_only=False))
     else:
         groups = [(path.stem, np.arange(n))]
     pre = f"{path.stem}:" if stem_prefix else ""
@@ -84,7 +65,7 @@ def _ply_set(path: Path) -> tuple[str, np.ndarray]:
         raise GarmentError("mesh_parse_error", f"PLY vertices lack {missing}", file=str(path), field="vertex")
     n = len(v["x"])
     cols = np.full((n, 6), np.nan, dtype=np.float64)
-    for j, c in enumerate(PARTICLE_COLUMNS):
+    for j, c in enumerate(VALUE_COLUMNS):
         if c in v:
             cols[:, j] = v[c]
     return path.stem, cols

@@ -29,13 +29,14 @@ order of particles, to which the model is equivariant).
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from gp_data.dataset.format import arrow_schema, particle_table
+from gp_data.dataset.io import atomic_write, write_bytes
 from gp_data.errors import ConfigError
 from gp_data.train.config import TrainConfig
 from gp_data.train.data import Normalizer
@@ -99,20 +100,13 @@ def _integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, steps, 
 
 # ----------------------------------------------------------------------------- writers
 def _write_parquet(path: Path, names: list[str], particles: list[np.ndarray]) -> Path:
-    import pyarrow as pa
+    """Samples in the particle schema (panel -1: unknown), one row group per sample."""
     import pyarrow.parquet as pq
 
-    schema = pa.schema([("garment", pa.string()), ("panel", pa.int16()), ("u", pa.float32()), ("v", pa.float32()),
-                        ("x", pa.float32()), ("y", pa.float32()), ("z", pa.float32()), ("boundary", pa.bool_())])
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with pq.ParquetWriter(tmp, schema, compression="zstd") as w:
-        for name, p in zip(names, particles):  # one row group per sample
-            n = len(p)
-            cols = [pa.array(np.full(n, name, dtype=object), pa.string()), pa.array(np.full(n, -1, np.int16))]
-            cols += [pa.array(np.ascontiguousarray(p[:, j], dtype=np.float32)) for j in range(5)]
-            cols.append(pa.array(p[:, 5] >= 0.5))
-            w.write_table(pa.Table.from_arrays(cols, schema=schema))
-    os.replace(tmp, path)
+    schema = arrow_schema("particles")
+    with atomic_write(path) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as w:
+        for name, p in zip(names, particles):
+            w.write_table(particle_table(name, np.full(len(p), -1, np.int16), p[:, 0:2], p[:, 2:5], p[:, 5] >= 0.5))
     return path
 
 
@@ -133,11 +127,7 @@ def write_ply(path: Path, particles: np.ndarray) -> Path:
     header = ("ply\nformat binary_little_endian 1.0\ncomment gp_data GPF sample (cm, Y up)\n"
               f"element vertex {n}\n" + "".join(
                   f"property {'float' if dt[c].kind == 'f' else 'uchar'} {c}\n" for c in dt.names) + "end_header\n")
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
-    os.replace(tmp, path)
+    write_bytes(path, header.encode("ascii") + rec.tobytes())
     return path
 
 

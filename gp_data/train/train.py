@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gp_data.dataset.io import atomic_write, write_text
 from gp_data.errors import ConfigError
 from gp_data.train.config import RESUMABLE_FIELDS, TrainConfig
 from gp_data.train.data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
@@ -61,18 +62,10 @@ def as_config(config) -> TrainConfig:
     return TrainConfig.load(config)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(obj: dict, path: Path) -> None:
-    """torch.save to a temporary file in the same folder, then os.replace (never a half-written file)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """torch.save, atomically (:func:`gp_data.dataset.io.atomic_write`: never a half-written file)."""
+    with atomic_write(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
@@ -135,7 +128,7 @@ def _truncate_log(path: Path, step: int) -> None:
     if not path.exists():
         return
     keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-    _atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+    write_text(path, "".join(ln + "\n" for ln in keep))
 
 
 # ----------------------------------------------------------------------------- train
@@ -238,7 +231,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
         del ck
 
     if rank == 0:
-        _atomic_write_text(out / "config.json", json.dumps(
+        write_text(out / "config.json", json.dumps(
             {"train": cfg.to_dict(), "dataset": str(Path(dataset_dir).resolve()),
              "dataset_fingerprint": ds.fingerprint, "world_size": world}, indent=2))
         n_params = sum(p.numel() for p in model.parameters())

@@ -1,4 +1,5 @@
-"""gp_data.dataset.shards: schemas, deterministic atomic Parquet writing, shard/row-group boundaries, stats."""
+"""gp_data.dataset format/io/writer/reader: schemas, deterministic atomic Parquet writing, shard/row-group
+boundaries, stats."""
 from __future__ import annotations
 
 import json
@@ -9,17 +10,10 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import SIM_FIXTURES
 
-from gp_data.dataset import shards
-from gp_data.dataset.shards import (
-    LAYOUT,
-    ColumnStats,
-    ShardWriter,
-    arrow_schema,
-    particle_table,
-    read_garment_rows,
-    sha256_file,
-    write_parquet,
-)
+from gp_data.dataset.format import LAYOUT, VALUE_COLUMNS, arrow_schema, particle_table
+from gp_data.dataset.io import sha256_file, write_json
+from gp_data.dataset.reader import read_garment_rows
+from gp_data.dataset.writer import ColumnStats, ShardWriter, write_parquet
 from gp_data.resources import load_schema
 from gp_data.stages.meshio import read_obj
 
@@ -79,9 +73,9 @@ def test_write_parquet_deterministic_and_atomic(tmp_path):
 
 def test_atomic_json_leaves_no_temp_on_failure(tmp_path):
     p = tmp_path / "x.json"
-    shards.atomic_write_json(p, {"a": 1})
+    write_json(p, {"a": 1})
     with pytest.raises(ValueError):
-        shards.atomic_write_json(p, {"a": float("nan")})  # not JSON: the old file stays whole
+        write_json(p, {"a": float("nan")})  # not JSON: the old file stays whole
     assert json.loads(p.read_text()) == {"a": 1}
     assert [q.name for q in tmp_path.iterdir()] == ["x.json"]
 
@@ -118,7 +112,7 @@ def test_shard_and_row_group_boundaries_align_with_garments(tmp_path):
         assert [placed[i].row_offset for i in members] == offs.tolist()
         for i in members:
             p = placed[i]
-            got = read_garment_rows(tmp_path, p.shard, p.row_offset, p.row_group, sizes[i])
+            got = read_garment_rows(tmp_path, p.shard, p.row_offset, sizes[i])
             assert got.equals(tables[i])
         # row-group statistics let a reader skip to one garment
         for g in range(f.metadata.num_row_groups):
@@ -144,7 +138,7 @@ def test_column_stats_merge():
     for t in tables:
         cs.add_table(t)
     a = np.column_stack([np.concatenate([t.column(c).to_numpy(zero_copy_only=False) for t in tables])
-                         .astype(np.float64) for c in shards.STAT_COLUMNS])
+                         .astype(np.float64) for c in VALUE_COLUMNS])
     d = cs.to_dict()
     np.testing.assert_allclose(d["mean"], a.mean(0), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(d["std"], a.std(0), rtol=1e-10, atol=1e-12)
