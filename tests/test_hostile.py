@@ -191,7 +191,7 @@ def _drop_dac():
 def _run_unprivileged(args: list[str], **kw) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     pre = _drop_dac if os.geteuid() == 0 else None
-    return subprocess.run([sys.executable, "-m", "gp_data.cli.main", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gp_data.cli.main", *args], capture_output=True, text=True, check=False,
                           env=env, preexec_fn=pre, timeout=300, **kw)
 
 
@@ -242,19 +242,19 @@ def test_second_build_refuses_naming_the_holder(tmp_path):
         while not (lock.exists() and lock.read_text()) and time.perf_counter() - t0 < 60:
             time.sleep(0.02)
         t1 = time.perf_counter()
-        second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        second = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, timeout=120)
         assert first.poll() is None, "the first build ended before the second started; the test proves nothing"
         assert second.returncode == 1
         lines = second.stderr.strip().splitlines()
         assert len(lines) == 1 and f"pid {first.pid}" in lines[0] and "in use by another build" in lines[0], lines
         assert time.perf_counter() - t1 < 30
     finally:
-        out1, err1 = first.communicate(timeout=300)
+        _, err1 = first.communicate(timeout=300)
     assert first.returncode == 0, err1
     assert "Traceback" not in err1 + second.stderr
     assert not (out / ".gpdata.lock").exists()
     r = subprocess.run([sys.executable, "-m", "gp_data.cli.main", "validate", str(out), "--sample", "0"],
-                       env=env, capture_output=True, text=True, timeout=300)
+                       env=env, capture_output=True, text=True, check=False, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -79,3 +79,32 @@ def garment_budget(seconds: float, memory_mb: float, what: str = "garment"):
     finally:
         for undo in reversed(restore):
             undo()
+
+
+_ORPHAN_GUARD = {"pid": None}
+
+
+def exit_with_parent() -> None:
+    """In a loky worker: ask the kernel to kill this process when its parent dies.
+
+    A driver killed with ``kill -9`` cannot stop its workers; loky's own idle timeout lets them
+    run on for minutes (issue 16: 18 alive 2 minutes later). ``PR_SET_PDEATHSIG`` is Linux only
+    and applies to loky workers only (Dask and Ray manage their own workers). Once per process.
+    """
+    import multiprocessing
+
+    if _ORPHAN_GUARD["pid"] == os.getpid() or not sys.platform.startswith("linux"):
+        return
+    _ORPHAN_GUARD["pid"] = os.getpid()
+    if not multiprocessing.current_process().name.startswith("LokyProcess"):
+        return
+    import ctypes
+    import signal
+
+    parent = os.getppid()
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the request: no signal will come
+        os._exit(1)

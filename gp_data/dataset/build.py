@@ -235,10 +235,11 @@ def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> G
     ``process_garment`` never raises by contract; an exception (a bug, or the garment's time
     or memory budget) becomes a categorised failed row rather than a stopped build.
     """
-    from gp_data.dataset.budget import garment_budget
+    from gp_data.dataset.budget import exit_with_parent, garment_budget
     from gp_data.errors import classify
     from gp_data.stages.particles import GarmentResult, process_garment
 
+    exit_with_parent()
     folder = Path(raw_root) / source
     stamp = input_stamp(folder)
     try:

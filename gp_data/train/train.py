@@ -123,6 +123,46 @@ def _init_distributed(device_kind: str):
     return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")), True
 
 
+def _remove_partial_writes(out: Path, ckdir: Path) -> None:
+    """Delete the temporary files of writes a killed run left (``.step-*.pt.tmpPID``, ...)."""
+    for folder in (out, ckdir):
+        for p in folder.glob(".*.tmp*"):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+
+
+def _resume_checkpoint(ckdir: Path, last: Path) -> dict:
+    """The checkpoint to resume from: ``last.pt``, or, when a kill came before the first
+    ``last.pt`` was in place (or it is damaged), the newest complete ``step-*.pt``."""
+    tried = []
+    for p in [last, *sorted(ckdir.glob("step-*.pt"), reverse=True)]:
+        if not p.exists():
+            continue
+        try:
+            ck = load_checkpoint(p)
+        except ConfigError as exc:
+            tried.append(str(exc))
+            continue
+        if p != last:
+            log.warning("resuming from %s (%s)", p, "; ".join(tried) or f"{last.name} is missing")
+        return ck
+    raise ConfigError(f"resume=True but {ckdir} holds no usable checkpoint" + (f": {'; '.join(tried)}" if tried else ""))
+
+
+def _last_logged_loss(path: Path, step: int) -> float:
+    """The loss logged at ``step`` or before (what a resumed, already finished run reports)."""
+    loss = float("nan")
+    if path.exists():
+        for ln in path.read_text().splitlines():
+            try:
+                rec = json.loads(ln)
+            except ValueError:
+                continue
+            if rec.get("step", step + 1) <= step:
+                loss = float(rec["loss"])
+    return loss
+
+
 def _truncate_log(path: Path, step: int) -> None:
     """Keep only the log lines up to ``step`` (a crash may have logged past the last checkpoint)."""
     if not path.exists():
@@ -174,8 +214,9 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     last = ckdir / "last.pt"
     if rank == 0:
         ckdir.mkdir(parents=True, exist_ok=True)
-    if not resume and last.exists():
-        raise ConfigError(f"{out} already holds a run (checkpoints/last.pt); pass resume=True or a new out_dir")
+        _remove_partial_writes(out, ckdir)
+    if not resume and (last.exists() or any(ckdir.glob("step-*.pt"))):
+        raise ConfigError(f"{out} already holds a run (checkpoints/); pass resume=True or a new out_dir")
 
     def open_dataset():
         return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
@@ -210,9 +251,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     step, epoch, position = 0, 0, 0
 
     if resume:
-        if not last.exists():
-            raise ConfigError(f"resume=True but {last} does not exist")
-        ck = load_checkpoint(last)
+        ck = _resume_checkpoint(ckdir, last)
         if ck["dataset_fingerprint"] != ds.fingerprint:
             raise ConfigError(f"{last} was trained on another data set (dataset.json sha256 "
                               f"{ck['dataset_fingerprint'][:12]}… != {ds.fingerprint[:12]}…)")
@@ -266,7 +305,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
 
     bar = tqdm(total=end, initial=step, disable=cfg.quiet or rank != 0, desc="gpf", dynamic_ncols=True)
     t0 = time.perf_counter()
-    last_loss = float("nan")
+    last_loss = _last_logged_loss(log_path, step) if resume else float("nan")  # a finished run resumed: its loss
     try:
         while step < end:
             sampler.set_epoch(epoch, position)
