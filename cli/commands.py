@@ -225,18 +225,29 @@ def validate(dataset, html, json_path, sample, seed, source_root, quiet):
 @click.option("--png", type=click.Path(path_type=Path), default=None,
               help="PNG file (one garment) or folder (several) showing the recovered panels.")
 @click.option("--json", "as_json", is_flag=True, help="Print panel counts and areas as JSON.")
+@click.option("--spec", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Recover the full pattern (edges, curves, stitches, placement) of one garment and write it "
+                   "as a GarmentCode specification.")
+@click.option("--garment", default=None, help="With --spec: the garment (required for a data set; default: the "
+              "file's first).")
 @library_errors
-def recover(particles, png, as_json):
-    """Recover sewing-pattern panels from garment particles (training-free Delaunay baseline).
+def recover(particles, png, as_json, spec, garment):
+    """Recover sewing-pattern panels from garment particles (training-free Delaunay baseline), or with
+    --spec the full sewing pattern as a GarmentCode specification.
 
     PARTICLES is a particles Parquet file (a shard, `gpdata particles` or `gpdata sample`
-    output) or a data-set folder.
+    output), a `gpdata particles` output folder, or a data-set folder.
 
     \b
     Example:
       gpdata particles tests/data/sim/rand_0NZAEEONY5 out/shirt
       gpdata recover out/shirt/particles.parquet --png shirt-panels.png
+      gpdata recover out/shirt --spec shirt_specification.json
     """
+    if spec is not None:
+        from gp_data.cli.patterns import recover_full
+
+        return recover_full(particles, spec, garment, as_json)
     from gp_data.pattern.recover import recover_from_table
 
     out = recover_from_table(particles, png=png)
@@ -344,15 +355,24 @@ def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, ca
 @click.option("--max-sets", type=int, default=None, help="Seeded random subset per side.")
 @click.option("--seed", default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True)
+@click.option("--patterns", is_flag=True, help="Score sewing patterns instead (Panel Acc, Edge Acc, Stitch Acc, Panel "
+              "IoU): GENERATED spec files, or particles whose patterns are recovered; REFERENCE spec files or a data "
+              "set with pattern tables.")
 @quiet_option
 @library_errors
-def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, quiet):
-    """COV, MMD and 1-NNA (Chamfer) of generated garments against references.
+def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, patterns, quiet):
+    """COV, MMD and 1-NNA (Chamfer) of generated garments against references; with --patterns the
+    sewing-pattern metrics.
 
     \b
     Example:
       gpdata eval out/samples out/sim --split val --n-points 2048
+      gpdata eval out/sim out/sim --patterns
     """
+    if patterns:
+        from gp_data.cli.patterns import eval_patterns
+
+        return eval_patterns(generated, reference, as_json, quiet)
     from gp_data.train.evaluate import evaluate_sets
 
     r = evaluate_sets(generated, reference, n_points=n_points, seed=seed, progress=not quiet, split=split,

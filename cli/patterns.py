@@ -40,3 +40,30 @@ def export(dataset, garment_id, out, as_json):
 
 
 COMMANDS.append(export)
+
+
+def recover_full(particles: Path, spec: Path, garment: str | None, as_json: bool) -> None:
+    """``gpdata recover PARTICLES --spec OUT.json``: the training-free full recovery."""
+    from gp_data.pattern.vectorize import recover_spec
+
+    rp = recover_spec(particles, spec, garment)
+    p = rp.pattern
+    summary = {"garment": p.name, "spec": str(spec), "panels": len(p.panels),
+               "edges": sum(len(x.edges) for x in p.panels), "stitches": len(p.stitches)}
+    if as_json:
+        echo_json(summary)
+    else:
+        click.echo(f"{p.name}: {summary['panels']} panels, {summary['edges']} edges, {summary['stitches']} stitches "
+                   f"-> {spec}")
+
+
+def eval_patterns(generated: Path, reference: Path, as_json: bool, quiet: bool) -> None:
+    """``gpdata eval GENERATED REFERENCE --patterns``: the four sewing-pattern metrics."""
+    from gp_data.pattern.metrics import evaluate_patterns
+
+    r = evaluate_patterns(generated, reference, progress=not quiet)
+    if as_json:
+        echo_json(r)
+    else:
+        click.echo(f"Panel Acc {r['panel_acc']:.4f}  Edge Acc {r['edge_acc']:.4f}  Stitch Acc {r['stitch_acc']:.4f}  "
+                   f"Panel IoU {r['panel_iou']:.4f}  ({r['garments']} garments, {r['missing']} missing)")

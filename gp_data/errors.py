@@ -39,6 +39,7 @@ CATEGORIES = (
     "outside_root",  # a garment folder that is a symbolic link to a place outside the input root
     "pattern_too_large",  # more panels or edges than the pattern tensor holds (M_MAX, E_MAX)
     "worker_lost",  # the worker running the garment died every time (crash, OOM kill); see dataset/backends.py
+    "bad_particles",  # particles a pattern cannot be recovered from (no boundary flags, one panel, too few)
     "internal_error",
 )
 

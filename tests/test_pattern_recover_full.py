@@ -1,0 +1,113 @@
+"""Training-free full recovery (gp_data.pattern.vectorize), pattern metrics, gpdata recover --spec / eval --patterns."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import DATA, spec_file
+
+from gp_data.errors import GarmentError
+from gp_data.pattern import metrics as M
+from gp_data.pattern.spec import load_pattern
+from gp_data.pattern.tensor import encode_pattern
+from gp_data.pattern.vectorize import fit_edge, recover_pattern
+from gp_data.stages.particles import garment_particles
+
+
+@pytest.fixture(scope="module")
+def shirt():
+    """A draped shirt whose seams coincide in 3D (4 panels, 6 stitches)."""
+    return garment_particles(DATA / "sim" / "rand_OOBCHDEW8C")
+
+
+def _packed_scores(g, layout, rp):
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    return M.score_pattern(pred, true)
+
+
+def test_recovers_the_draped_shirt(shirt, tmp_path):
+    g, _, layout, parts = shirt
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    s = _packed_scores(g, layout, rp)
+    assert s["panel_acc"] == 1.0 and s["edge_acc"] == 1.0 and s["stitch_acc"] == 1.0, s
+    assert s["panel_iou"] > 0.97, s
+    assert s["stitches_pred"] == len(g.pattern.stitches)
+    # placement: the rigid fit puts each panel's particles near their 3D positions
+    for k, (p, o) in enumerate(zip(rp.pattern.panels, rp.offsets)):
+        sel = parts.panel == k
+        d = np.linalg.norm(p.place(parts.uv[sel] - o) - parts.xyz[sel], axis=1)
+        assert np.median(d) < 10.0
+    # the tensor and the spec of a recovered pattern exist and read back
+    encode_pattern(rp.pattern)
+    from gp_data.pattern.tensor import write_specification
+
+    back = load_pattern(write_specification(rp.pattern, tmp_path / "r_specification.json"))
+    assert len(back.panels) == 4 and len(back.stitches) == len(rp.pattern.stitches)
+
+
+def test_metrics_detect_errors(shirt):
+    g, _, layout, _ = shirt
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    assert M.score_pattern(true, true)["stitch_acc"] == 1.0
+    # drop a stitch and a panel: Stitch Acc and Panel Acc fall
+    gone = g.pattern.panels[-1].name
+    kept = [st for st in g.pattern.stitches if gone not in (st.panel_a, st.panel_b)]
+    fewer = type(g.pattern)(g.name, g.pattern.panels[:-1], tuple(kept))
+    pred = M.frames_of(fewer, [pl.apply for pl in layout.placements[:-1]])
+    s = M.score_pattern(pred, true)
+    assert s["panel_acc"] == 0.0 and s["stitch_acc"] < 1.0 and s["panel_iou"] == pytest.approx(0.75, abs=0.01)
+    # canonical frames: a pattern scores perfectly against itself whatever the layout
+    s = M.score_patterns(g.pattern, g.pattern)
+    assert s["panel_iou"] > 0.999 and s["edge_acc"] == 1.0 and s["stitch_acc"] == 1.0
+
+
+def test_fit_edge_kinds():
+    t = np.linspace(0, 1, 12)[:, None]
+    line = np.hstack([t * 10, t * 0])
+    assert fit_edge(line, 0.01)[0] == "straight"
+    ang = np.linspace(0, np.pi / 2, 15)
+    arc = np.stack([10 * np.cos(ang), 10 * np.sin(ang)], 1)
+    kind, _, circ, err = fit_edge(arc, 0.01)
+    assert kind == "circle" and abs(circ[0] - 10) < 1e-6 and err < 1e-6
+    quad = np.hstack([t * 10, 4 * t * (1 - t) * 3])
+    assert fit_edge(quad, 0.01)[0] == "quadratic"
+
+
+def test_bad_input_errors(shirt):
+    _, _, _, parts = shirt
+    with pytest.raises(GarmentError, match="bad_particles.*boundary"):
+        recover_pattern(parts.uv, parts.xyz, np.zeros(len(parts), bool))
+    uv = np.array(parts.uv, dtype=np.float64)
+    uv[3, 0] = np.nan
+    with pytest.raises(GarmentError, match="non_finite"):
+        recover_pattern(uv, parts.xyz, parts.boundary)
+    one = parts.panel == 0
+    with pytest.raises(GarmentError, match="bad_particles.*at least two panels"):
+        recover_pattern(parts.uv[one], parts.xyz[one], parts.boundary[one])
+
+
+def test_cli_recover_spec_and_eval(tmp_path):
+    from gp_data.cli.main import main
+
+    run = CliRunner()
+    out = tmp_path / "shirt"
+    assert run.invoke(main, ["particles", str(DATA / "sim" / "rand_OOBCHDEW8C"), str(out)]).exit_code == 0
+    spec = tmp_path / "rand_OOBCHDEW8C_specification.json"
+    res = run.invoke(main, ["recover", str(out), "--spec", str(spec), "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)["stitches"] == 6 and load_pattern(spec).panels
+    res = run.invoke(main, ["eval", str(tmp_path), str(spec_file(DATA / "sim" / "rand_OOBCHDEW8C")), "--patterns",
+                            "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.output)
+    assert r["panel_acc"] == 1.0 and r["edge_acc"] == 1.0 and r["stitch_acc"] == 1.0 and r["missing"] == 0
+    # a particle file without boundary flags: one clear line, no traceback
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(out / "particles.parquet")
+    pq.write_table(t.drop_columns(["boundary"]), tmp_path / "nob.parquet")
+    res = run.invoke(main, ["recover", str(tmp_path / "nob.parquet"), "--spec", str(tmp_path / "x.json")])
+    assert res.exit_code == 1 and "boundary" in res.output and "Traceback" not in res.output
