@@ -421,43 +421,26 @@ def read_source(source, garment: str | None = None) -> tuple[str, dict]:
     """(garment name, {"uv", "xyz", "boundary"}) of one garment of a particle source.
 
     source : a ``gpdata particles`` output folder, a particle Parquet file, or a data-set folder
-        (then ``garment`` is required)
+        (then ``garment`` is required); without ``garment`` a file's first garment
     """
     from pathlib import Path
 
-    import pyarrow as pa
-    import pyarrow.compute as pc
-    import pyarrow.parquet as pq
-
+    from gp_data.dataset.reader import is_dataset, read_table, select_garment
     from gp_data.errors import GPDataError
 
     src = Path(source)
-    if src.is_dir() and (src / "dataset.json").is_file():
-        if garment is None:
-            raise GPDataError(f"{src} is a data set: name the garment with --garment")
-        from gp_data.dataset.shards import read_garment
-
-        t = read_garment(src, garment)
-    else:
-        path = src / "particles.parquet" if src.is_dir() else src
-        if not path.is_file():
-            raise GarmentError("missing_file", "no particle file found", file=str(path))
-        try:
-            t = pq.read_table(path)
-        except (OSError, pa.ArrowException) as exc:
-            raise GarmentError("schema_violation", f"not a readable particle file: {exc}", file=str(path)) from None
-        if "garment" in t.column_names and t.num_rows:
-            names = t.column("garment")
-            garment = names[0].as_py() if garment is None else garment
-            t = t.filter(pc.equal(names, garment))
-            if t.num_rows == 0:
-                raise GPDataError(f"no garment {garment!r} in {path}")
+    if is_dataset(src) and garment is None:
+        raise GPDataError(f"{src} is a data set: name the garment with --garment")
+    t = read_table(src, garment)
+    if garment is None and "garment" in t.column_names and t.num_rows:
+        garment = t.column("garment")[0].as_py()
+        t = select_garment(t, garment, src)
     missing = [c for c in ("u", "v", "x", "y", "z", "boundary") if c not in t.column_names]
     if missing:
         raise GarmentError("bad_particles", f"particle table lacks column(s) {', '.join(missing)}"
                            + (" (no boundary flags: the outline cannot be recovered)" if "boundary" in missing else ""),
                            file=str(src), field=missing[0])
-    col = lambda c: np.asarray(t.column(c).to_numpy(zero_copy_only=False), dtype=np.float64)
+    col = lambda c: np.asarray(t.column(c).to_numpy(zero_copy_only=False), dtype=np.float64)  # noqa: E731
     arrays = {"uv": np.stack([col("u"), col("v")], 1), "xyz": np.stack([col("x"), col("y"), col("z")], 1),
               "boundary": col("boundary") > 0.5}
     return str(garment or src.stem), arrays
