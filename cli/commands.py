@@ -271,7 +271,8 @@ def recover(particles, png, as_json, spec, garment):
 @quiet_option
 @library_errors
 def train(dataset, config_file, out_dir, resume, steps, quiet):
-    """Train GPF (rectified-flow diffusion transformer) on a built data set.
+    """Train GPF (rectified-flow diffusion transformer) on a built data set, or PPF (the
+    particles-to-pattern flow) when the config has a "ppf" section (configs/ppf-tiny.json).
 
     For several GPUs or nodes run the same under torchrun:
     `torchrun --nproc_per_node 8 -m gp_data.train.train DATASET --config FILE --out RUN`.
@@ -279,11 +280,12 @@ def train(dataset, config_file, out_dir, resume, steps, quiet):
     \b
     Example:
       gpdata train out/sim --config configs/tiny.json --out runs/tiny
+      gpdata train out/sim --config configs/ppf-tiny.json --out runs/ppf
     """
-    from gp_data.train.config import TrainConfig
+    from gp_data.train.ppf_config import load_config
     from gp_data.train.train import train as run_training
 
-    r = run_training(dataset, TrainConfig.load(config_file, steps=steps, quiet=True if quiet else None), out_dir,
+    r = run_training(dataset, load_config(config_file, steps=steps, quiet=True if quiet else None), out_dir,
                      resume=resume)
     click.echo(f"step {r['step']}, loss {r['loss']:.4f}, {r['n_garments']} garments "
                f"({r['n_skipped']} skipped above max_points) -> {r['checkpoint']}")
@@ -384,7 +386,9 @@ def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, pat
                    f"({r['n_generated']} generated vs {r['n_reference']} reference, {n_points} points)")
 
 
-# sewing-pattern commands live in their own module
+# sewing-pattern commands live in their own modules
 from gp_data.cli import patterns as _patterns
+from gp_data.cli import ppf as _ppf
 
 ALL.extend(_patterns.COMMANDS)
+ALL.extend(_ppf.COMMANDS)

@@ -53,13 +53,18 @@ CHECKPOINT_KEYS = {"step": int, "model": dict, "config": dict, "normalizer": dic
 
 # ----------------------------------------------------------------------------- helpers
 def as_config(config) -> TrainConfig:
-    if isinstance(config, TrainConfig):
+    """A TrainConfig from a config, dict or file; a PPF config (``ppf`` section) stays a PPFConfig."""
+    from gp_data.train.ppf_config import PPFConfig, load_config
+
+    if isinstance(config, (TrainConfig, PPFConfig)):
         return config
     if config is None:
         return TrainConfig()
     if isinstance(config, dict):
+        if "ppf" in config:
+            return PPFConfig.from_dict(config["ppf"])
         return TrainConfig.from_dict(config.get("train", config))
-    return TrainConfig.load(config)
+    return load_config(config)
 
 
 def save_checkpoint(obj: dict, path: Path) -> None:
@@ -196,6 +201,10 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     from torch.nn.parallel import DistributedDataParallel as DDP
 
     cfg = as_config(config)
+    if not isinstance(cfg, TrainConfig):  # the model kind of the config: PPF (gp_data.train.ppf_train)
+        from gp_data.train.ppf_train import train_ppf
+
+        return train_ppf(dataset_dir, cfg, out_dir, resume=resume, stop_at=stop_at, device=device)
     if device == "auto":
         device_kind = "cuda" if torch.cuda.is_available() else "cpu"
     else:
@@ -367,7 +376,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
 
 # ----------------------------------------------------------------------------- CLI (torchrun)
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gp_data.train.train", description="Train GPF on a built data set.")
+    p = argparse.ArgumentParser(prog="python -m gp_data.train.train",
+                                description="Train GPF (or PPF, for a config with a 'ppf' section) on a built data set.")
     p.add_argument("dataset", help="data-set folder (holds dataset.json)")
     p.add_argument("--config", help="TrainConfig JSON/YAML file")
     p.add_argument("--out", default="run", help="run folder (default: ./run)")
@@ -378,7 +388,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = TrainConfig.load(a.config, steps=a.steps, quiet=True if a.quiet else None)
+    from gp_data.train.ppf_config import load_config
+
+    cfg = load_config(a.config, steps=a.steps, quiet=True if a.quiet else None)  # GPF or PPF
     res = train(a.dataset, cfg, a.out, resume=a.resume, stop_at=a.stop_at, device=a.device)
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(res))

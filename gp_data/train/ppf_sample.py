@@ -1,0 +1,299 @@
+"""Sewing patterns from garment particles with a trained PPF run (``gpdata pattern``).
+
+:func:`generate` integrates the flow (GPF's Euler sampler) from noise to a pattern tensor,
+conditioned on each garment's particles (``regression`` runs take one forward pass);
+:func:`repair_tensor` fixes what the decoder needs and a sampled tensor may violate; :func:`patterns_from_particles`
+decodes, writes ``<garment>_specification.json`` (GarmentCode's format) and ``<garment>_pattern.png``.
+
+Repairs (on the raw tensor, before :func:`gp_data.pattern.tensor.decode_pattern`)
+-------------------------------------------------------------------------------
+* panels with fewer than 3 valid edges are dropped (no outline);
+* closed loops: the displacements of a panel's edges must sum to 0. The decoder would put the whole
+  closure error on the last edge; we subtract it from every edge in proportion to its length, so
+  the outline keeps its shape;
+* stitches in equal-count pairs: every stitch-flagged edge must have exactly one partner. Flagged
+  edges are paired greedily by closest stitch tag (the decoder's rule), each pair's two tags are set
+  to their mean (so the decoder finds the same pairs) and an edge left without a partner loses its
+  flag (the number of stitched edges is even, each seam joins two edges).
+"""
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gp_data.errors import ConfigError
+from gp_data.pattern.tensor import (
+    DX,
+    STITCH,
+    TAG,
+    VALID,
+    _pair_stitches,
+    decode_pattern,
+    write_specification,
+)
+from gp_data.train.data import Normalizer
+from gp_data.train.flow import EMA, euler_sample
+from gp_data.train.ppf import build_ppf
+from gp_data.train.ppf_config import PPFConfig
+from gp_data.train.ppf_data import PatternNormalizer, augment
+
+
+# ----------------------------------------------------------------------------- run
+@dataclass
+class PPFRun:
+    model: torch.nn.Module
+    config: PPFConfig
+    normalizer: PatternNormalizer
+    particle_normalizer: Normalizer
+    step: int
+    device: torch.device
+
+
+def is_ppf_run(run_dir: str | Path) -> bool:
+    """Whether a run folder holds a PPF run (its config.json says ``kind: ppf``)."""
+    p = Path(run_dir) / "config.json"
+    try:
+        return json.loads(p.read_text()).get("kind") == "ppf"
+    except (OSError, ValueError):
+        return False
+
+
+def load_ppf_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True,
+                 device: str = "cpu") -> PPFRun:
+    """The model of a PPF run folder (EMA weights by default), in eval mode on ``device``."""
+    from gp_data.train.sample import _checkpoint_path
+    from gp_data.train.train import load_checkpoint
+
+    ck = load_checkpoint(_checkpoint_path(Path(run_dir), checkpoint))
+    if ck.get("kind") != "ppf":
+        raise ConfigError(f"{run_dir} is not a PPF run (train one with a config holding a 'ppf' section)")
+    cfg = PPFConfig.from_dict(ck["config"])
+    model = build_ppf(cfg, tuple(ck["shape"]))
+    model.load_state_dict(ck["model"])
+    if use_ema:
+        ema = EMA(model)
+        ema.load_state_dict(ck["ema"])
+        ema.copy_to(model)
+    dev = torch.device(device)
+    model.to(dev).eval()
+    return PPFRun(model, cfg, PatternNormalizer.from_dict(ck["pattern_normalizer"]),
+                  Normalizer.from_dict(ck["normalizer"]), int(ck["step"]), dev)
+
+
+class _Velocity:
+    """GPF's sampler calls model(x, t, mask, context, context_mask, keep); PPF's context is the
+    particle encoding, computed once per sample rather than at every step."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def __call__(self, x, t, mask, ctx, ctx_mask, keep=None):
+        return self.model.velocity(x, t, ctx, ctx_mask)
+
+
+@torch.no_grad()
+def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: int = 0,
+             noise: float = 0.0, batch: int = 8) -> np.ndarray:
+    """Pattern tensors for garments given by their particles.
+
+    Parameters
+    ----------
+    particles : list of (n, 6) raw particles (u, v, x, y, z cm; boundary 0/1)
+    steps : Euler steps of the flow (ignored by ``regression`` runs)
+    seed : seeds the flow noise, the particle subsets and ``noise``
+    noise : Gaussian noise on (u, v) in data-set standard deviations (benchmarks; 0 for real use)
+
+    Returns
+    -------
+    (S, M_MAX, E_MAX + 1, D) float32 raw tensors (cm, degrees, flags 0/1), before repair.
+    """
+    from gp_data.pattern.tensor import E_MAX, M_MAX, D
+
+    cfg, dev = run.config, run.device
+    shape = (run.model.n_panels, run.model.n_rows, run.model.channels)
+    full = (M_MAX, E_MAX + 1, D)
+    out = np.zeros((len(particles), *full), np.float32)
+    autocast = dev.type == "cuda" and cfg.mixed_precision in ("auto", "bf16")
+    for s0 in range(0, len(particles), batch):  # a loop over batches of garments
+        chunk = particles[s0:s0 + batch]
+        ctx = []
+        for k, p in enumerate(chunk):
+            g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, s0 + k]).generate_state(1)[0]))
+            q = run.particle_normalizer.normalize(np.nan_to_num(np.asarray(p, np.float32)))
+            if len(q) > cfg.n_context:
+                q = q[torch.randperm(len(q), generator=g)[: cfg.n_context].numpy()]
+            ctx.append(augment(q, cfg, g, noise=float(noise)))
+        n = torch.tensor([len(c) for c in ctx])
+        P = torch.zeros(len(ctx), int(n.max()), 6)
+        for k, c in enumerate(ctx):
+            P[k, : len(c)] = torch.from_numpy(c)
+        Pm = (torch.arange(P.shape[1])[None] < n[:, None]).to(dev)
+        P = P.to(dev)
+        with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=autocast):
+            enc = run.model.encode(P, Pm)
+        B = len(chunk)
+        if cfg.objective == "regression":
+            with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=autocast):
+                x1 = run.model.velocity(torch.zeros(B, *shape, device=dev), torch.zeros(B, device=dev), enc, Pm)
+        else:
+            g = torch.Generator().manual_seed(int(seed) * 1_000_003 + s0)
+            x0 = torch.randn(B, *shape, generator=g).to(dev)
+            x1, _ = euler_sample(_Velocity(run.model), x0, torch.ones(B, dtype=torch.bool, device=dev), enc, Pm,
+                                 steps=steps, autocast=autocast)
+        out[s0:s0 + B] = run.normalizer.uncrop(run.normalizer.denormalize(x1.float().cpu().numpy()), full)
+    return out
+
+
+# ----------------------------------------------------------------------------- repair
+def repair_tensor(tensor: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Repair one raw pattern tensor (M_MAX, E_MAX + 1, D) (see the module docstring).
+
+    Returns
+    -------
+    repaired copy (float32) and a report: ``panels_dropped``, ``max_closure_cm`` (before repair),
+    ``stitch_pairs``, ``stitch_flags_cleared``.
+    """
+    x = np.array(tensor, dtype=np.float64)
+    dropped, closure = 0, 0.0
+    for i in np.flatnonzero(x[:, 0, VALID] > 0.5):  # a loop over panels
+        rows = x[i, 1:]
+        ev = np.flatnonzero(rows[:, VALID] > 0.5)
+        if len(ev) < 3:
+            x[i, :, VALID] = 0.0
+            dropped += 1
+            continue
+        dx = rows[ev, DX]
+        r = dx.sum(axis=0)
+        closure = max(closure, float(np.hypot(*r)))
+        length = np.hypot(dx[:, 0], dx[:, 1])
+        rows[ev, DX] = dx - r[None] * (length / max(length.sum(), 1e-12))[:, None]
+    # Stitch pairs: the decoder's pairing (greedy closest tags) among flagged edges of valid panels.
+    pv = x[:, 0, VALID] > 0.5
+    ei, ej = np.nonzero(pv[:, None] & (x[:, 1:, VALID] > 0.5) & (np.abs(x[:, 1:, STITCH]) > 0.5))
+    ej = ej + 1
+    pairs = _pair_stitches([(int(i), int(j), x[i, j, TAG], x[i, j, STITCH]) for i, j in zip(ei, ej)])
+    paired = np.zeros(len(ei), bool)
+    for a, b in pairs:  # a loop over seams
+        paired[[a, b]] = True
+        x[ei[[a, b]], ej[[a, b]], TAG] = (x[ei[a], ej[a], TAG] + x[ei[b], ej[b], TAG]) / 2
+    x[ei[~paired], ej[~paired], STITCH] = 0.0
+    n_pairs = len(pairs)
+    return x.astype(np.float32), {"panels_dropped": dropped, "max_closure_cm": closure, "stitch_pairs": n_pairs,
+                                  "stitch_flags_cleared": int((~paired).sum())}
+
+
+# ----------------------------------------------------------------------------- picture
+def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None, title: str = "") -> Path:
+    """PNG of a decoded pattern: panels side by side in their local frames (seams in matching
+    colours), beside the conditioning particles' (u, v) (boundary black) when given."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gp_data.dataset.shards import atomic_write_bytes
+    from gp_data.pattern.curves import panel_outline, sample_edge
+
+    cols = 2 if particles is not None else 1
+    fig, axes = plt.subplots(1, cols, figsize=(7 * cols, 6), squeeze=False)
+    ax = axes[0, 0]
+    seam_colour = {}
+    cmap = plt.get_cmap("tab20")
+    for k, s in enumerate(pattern.stitches):
+        seam_colour[(s.panel_a, s.edge_a)] = seam_colour[(s.panel_b, s.edge_b)] = cmap(k % 20)
+    x_off = 0.0
+    for p in pattern.panels:  # a loop over panels
+        pts, _ = panel_outline(p, 1.0)
+        lo = pts.min(axis=0)
+        shift = np.array([x_off - lo[0], -lo[1]])
+        ax.fill(*(pts + shift).T, color="0.9", lw=0)
+        for j in range(len(p.edges)):
+            e = sample_edge(p, j, 16) + shift
+            ax.plot(*e.T, color=seam_colour.get((p.name, j), "k"), lw=2 if (p.name, j) in seam_colour else 0.8)
+        ax.text(x_off + np.ptp(pts[:, 0]) / 2, -8, p.name, ha="center", fontsize=6)
+        x_off += np.ptp(pts[:, 0]) + 10.0
+    ax.set_aspect("equal")
+    ax.set_title(f"{title}: {len(pattern.panels)} panels, {len(pattern.stitches)} stitches")
+    if particles is not None:
+        a2 = axes[0, 1]
+        b = np.asarray(particles[:, 5]) >= 0.5
+        a2.scatter(particles[~b, 0], particles[~b, 1], s=1, c="0.6")
+        a2.scatter(particles[b, 0], particles[b, 1], s=1, c="k")
+        a2.set_aspect("equal")
+        a2.set_title("input particles (u, v)")
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=90, format="png")
+    plt.close(fig)
+    path = Path(path)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+# ----------------------------------------------------------------------------- sources
+def read_particle_sets(source: str | Path, garment: str | None = None) -> list[tuple[str, np.ndarray]]:
+    """(name, (n, 6) raw particles) of a ``gpdata particles`` folder, a sample / edit output (Parquet
+    or PLY, file or folder) or a data set (``garment`` picks one; default all of it)."""
+    from gp_data.errors import GarmentError
+    from gp_data.train.evaluate import load_sets
+
+    p = Path(source)
+    if p.is_dir() and (p / "dataset.json").exists() and garment is not None:
+        from gp_data.train.data import GarmentDataset
+
+        ds = GarmentDataset(p, split="all", normalize=False)
+        if garment not in ds.names:
+            raise GarmentError("missing_file", f"garment {garment!r} is not an ok garment of the data set",
+                               file=str(p), field="garment")
+        return [(garment, ds.read(ds.names.index(garment)).astype(np.float64))]
+    sets = load_sets(p)
+    if garment is not None:
+        sets = [s for s in sets if s[0] == garment]
+        if not sets:
+            raise GarmentError("missing_file", f"no particles of garment {garment!r}", file=str(p), field="garment")
+    for name, q in sets:
+        if np.isnan(q[:, :2]).any() or np.isnan(q[:, 5]).any():
+            raise GarmentError("schema_violation", "PPF needs u, v and boundary for every particle",
+                               file=f"{p}:{name}", field="u,v,boundary")
+    return sets
+
+
+def patterns_from_particles(run_dir: str | Path, source: str | Path, out_dir: str | Path,
+                            garment: str | None = None, steps: int = 50, seed: int = 0, *,
+                            noise: float = 0.0, picture: bool = True, device: str = "cpu",
+                            run: PPFRun | None = None, progress: bool = False) -> dict:
+    """Sample, repair, decode and write the pattern of every garment of ``source``.
+
+    Writes ``out_dir/<garment>_specification.json`` and ``out_dir/<garment>_pattern.png``.
+
+    Returns
+    -------
+    dict: ``garments`` (list of per-garment dicts: ``garment``, ``specification``, ``png``,
+    ``n_panels``, ``n_stitches`` and the repair report), ``run_step``, ``steps``.
+    """
+    run = run or load_ppf_run(run_dir, device=device)
+    sets = read_particle_sets(source, garment)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = generate(run, [q for _, q in sets], steps=steps, seed=seed, noise=noise)
+    rows = []
+    it = zip(sets, tensors)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(list(it), desc="pattern", unit="garment")
+    for (name, q), t in it:  # a loop over garments
+        fixed, rep = repair_tensor(t)
+        stem = Path(name).name.replace(":", "_")
+        pattern = decode_pattern(fixed, name=stem)
+        spec = write_specification(pattern, out / f"{stem}_specification.json")
+        row = {"garment": stem, "specification": str(spec), "n_panels": len(pattern.panels),
+               "n_stitches": len(pattern.stitches), **rep}
+        if picture:
+            row["png"] = str(draw_pattern(pattern, out / f"{stem}_pattern.png", q, title=stem))
+        rows.append(row)
+    return {"garments": rows, "run_step": run.step, "steps": steps}
