@@ -73,34 +73,33 @@ def spec_path(input_root: str | Path, source: str, garment: str) -> Path:
 def pattern_tensors(root: str | Path, names: list[str]) -> np.ndarray:
     """Raw pattern tensors (G, M_MAX, E_MAX + 1, D) float32 of garments ``names`` of data set ``root``.
 
-    The one place PPF gets patterns from: the data set's ``patterns.parquet`` when it has one
-    (``gpdata build`` writes it), otherwise encoded on the fly from each garment's source
-    specification (``dataset.json`` input_root + garments.parquet ``source``).
+    The one place PPF gets patterns from: the data set's hash-verified ``patterns.parquet``
+    (:func:`gp_data.pattern.table.read_patterns`), or, for a data set built before patterns were
+    stored, encoded from each garment's source specification (``dataset.json`` input_root +
+    garments.parquet ``source``).
     """
     import pyarrow.parquet as pq
 
     from gp_data.pattern.tensor import E_MAX, M_MAX, D
 
     root = Path(root)
-    shape = (M_MAX, E_MAX + 1, D)
-    if (root / "patterns.parquet").exists():
-        from gp_data.dataset.reader import read_patterns
+    manifest, _ = read_manifest(root)
+    if "patterns" in manifest:
+        from gp_data.pattern.table import read_patterns
 
-        tab = read_patterns(root)
-        garments = [str(g) for g in tab["garment"]]
-        flat = {g: np.asarray(t, dtype=np.float32).reshape(shape) for g, t in zip(garments, tab["tensor"])}
-        missing = [n for n in names if n not in flat]
+        d = read_patterns(root)
+        row = {g: k for k, g in enumerate(d["garment"])}
+        missing = [n for n in names if n not in row]
         if missing:
             raise GarmentError("schema_violation", f"no pattern tensor for {missing[:3]}",
                                file=str(root / "patterns.parquet"), field="garment")
-        return np.stack([flat[n] for n in names]) if names else np.zeros((0, *shape), np.float32)
+        return np.array(d["tensor"][[row[n] for n in names]], dtype=np.float32).reshape(-1, M_MAX, E_MAX + 1, D)
     from gp_data.pattern.spec import load_pattern
     from gp_data.pattern.tensor import encode_pattern
 
-    manifest, _ = read_manifest(root)
     g = pq.read_table(root / "garments.parquet", columns=["garment", "source"])
     source = dict(zip(g.column("garment").to_pylist(), g.column("source").to_pylist()))
-    out = np.zeros((len(names), *shape), np.float32)
+    out = np.zeros((len(names), M_MAX, E_MAX + 1, D), np.float32)
     for k, n in enumerate(names):  # a loop over garments
         out[k] = encode_pattern(load_pattern(spec_path(manifest["input_root"], source[n], n))).tensor
     return out

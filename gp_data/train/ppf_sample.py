@@ -11,6 +11,8 @@ Repairs (on the raw tensor, before :func:`gp_data.pattern.tensor.decode_pattern`
 * closed loops: the displacements of a panel's edges must sum to 0. The decoder would put the whole
   closure error on the last edge; we subtract it from every edge in proportion to its length, so
   the outline keeps its shape;
+* simple outlines: a sampled curve can loop over its panel's outline; the curved edges of a panel
+  whose outline intersects itself are made straight (its corners stay where they were sampled);
 * stitches in equal-count pairs: every stitch-flagged edge must have exactly one partner. Flagged
   edges are paired greedily by closest stitch tag (the decoder's rule), each pair's two tags are set
   to their mean (so the decoder finds the same pairs) and an edge left without a partner loses its
@@ -183,8 +185,31 @@ def repair_tensor(tensor: np.ndarray) -> tuple[np.ndarray, dict]:
         x[ei[[a, b]], ej[[a, b]], TAG] = (x[ei[a], ej[a], TAG] + x[ei[b], ej[b], TAG]) / 2
     x[ei[~paired], ej[~paired], STITCH] = 0.0
     n_pairs = len(pairs)
+    straightened = _straighten_crossing_panels(x)
     return x.astype(np.float32), {"panels_dropped": dropped, "max_closure_cm": closure, "stitch_pairs": n_pairs,
-                                  "stitch_flags_cleared": int((~paired).sum())}
+                                  "stitch_flags_cleared": int((~paired).sum()), "panels_straightened": straightened}
+
+
+def _straighten_crossing_panels(x: np.ndarray) -> int:
+    """Make every edge of each panel whose decoded outline is not simple straight (in place); returns
+    how many panels were straightened."""
+    import shapely
+
+    from gp_data.pattern.curves import panel_outline
+    from gp_data.pattern.tensor import ARC, C1, C2
+
+    slots = np.flatnonzero(x[:, 0, VALID] > 0.5)
+    pattern = decode_pattern(x.astype(np.float32))
+    n = 0
+    for slot, panel in zip(slots, pattern.panels):  # a loop over panels (repair keeps >= 3 edges each)
+        if shapely.LinearRing(panel_outline(panel, 1.0)[0]).is_simple:
+            continue
+        rows = x[slot, 1:]
+        ev = rows[:, VALID] > 0.5
+        rows[ev, C1.start:C2.stop] = (1 / 3, 0.0, 2 / 3, 0.0)  # a degree-elevated straight line
+        rows[ev, ARC] = 0.0
+        n += 1
+    return n
 
 
 # ----------------------------------------------------------------------------- picture

@@ -145,7 +145,8 @@ def train_ppf(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool
                "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
                "scheduler": sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
                "dataset_fingerprint": ds.fingerprint, "pattern_normalizer": ds.normalizer.to_dict(),
-               "normalizer": ds.particles.normalizer.to_dict(), "shape": list(ds.shape), "world_size": world}
+               "normalizer": ds.particles.normalizer.to_dict(), "shape": list(ds.shape), "world_size": world,
+               "text_dim": 0}
         save_checkpoint(obj, ckdir / f"step-{step:07d}.pt")
         save_checkpoint(obj, last)
         olds = sorted(ckdir.glob("step-*.pt"))
