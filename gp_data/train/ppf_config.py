@@ -41,8 +41,8 @@ class PPFConfig(ConfigFile):
     n_context: int = 1024
     """Particles per garment fed to the encoder: a random subset each draw (all when fewer)."""
     noise_max: float = 0.1
-    """Training noise on (u, v): per draw, std s ~ U(0, noise_max) in units of the data set's u / v
-    standard deviation (0.1 = the paper's "10 % noise"); 0 trains on clean particles."""
+    """Training noise on (u, v): per draw, std s · E with s ~ U(0, noise_max), E the larger side of the
+    garment's (u, v) bounding box (0.1 = the paper's "10 % noise"); 0 trains on clean particles."""
     noise_prob: float = 0.8
     """Probability that a draw is noised at all (the rest stay clean, so clean inputs stay in-distribution)."""
 

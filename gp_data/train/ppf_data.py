@@ -26,9 +26,10 @@ The paper evaluates PPF on particles with Gaussian noise on (u, v) of 1-10 % and
 must be robust to GPF's noisy samples; the official data config ships ``jitter_uv_scale: 0`` and
 8196 particles per garment, i.e. it trains on clean, fixed-size subsets. We train on a fresh random
 subset of ``n_context`` particles per draw, and with probability ``noise_prob`` add Gaussian noise
-of std s ~ U(0, noise_max) (in units of the data set's u / v standard deviation, the same unit as
-the benchmark's noise levels) to (u, v): clean inputs stay in the training distribution and the
-whole 0-10 % range of the paper's table is covered.
+of std s · E, s ~ U(0, noise_max), E the larger side of the garment's (u, v) bounding box (the unit
+of the benchmark's noise levels, as benchmarks/recover_noise.py), to (u, v): clean inputs stay in
+the training distribution and the whole 0-10 % range of the paper's table is covered
+(:func:`condition`).
 
 All randomness of a draw is a pure function of (seed, epoch, index), as GPF's FlowNoise: the same
 whatever the rank, worker or resumption.
@@ -247,46 +248,40 @@ class PPFDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.names)
 
-    def context(self, i: int, g: torch.Generator | None, noise: float | None = None) -> np.ndarray:
-        """Model-space conditioning particles of garment ``i``: a random ``n_context`` subset (all, in
-        storage order, without a generator), (u, v) noised by ``noise`` (default: drawn as in training)."""
-        cfg = self.config
-        p = self.particles.read_model(i)
-        if g is not None and len(p) > cfg.n_context:
-            p = p[torch.randperm(len(p), generator=g)[: cfg.n_context].numpy()]
-        elif len(p) > cfg.n_context:
-            p = p[np.linspace(0, len(p) - 1, cfg.n_context).round().astype(np.int64)]
-        return augment(p, cfg, g, noise)
-
     def __getitem__(self, key):
         key = Key(*key)
         i = key.index % len(self)
         g = _generator(np.random.SeedSequence([self.config.seed, key.epoch, key.index]).generate_state(2, np.uint32))
         x0 = torch.randn(self.shape, generator=g, dtype=torch.float32)
         t = float(torch.sigmoid(self.config.t_mean + self.config.t_std * torch.randn(1, generator=g, dtype=torch.float64)))
-        p = self.context(i, g)
+        p = condition(self.particles.read(i), self.config, self.particles.normalizer, g)
         return {"particles": torch.from_numpy(p), "x1": torch.from_numpy(self.x1[i]), "weights": torch.from_numpy(self.w[i]),
                 "x0": x0, "t": t, "index": i}
 
 
-def augment(p: np.ndarray, config, g: torch.Generator | None = None, noise: float | None = None) -> np.ndarray:
-    """Model-space particles (n, 6) -> noised copy: (u, v) + s · N(0, 1); boundary zeroed without it.
+def condition(raw: np.ndarray, config, normalizer, g: torch.Generator, noise: float | None = None) -> np.ndarray:
+    """A garment's raw particles (n, 6) -> the (k, 6) float32 model-space particles PPF is conditioned on.
 
-    ``noise`` None draws s as in training (probability ``noise_prob``, s ~ U(0, noise_max)); a number
-    fixes s (the benchmark's noise level, in data-set standard deviations). ``g`` drives the draws.
+    A random subset of ``config.n_context`` particles (all when fewer), Gaussian noise on (u, v) of
+    standard deviation ``noise × E``, E the larger side of the garment's (u, v) bounding box (the
+    benchmark's and the paper's noise levels), then GPF's normalisation (``normalizer``); the
+    boundary channel is zeroed when ``config.use_boundary`` is False. ``noise`` None draws it as in
+    training: with probability ``noise_prob``, U(0, noise_max), else 0. ``g`` drives every draw.
     """
-    p = np.array(p, dtype=np.float32)
+    p = np.asarray(raw, dtype=np.float32)
+    extent = float(np.ptp(p[:, :2], axis=0).max()) if len(p) else 0.0
+    if len(p) > config.n_context:
+        p = p[np.sort(torch.randperm(len(p), generator=g)[: config.n_context].numpy())]
+    p = np.array(p)
     if noise is None:
-        noise = 0.0
-        if g is not None and config.noise_max > 0:
-            u = torch.rand(2, generator=g, dtype=torch.float64)
-            noise = float(u[1]) * config.noise_max if float(u[0]) < config.noise_prob else 0.0
+        u = torch.rand(2, generator=g, dtype=torch.float64)
+        noise = float(u[1]) * config.noise_max if float(u[0]) < config.noise_prob else 0.0
     if noise > 0:
-        e = torch.randn((len(p), 2), generator=g, dtype=torch.float32).numpy()
-        p[:, :2] += np.float32(noise) * e
+        p[:, :2] += np.float32(noise * extent) * torch.randn((len(p), 2), generator=g, dtype=torch.float32).numpy()
+    q = normalizer.normalize(p)
     if not config.use_boundary:
-        p[:, 5] = 0.0
-    return p
+        q[:, 5] = 0.0
+    return q
 
 
 def ppf_collate(items: list[dict]) -> dict:

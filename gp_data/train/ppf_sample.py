@@ -42,7 +42,7 @@ from gp_data.train.data import Normalizer
 from gp_data.train.flow import EMA, euler_sample
 from gp_data.train.ppf import build_ppf
 from gp_data.train.ppf_config import PPFConfig
-from gp_data.train.ppf_data import PatternNormalizer, augment
+from gp_data.train.ppf_data import PatternNormalizer, condition
 
 
 # ----------------------------------------------------------------------------- run
@@ -108,7 +108,7 @@ def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: in
     particles : list of (n, 6) raw particles (u, v, x, y, z cm; boundary 0/1)
     steps : Euler steps of the flow (ignored by ``regression`` runs)
     seed : seeds the flow noise, the particle subsets and ``noise``
-    noise : Gaussian noise on (u, v) in data-set standard deviations (benchmarks; 0 for real use)
+    noise : Gaussian noise on (u, v), std ``noise`` × the garment's (u, v) extent (benchmarks; 0 for real use)
 
     Returns
     -------
@@ -126,10 +126,7 @@ def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: in
         ctx = []
         for k, p in enumerate(chunk):
             g = torch.Generator().manual_seed(int(np.random.SeedSequence([seed, s0 + k]).generate_state(1)[0]))
-            q = run.particle_normalizer.normalize(np.nan_to_num(np.asarray(p, np.float32)))
-            if len(q) > cfg.n_context:
-                q = q[torch.randperm(len(q), generator=g)[: cfg.n_context].numpy()]
-            ctx.append(augment(q, cfg, g, noise=float(noise)))
+            ctx.append(condition(p, cfg, run.particle_normalizer, g, noise=float(noise)))
         n = torch.tensor([len(c) for c in ctx])
         P = torch.zeros(len(ctx), int(n.max()), 6)
         for k, c in enumerate(ctx):
