@@ -45,9 +45,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gp_data.dataset.reader import read_garments, read_info
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.pattern.tensor import VALID
-from gp_data.train.data import GarmentDataset, Key, read_manifest
+from gp_data.train.data import GarmentDataset, Key
 from gp_data.train.flow import _generator
 
 log = logging.getLogger(__name__)
@@ -79,12 +80,10 @@ def pattern_tensors(root: str | Path, names: list[str]) -> np.ndarray:
     stored, encoded from each garment's source specification (``dataset.json`` input_root +
     garments.parquet ``source``).
     """
-    import pyarrow.parquet as pq
-
     from gp_data.pattern.tensor import E_MAX, M_MAX, D
 
     root = Path(root)
-    manifest, _ = read_manifest(root)
+    manifest = read_info(root)
     if "patterns" in manifest:
         from gp_data.pattern.table import read_patterns
 
@@ -98,7 +97,7 @@ def pattern_tensors(root: str | Path, names: list[str]) -> np.ndarray:
     from gp_data.pattern.spec import load_pattern
     from gp_data.pattern.tensor import encode_pattern
 
-    g = pq.read_table(root / "garments.parquet", columns=["garment", "source"])
+    g = read_garments(root, columns=["garment", "source"])
     source = dict(zip(g.column("garment").to_pylist(), g.column("source").to_pylist()))
     out = np.zeros((len(names), M_MAX, E_MAX + 1, D), np.float32)
     for k, n in enumerate(names):  # a loop over garments

@@ -218,7 +218,7 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gp_data.dataset.shards import atomic_write_bytes
+    from gp_data.dataset.io import write_bytes
     from gp_data.pattern.curves import panel_outline, sample_edge
 
     cols = 2 if particles is not None else 1
@@ -252,7 +252,7 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
     fig.savefig(buf, dpi=90, format="png")
     plt.close(fig)
     path = Path(path)
-    atomic_write_bytes(path, buf.getvalue())
+    write_bytes(path, buf.getvalue())
     return path
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from gp_data.dataset.io import write_text
 from gp_data.errors import ConfigError
 from gp_data.train.flow import EMA, interpolate, make_optimizer, make_scheduler
 from gp_data.train.ppf import build_ppf
@@ -24,7 +25,6 @@ from gp_data.train.ppf_config import PPF_RESUMABLE_FIELDS, PPFConfig
 from gp_data.train.ppf_data import PPFBatchSampler, PPFDataset, ppf_collate
 from gp_data.train.train import (
     CHECKPOINT_FORMAT,
-    _atomic_write_text,
     _init_distributed,
     _rng_state,
     _set_rng_state,
@@ -129,7 +129,7 @@ def train_ppf(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool
         ck = None
 
     if rank == 0:
-        _atomic_write_text(out / "config.json", json.dumps(
+        write_text(out / "config.json", json.dumps(
             {"kind": "ppf", "ppf": cfg.to_dict(), "dataset": str(Path(dataset_dir).resolve()),
              "dataset_fingerprint": ds.fingerprint, "world_size": world}, indent=2))
         log.info("PPF %s (%s): %.2f M parameters, %d garments, world %d", cfg.dims, cfg.objective,
