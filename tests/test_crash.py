@@ -192,7 +192,9 @@ def test_training_leftovers(small_ds, tmp_path):
     train(small_ds, TrainConfig(**{**TINY.to_dict(), "steps": 2}), run)
     ck = run / "checkpoints"
     (ck / "last.pt").unlink()  # as if killed between step-0000002.pt and last.pt
-    junk = ck / f".step-0000003.pt.tmp{os.getpid()}"
+    from gp_data.dataset.io import temp_path
+
+    junk = temp_path(ck / "step-0000003.pt")
     junk.write_bytes(b"half a checkpoint")
     resumed = train(small_ds, TINY, run, resume=True)
     assert not junk.exists()

@@ -89,6 +89,19 @@ def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode())
 
 
+def append_line(path: str | Path, line: str) -> None:
+    """Append one line (UTF-8, newline added) to ``path`` and fsync it (and its folder when the
+    file is new): a log that survives a crash up to its last complete line."""
+    path = Path(path)
+    new = not path.exists()
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(line + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    if new:
+        _fsync(path.parent, directory=True)
+
+
 def dumps_json(doc, default=None) -> bytes:
     """Canonical JSON bytes (indent 2, keys in insertion order, exact float repr, trailing newline).
 

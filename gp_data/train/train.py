@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gp_data.dataset.io import atomic_write, write_text
+from gp_data.dataset.io import append_line, atomic_write, remove_temps, write_text
 from gp_data.errors import ConfigError
 from gp_data.train.config import RESUMABLE_FIELDS, TrainConfig
 from gp_data.train.data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
@@ -129,11 +129,9 @@ def _init_distributed(device_kind: str):
 
 
 def _remove_partial_writes(out: Path, ckdir: Path) -> None:
-    """Delete the temporary files of writes a killed run left (``.step-*.pt.tmpPID``, ...)."""
-    for folder in (out, ckdir):
-        for p in folder.glob(".*.tmp*"):
-            if p.is_file():
-                p.unlink(missing_ok=True)
+    """Delete the temporary files of writes a killed run left (:func:`gp_data.dataset.io.temp_path` names)."""
+    remove_temps(out)
+    remove_temps(ckdir)
 
 
 def _resume_checkpoint(ckdir: Path, last: Path) -> dict:
@@ -350,8 +348,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
                         rec = {"step": step, "epoch": epoch, "loss": last_loss, "grad_norm": float(gn), "lr": lr,
                                "garments": n_global, "particles": int(sampler.lengths[gb].sum()),
                                "elapsed_s": round(time.perf_counter() - t0, 3)}
-                        with open(log_path, "a") as f:  # append + close per line: survives a crash
-                            f.write(json.dumps(rec) + "\n")
+                        append_line(log_path, json.dumps(rec))  # fsynced per line: survives a crash
                         bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
                 bar.update(1)
                 if step % cfg.ckpt_every == 0 or step == end:
