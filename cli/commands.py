@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from gp_data.cli.common import echo_json, library_errors, quiet_option
+from gp_data.cli.common import PathOrURL, echo_json, library_errors, quiet_option
 
 ALL: list[click.Command] = []
 
@@ -62,8 +62,8 @@ def _floats(n):
 
 @command
 @click.command()
-@click.argument("raw_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("raw_dir", type=PathOrURL(exists=True))
+@click.argument("out_dir", type=PathOrURL())
 @click.option("--jobs", "-j", default=1, show_default=True, help="Worker processes.")
 @click.option("--backend", type=click.Choice(["loky", "dask", "ray"]), default="loky", show_default=True)
 @click.option("--scheduler", default=None, help="Dask scheduler (tcp://host:8786) or Ray address.")
@@ -101,8 +101,8 @@ def build(raw_dir, out_dir, jobs, backend, scheduler, resume, overwrite, limit, 
 
 @command
 @click.command(name="filter")
-@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("dataset", type=PathOrURL(exists=True))
+@click.argument("out", type=PathOrURL())
 @click.option("--bbox", callback=_floats(4), help="UMIN,UMAX,VMIN,VMAX: keep garments whose (u, v) box is inside.")
 @click.option("--xyz-bbox", callback=_floats(6), help="XMIN,XMAX,YMIN,YMAX,ZMIN,ZMAX for (x, y, z).")
 @click.option("--min-particles", type=int)
@@ -188,7 +188,7 @@ def show(source, png, garment):
 
 @command
 @click.command()
-@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("dataset", type=PathOrURL(exists=True))
 @click.option("--html", type=click.Path(dir_okay=False, path_type=Path), help="Write the HTML report here.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), help="Write the JSON report.")
 @click.option("--sample", default=20, show_default=True, help="Garments for geometry checks (0 = all).")
@@ -261,7 +261,7 @@ def recover(particles, png, as_json, spec, garment):
 
 @command
 @click.command()
-@click.argument("dataset", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("dataset", type=PathOrURL(exists=True))
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), required=True,
               help="TrainConfig as JSON/YAML (see configs/tiny.json).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("run"),

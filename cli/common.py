@@ -11,6 +11,28 @@ import click
 
 from gp_data.errors import GPDataError
 
+
+class PathOrURL(click.ParamType):
+    """A local path (``pathlib.Path``; ``exists=True`` checks it) or an fsspec URL (``str``)."""
+
+    name = "path|url"
+
+    def __init__(self, exists: bool = False):
+        self.exists = exists
+
+    def convert(self, value, param, ctx):
+        from pathlib import Path
+
+        from gp_data.dataset.storage import is_url
+
+        if isinstance(value, str) and is_url(value):
+            return value
+        p = Path(value)
+        if self.exists and not p.exists():
+            self.fail(f"'{value}' does not exist", param, ctx)
+        return p
+
+
 # What a user can cause (a full disk, a file-size limit, permissions, a read-only mount) and
 # how to say it; any other OSError is shown with the system's own text.
 OS_CAUSES = {

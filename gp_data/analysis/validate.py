@@ -1353,7 +1353,9 @@ def validate_dataset(dataset_dir, sample: int = 20, seed: int = 0, html=None, js
     dict ``{"ok", "dataset", "integrity", "figures", "geometry", "recovery", "failures",
     "timings", "garments"}``; ``ok`` is True iff every integrity check passed.
     """
-    root = Path(dataset_dir)
+    from gp_data.dataset.storage import local_dataset
+
+    root = local_dataset(dataset_dir)  # a URL: a verified local copy (gp_data.dataset.storage)
     t0 = time.perf_counter()
     checks, failures, state = check_integrity(root, progress=progress)
     from gp_data.analysis.pattern_checks import check_patterns

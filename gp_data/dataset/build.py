@@ -21,12 +21,14 @@ the same bytes as an uninterrupted one.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -37,8 +39,10 @@ import numpy as np
 import pyarrow as pa
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset import storage
 from gp_data.dataset.backends import check_backend, run_tasks
 from gp_data.dataset.format import (
+    ENTRIES,
     FORMAT,
     STAGING,
     TABLES,
@@ -97,19 +101,23 @@ def garment_ids(folders: list[Path], root: Path) -> tuple[list[tuple[str, str]],
     items : [(garment id, source path relative to root)], in build order
     duplicates : [{"name", "ids", "sources"}] for every name held by several folders
     """
-    taken = {f.name for f in folders}
+    return named_ids([(f.name, _rel(f, root)) for f in folders])
+
+
+def named_ids(folders: list[tuple[str, str]]) -> tuple[list[tuple[str, str]], list[dict]]:
+    """:func:`garment_ids` of sorted (folder name, source relative to the root) pairs."""
+    taken = {name for name, _ in folders}
     seen: dict[str, list[tuple[str, str]]] = {}
     items = []
-    for f in folders:
-        src = _rel(f, root)
-        group = seen.setdefault(f.name, [])
-        gid = f.name
+    for name, src in folders:
+        group = seen.setdefault(name, [])
+        gid = name
         if group:
             k = len(group) + 1
-            gid = f"{f.name}~{k}"
+            gid = f"{name}~{k}"
             while gid in taken:  # never collide with a real folder that is named like an id
                 k += 1
-                gid = f"{f.name}~{k}"
+                gid = f"{name}~{k}"
             taken.add(gid)
         group.append((gid, src))
         items.append((gid, src))
@@ -240,17 +248,21 @@ def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> G
     from gp_data.stages.particles import GarmentResult, process_garment
 
     exit_with_parent()
-    folder = Path(raw_root) / source
-    stamp = input_stamp(folder)
-    try:
-        r = _outside_root(folder, Path(raw_root))
-        if r is None:
-            with garment_budget(config.garment_seconds, config.garment_memory_mb, f"garment {gid}"):
-                r = process_garment(folder, config)
-    except Exception as exc:  # noqa: BLE001 -- see the docstring
-        cat, msg = classify(exc)
-        r = GarmentResult(folder.name, "failed", cat, f"{msg} [{folder}]")
-    row, table = garment_row(gid, source, r)
+    with _local_garment(raw_root, source) as folder:
+        stamp = _stamp(raw_root, source)
+        try:
+            r = None if storage.is_url(raw_root) else _outside_root(folder, Path(raw_root))
+            if r is None:
+                with garment_budget(config.garment_seconds, config.garment_memory_mb, f"garment {gid}"):
+                    r = process_garment(folder, config)
+        except Exception as exc:  # noqa: BLE001 -- see the docstring
+            cat, msg = classify(exc)
+            r = GarmentResult(folder.name, "failed", cat, f"{msg} [{folder}]")
+        row, table = garment_row(gid, source, r)
+        if storage.is_url(raw_root):  # name the object, not the worker's temporary copy
+            for k in ("message", "warnings"):
+                if row[k]:
+                    row[k] = row[k].replace(str(folder), storage.join(raw_root, source))
     panels = {c: [] for c in columns("panels")}
     patterns: list = []
     if table is not None:
@@ -268,7 +280,7 @@ def lost_garment_row(gid: str, source: str, raw_root: str, reason: str) -> Garme
     r = GarmentResult(Path(source).name, "failed", "worker_lost",
                       f"the worker processing garment {gid!r} died every time ({reason}) [{source}]")
     row, _ = garment_row(gid, source, r)
-    return GarmentOutput(row, None, {c: [] for c in columns("panels")}, input_stamp(Path(raw_root) / source), [])
+    return GarmentOutput(row, None, {c: [] for c in columns("panels")}, _stamp(raw_root, source), [])
 
 
 def stage_chunk(index: int, results: list, staging: str | Path, plan_hash: str) -> dict:
@@ -302,14 +314,23 @@ def stage_chunk(index: int, results: list, staging: str | Path, plan_hash: str) 
             "peak_rss_mb": _peak_rss_mb()}
 
 
-def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, staging: str, plan_hash: str) -> dict:
+def process_chunk(index: int, items: list, raw_root: str, config: BuildConfig, staging: str | None,
+                  plan_hash: str) -> dict:
     """Process one chunk of garments and stage its results (runs in a worker).
 
     items : [(garment id, source relative to raw_root)]
+    staging : the staging folder; None sends the results back instead (``s["results"]``), for
+        workers that do not share the driver's file system (Dask, Ray): the driver stages them
     Returns :func:`stage_chunk`'s summary plus the seconds it took.
     """
     t0 = time.perf_counter()
     results = [garment_task(gid, source, raw_root, config) for gid, source in items]
+    if staging is None:
+        st = Counter(r.row["status"] for r in results)
+        return {"chunk": index, "results": results, "pid": os.getpid(), "peak_rss_mb": _peak_rss_mb(),
+                "seconds": time.perf_counter() - t0, "garments": len(results), "ok": st["ok"],
+                "failed": st["failed"], "filtered": st["filtered"],
+                "rows": sum(r.table.num_rows for r in results if r.table is not None)}
     s = stage_chunk(index, results, staging, plan_hash)
     s["seconds"] = time.perf_counter() - t0
     return s
@@ -360,6 +381,24 @@ def input_stamp(folder: Path) -> list:
         return [["?", -1, exc.errno or -1]]
 
 
+def _stamp(raw_root: str, source: str) -> list:
+    """:func:`input_stamp` of a garment folder, on disk or on a store (:func:`storage.stamp`)."""
+    return storage.stamp(raw_root, source) if storage.is_url(raw_root) else input_stamp(Path(raw_root) / source)
+
+
+@contextlib.contextmanager
+def _local_garment(raw_root: str, source: str):
+    """The garment folder as a local path: itself on disk, a temporary copy of it from a store."""
+    if not storage.is_url(raw_root):
+        yield Path(raw_root) / source
+        return
+    tmp = tempfile.mkdtemp(prefix="gpdata-garment-")
+    try:
+        yield storage.fetch_folder(raw_root, source, Path(tmp))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def _chunk_meta(staging: Path, index: int, plan_hash: str, check_sha: bool = True) -> dict | None:
     """The staged metadata of a chunk, or None when the chunk is not (validly) done."""
     stem = f"chunk-{index:05d}"
@@ -381,7 +420,7 @@ def _chunk_current(meta: dict | None, items: list, raw: Path) -> bool:
     if meta is None:
         return False
     stamps = meta.get("stamps")
-    return stamps is not None and stamps == [input_stamp(raw / src) for _, src in items]
+    return stamps is not None and stamps == [_stamp(str(raw), src) for _, src in items]
 
 
 def _read_chunk_particles(staging: Path, meta: dict) -> pa.Table:
@@ -399,7 +438,17 @@ def _run_chunks(tasks: list[tuple], jobs: int, backend: str, scheduler, on_done)
     chunk. Every garment thus ends as exactly one row, whatever happens to the workers.
     """
     lost: list[tuple] = []
-    run_tasks(process_chunk, tasks, lambda i, s: on_done(s), lambda i, why: lost.append(tasks[i]),
+    remote = backend != "loky"  # Dask/Ray workers may not see the driver's files: results come back
+    staged_by = {t[0]: t[4] for t in tasks}
+
+    def done_chunk(i, s):
+        if "results" in s:
+            r = stage_chunk(s["chunk"], s.pop("results"), staged_by[s["chunk"]], tasks[i][5])
+            s.update(pid=s["pid"], rows=r["rows"])
+        on_done(s)
+
+    sent = [(*t[:4], None, t[5]) for t in tasks] if remote else tasks
+    run_tasks(process_chunk, sent, done_chunk, lambda i, why: lost.append(tasks[i]),
               jobs=jobs, backend=backend, scheduler=scheduler)
     for index, items, raw_root, config, staging, plan_hash in lost:
         results: list = [None] * len(items)
@@ -515,14 +564,20 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
         against a different plan (config, inputs, limit), unknown backend.
     """
     t_start = time.perf_counter()
-    raw = Path(raw_dir)
-    if not raw.is_dir():
-        raise GPDataError(f"input root {raw} is not a folder")
-    raw = raw.resolve()
-    out = Path(out_dir)
     check_backend(backend)
     if jobs < 1:
         raise GPDataError("jobs must be >= 1")
+    if storage.is_url(str(out_dir)):
+        return _build_to_url(raw_dir, str(out_dir), config, jobs, backend, scheduler, resume, overwrite, limit,
+                             progress, chunk_size)
+    if storage.is_url(str(raw_dir)):
+        raw = str(raw_dir).rstrip("/")
+    else:
+        raw = Path(raw_dir)
+        if not raw.is_dir():
+            raise GPDataError(f"input root {raw} is not a folder")
+        raw = raw.resolve()
+    out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise GPDataError(f"output path {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -539,10 +594,13 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
         clear_dataset(out)
     staging = out / STAGING
 
-    folders = discover(raw)
+    if isinstance(raw, str):  # a store: one listing
+        folders = [(storage.folder_name(raw, src), src) for src in storage.find_garments(raw)]
+    else:
+        folders = [(f.name, _rel(f, raw)) for f in discover(raw)]
     if limit is not None:
         folders = folders[: max(0, int(limit))]
-    items, dup_names = garment_ids(folders, raw)
+    items, dup_names = named_ids(folders)
     if chunk_size is None:
         chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
     plan = {"format": FORMAT, "writer": writer_versions(), "config": config.to_dict(), "input_root": str(raw),
@@ -620,6 +678,34 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
     return summary
 
 
+def _build_to_url(raw_dir, url: str, config, jobs, backend, scheduler, resume, overwrite, limit, progress,
+                  chunk_size) -> BuildSummary:
+    """Build into the driver's work folder for ``url`` (:func:`storage.work_dir`), then publish it.
+
+    The work folder keeps staging across runs, so ``resume`` after a crash redoes only the
+    unfinished chunks; publishing uploads every file and ``dataset.json`` last.
+    """
+    entries = storage.remote_entries(url)
+    if entries and not (resume or overwrite):
+        raise GPDataError(f"output {url} is not empty; pass resume=True (--resume) to finish an interrupted build "
+                          "there, or overwrite=True (--overwrite) to replace it")
+    foreign = [e for e in entries if e not in ENTRIES]
+    if entries and foreign:
+        raise GPDataError(f"refusing to {'overwrite' if overwrite else 'resume in'} {url}: it holds objects that "
+                          f"are not part of a gp_data data set: {', '.join(foreign[:5])}")
+    work = storage.work_dir(url)
+    if overwrite:
+        storage.clear_remote(url)
+    work.mkdir(parents=True, exist_ok=True)
+    # an empty output with neither flag is a fresh build: what the work folder holds is only a cache
+    s = build_dataset(raw_dir, work, config, jobs=jobs, backend=backend, scheduler=scheduler, resume=resume,
+                      overwrite=overwrite or not (entries or resume), limit=limit, progress=progress,
+                      chunk_size=chunk_size)
+    storage.publish(work, url)
+    s.out_dir = url
+    return s
+
+
 def _same_build(out: Path, info: dict, plan: dict) -> bool:
     """A finished data set in ``out`` is the result of ``plan``."""
     if (info.get("config") != plan["config"] or info.get("input_root") != plan["input_root"]
@@ -641,7 +727,8 @@ def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
         if not r["input_hash"]:
             continue  # recorded without a hash (unreadable folder): nothing to compare
         try:
-            now = hash_inputs(raw / r["source"], config.max_file_mb * 2**20)
+            with _local_garment(str(raw), r["source"]) as folder:
+                now = hash_inputs(folder, config.max_file_mb * 2**20)
         except (OSError, GPDataError):
             now = ""
         if now != r["input_hash"]:

@@ -123,7 +123,16 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     FilterSummary (counts, shards and row groups actually read)
     """
     t0 = time.perf_counter()
-    src = Path(dataset_dir)
+    from gp_data.dataset import storage
+
+    src = storage.local_dataset(dataset_dir)  # a URL: a verified local copy
+    if storage.is_url(str(out_dir)):  # filter into the driver's work folder, then publish it
+        if storage.remote_entries(str(out_dir)) and not overwrite:
+            raise GPDataError(f"output {out_dir} is not empty; pass overwrite=True (--overwrite) to replace it")
+        s = filter_dataset(src, storage.work_dir(str(out_dir)), bbox, xyz_bbox, min_particles, max_particles,
+                           split, status, overwrite=True)
+        storage.publish(storage.work_dir(str(out_dir)), str(out_dir))
+        return s
     out = Path(out_dir)
     info = read_info(src)
     if out.resolve() == src.resolve():

@@ -255,7 +255,9 @@ class GarmentDataset(torch.utils.data.Dataset):
                  cache_dir: str | Path | None = None, rowgroup_cache_mb: float = 128.0, verify: bool = True):
         import pyarrow.parquet as pq
 
-        self.root = Path(root)
+        from gp_data.dataset.storage import local_dataset
+
+        self.root = local_dataset(root)  # a URL: a verified local copy (gp_data.dataset.storage)
         self.manifest, self.fingerprint = read_info_fingerprint(self.root)
         if verify:
             verify_dataset(self.root, self.fingerprint)

@@ -278,7 +278,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
 
     if rank == 0:
         write_text(out / "config.json", json.dumps(
-            {"train": cfg.to_dict(), "dataset": str(Path(dataset_dir).resolve()),
+            {"train": cfg.to_dict(), "dataset": str(dataset_dir) if "://" in str(dataset_dir) else str(Path(dataset_dir).resolve()),
              "dataset_fingerprint": ds.fingerprint, "world_size": world}, indent=2))
         n_params = sum(p.numel() for p in model.parameters())
         log.info("GPF %s: %.2f M parameters, %d garments (%d skipped above max_points=%d), world %d",
