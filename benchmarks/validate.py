@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         ap.error(f"{ds} is not a built data set")
 
     t_int, (checks, _, state) = _best(lambda: validate.check_integrity(ds), args.repeat)
-    m = state["manifest"]
+    m = state.manifest
     n_garments = int(m.n)
     n_particles = int(m.n_particles[m.with_rows()].sum())
     assert all(c["ok"] for c in checks.values()), {k: c for k, c in checks.items() if not c["ok"]}
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         "dataset": str(ds),
         "garments": n_garments,
         "particles": n_particles,
-        "shards": len(state["info"]["shards"]),
+        "shards": len(state.info["shards"]),
         "integrity_s": round(t_int, 4),
         "integrity_s_per_1000_garments": round(1000 * t_int / max(n_garments, 1), 4),
         "integrity_s_per_million_particles": round(1e6 * t_int / max(n_particles, 1), 4),

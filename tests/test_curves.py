@@ -4,6 +4,7 @@ import pytest
 import shapely
 from conftest import SIM_FIXTURES, SPEC_FIXTURES, spec_file
 
+from gp_data.geometry import polygon_area
 from gp_data.pattern import curves, spec
 from gp_data.records import Edge, Panel
 
@@ -78,7 +79,7 @@ def test_outline_is_ccw_simple_and_matches_area():
     for pat in PATTERNS:
         for p in pat.panels:
             pts, ids = curves.panel_outline(p, 0.5)
-            assert curves.signed_area(pts) > 0
+            assert polygon_area(pts) > 0
             assert shapely.LinearRing(pts).is_simple
             # the outline visits the edges in loop order and starts each edge at its exact vertex
             starts = np.flatnonzero(np.r_[True, np.diff(ids) != 0])

@@ -18,6 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import broken_inputs as bi
 
+from gp_data import geometry
 from gp_data.errors import CATEGORIES, GarmentError
 from gp_data.pattern import curves
 from gp_data.records import Garment
@@ -67,7 +68,7 @@ def check_garment(g: Garment, folder: Path, box_suffix: str = "_boxmesh.obj") ->
         assert np.array_equal(m.seam, seg.is_stitch[m.welded])
         # valid triangulation: every face counter-clockwise and non-degenerate, no duplicate
         # vertex within a face or duplicate face, each edge in <= 2 faces, a disk (V - E + F = 1)
-        area = ingest._signed_areas(m.local, m.faces)
+        area = geometry.triangle_areas(m.local, m.faces)
         assert (area > 1e-6).all(), panel.name
         fs = np.sort(m.faces, axis=1)
         assert (fs[:, 0] < fs[:, 1]).all() and (fs[:, 1] < fs[:, 2]).all()
@@ -215,16 +216,16 @@ def test_hausdorff_against_brute_force():
     s = np.linspace(0, 2 * np.pi, 57, endpoint=False)
     b = np.stack([np.cos(s), 0.9 * np.sin(s)], 1) * 10
     a0, a1, b0, b1 = a, np.roll(a, -1, 0), b, np.roll(b, -1, 0)
-    p = ingest._densify(a0, a1, 0.05)
+    p = geometry.densify(a0, a1, 0.05)
     # brute force point-to-segment over all pairs (fine at test size)
     d = b1 - b0
     tt = np.clip(((p[:, None] - b0) * d).sum(-1) / (d * d).sum(-1), 0, 1)
     brute = np.linalg.norm(p[:, None] - (b0 + tt[..., None] * d), axis=2).min(1)
-    assert np.allclose(ingest.points_to_segments(p, b0, b1, k=1), brute, atol=1e-12)
+    assert np.allclose(geometry.points_to_segments(p, b0, b1, k=1), brute, atol=1e-12)
     import shapely
 
     want = shapely.hausdorff_distance(shapely.LinearRing(a), shapely.LinearRing(b), densify=0.001)
-    assert ingest.hausdorff_polylines(a0, a1, b0, b1, step=0.05) == pytest.approx(want, abs=1e-3)
+    assert geometry.hausdorff_polylines(a0, a1, b0, b1, step=0.05) == pytest.approx(want, abs=1e-3)
 
 
 # ----------------------------------------------------------------------------- real data sweep

@@ -8,6 +8,7 @@ from conftest import SIM_FIXTURES, SPEC_FIXTURES, shared_dir, spec_file
 from scipy.spatial.distance import pdist
 
 from gp_data.config import DEFAULT
+from gp_data.geometry import polygon_area
 from gp_data.pattern import curves, spec
 from gp_data.records import Placement
 from gp_data.stages import layout_check as gfilter
@@ -64,7 +65,7 @@ def test_placement_is_rigid_and_invertible(folder):
         assert np.max(np.abs(pdist(uv) - pdist(local))) < 1e-9
         assert np.max(np.abs(pl.invert(uv) - local)) < 1e-9
         # orientation: the CCW local outline stays CCW unless mirrored
-        assert (curves.signed_area(uv) > 0) == (not pl.mirror)
+        assert (polygon_area(uv) > 0) == (not pl.mirror)
 
 
 def test_packing_is_deterministic():

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from gp_data.config import DEFAULT
 from gp_data.errors import GarmentError
+from gp_data.geometry import polygon_area
 from gp_data.pattern import curves, spec
 from gp_data.stages import remesh
 
@@ -119,7 +120,7 @@ def check_samples(pattern, s, density_expected=None):
         check_boundary_on_curves(p, counts[i], bpts)
         # ... forming a counter-clockwise simple polygon close to the panel's area
         area = curves.panel_area(p)
-        assert abs(curves.signed_area(bpts) - area) < 0.05 * area, p.name
+        assert abs(polygon_area(bpts) - area) < 0.05 * area, p.name
         assert shapely.LinearRing(bpts).is_simple, p.name
         # interior particles are strictly inside, at least 0.1 h from the outline
         if ipts.shape[0]:

@@ -17,16 +17,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from gp_data.analysis.validate import (
-    _point_triangle_distance,
     check_integrity,
     garment_geometry,
     read_particles,
-    surface_distance,
     validate_dataset,
 )
 from gp_data.dataset.format import TABLE_LAYOUT, writer_options
 from gp_data.dataset.io import sha256_file, write_json
 from gp_data.dataset.writer import write_parquet
+from gp_data.geometry import point_triangle_distance, surface_distance
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -340,35 +339,35 @@ def test_integrity_pass_alone(built):
     assert all(c["ok"] for c in checks.values()) and failures == []
     panels = pq.read_table(built / "panels.parquet")
     # per-panel counts from the shards equal panels.parquet's
-    assert np.array_equal(state["panel_count"], panels.column("n_particles").to_numpy())
+    assert np.array_equal(state.panel_count, panels.column("n_particles").to_numpy())
 
 
 # ----------------------------------------------------------------------------- geometry checks can fail
 def _garment_inputs(built, k=0):
     _, _, state = check_integrity(built)
-    m = state["manifest"]
+    m = state.manifest
     i = int(np.flatnonzero((m.status == "ok") & np.array([s is not None for s in m.shard]))[k])
     parts = read_particles(built, m, i, {})
     prow = sorted((p for p in pq.read_table(built / "panels.parquet").to_pylist() if p["garment"] == m.garment[i]),
                   key=lambda p: p["panel"])
     src = pq.read_table(built / "garments.parquet").to_pylist()[i]["source"]
-    folder = Path(state["info"]["input_root"]) / src
-    return parts, prow, state["config"], folder, float(m.table.column("density_cm2")[i].as_py())
+    folder = Path(state.info["input_root"]) / src
+    return parts, prow, state.config, folder, float(m.table.column("density_cm2")[i].as_py())
 
 
 @pytest.mark.parametrize("with_sources", [True, False])
 def test_geometry_detects_a_misplaced_panel(built, with_sources):
     parts, prow, config, folder, dens = _garment_inputs(built, 4)  # a draped garment (sorted after rand_03...)
     assert folder.name in {p.name for p in (DATA / "sim").iterdir()}
-    clean = garment_geometry(parts["uv"], parts["xyz"], parts["boundary"], parts["panel"], prow, config,
+    clean = garment_geometry(parts.uv, parts.xyz, parts.boundary, parts.panel, prow, config,
                              folder if with_sources else None, dens, recovery=False)
     assert clean["problems"] == []
-    uv = parts["uv"].astype(np.float64).copy()
-    sel0, sel1 = parts["panel"] == 0, parts["panel"] == 1
+    uv = parts.uv.astype(np.float64).copy()
+    sel0, sel1 = parts.panel == 0, parts.panel == 1
     # move panel 0 so its centre sits on panel 1's centre: an overlap and, against the
     # stored placement, particles outside their outline
     uv[sel0] += uv[sel1].mean(axis=0) - uv[sel0].mean(axis=0)
-    bad = garment_geometry(uv, parts["xyz"], parts["boundary"], parts["panel"], prow, config,
+    bad = garment_geometry(uv, parts.xyz, parts.boundary, parts.panel, prow, config,
                            folder if with_sources else None, dens, recovery=False)
     if with_sources:
         assert bad["outside"] > 0.5 * sel0.sum()
@@ -380,11 +379,11 @@ def test_geometry_detects_a_misplaced_panel(built, with_sources):
 
 def test_geometry_detects_lifted_points_off_the_surface(built):
     parts, prow, config, folder, dens = _garment_inputs(built, 4)
-    xyz = parts["xyz"].astype(np.float64).copy()
-    sel = np.flatnonzero(parts["panel"] == 0)[:10]
+    xyz = parts.xyz.astype(np.float64).copy()
+    sel = np.flatnonzero(parts.panel == 0)[:10]
     # push along an axis by 1 cm: a point of a smooth drape cannot stay on the surface
     xyz[sel] += np.array([0.0, 0.0, 1.0])
-    out = garment_geometry(parts["uv"], xyz, parts["boundary"], parts["panel"], prow, config, folder, dens,
+    out = garment_geometry(parts.uv, xyz, parts.boundary, parts.panel, prow, config, folder, dens,
                            recovery=False)
     assert out["surface"] == "mesh"
     assert 1 <= out["surface_bad"] <= 10
@@ -402,11 +401,11 @@ def test_point_triangle_distance_exact():
     w = rng.dirichlet([1, 1, 1], size=n)
     inside = w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c
     off = rng.uniform(-2, 2, size=n)
-    d = _point_triangle_distance(inside + off[:, None] * normal, a, b, c)
+    d = point_triangle_distance(inside + off[:, None] * normal, a, b, c)
     np.testing.assert_allclose(d, np.abs(off), atol=1e-9)
     # arbitrary points: never above a dense barycentric sampling of the triangle, and close to it
     p = rng.normal(scale=2, size=(n, 3))
-    d = _point_triangle_distance(p, a, b, c)
+    d = point_triangle_distance(p, a, b, c)
     k = 60
     i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
     m = (i + j) <= k

@@ -61,7 +61,7 @@ def outline_residual(tensor: np.ndarray, panel: int, uv_boundary: np.ndarray, pl
     return float(d.max())
 
 
-def check_patterns(dataset_dir, state: dict, checks: dict, failures: list, sample: int = 20, seed: int = 0) -> None:
+def check_patterns(dataset_dir, state, checks: dict, failures: list, sample: int = 20, seed: int = 0) -> None:
     """Add the ``patterns`` and ``pattern_outlines`` integrity checks to ``checks`` / ``failures``.
 
     state : :func:`gp_data.analysis.validate.check_integrity`'s state (info, manifest, panels)
@@ -72,7 +72,7 @@ def check_patterns(dataset_dir, state: dict, checks: dict, failures: list, sampl
     from gp_data.pattern.tensor import DX, STITCH, TAG, VALID
 
     root = Path(dataset_dir)
-    info = state.get("info") or {}
+    info = state.info or {}
     for n in ("patterns", "pattern_outlines"):
         checks[n] = {"ok": True, "message": ""}
     if "patterns" not in info:
@@ -86,7 +86,7 @@ def check_patterns(dataset_dir, state: dict, checks: dict, failures: list, sampl
         _fail(checks, failures, "patterns", f"unreadable pattern tables: {exc}")
         _fail(checks, failures, "pattern_outlines", "not run: unreadable pattern tables")
         return
-    m, pt = state.get("manifest"), state.get("panels")
+    m, pt = state.manifest, state.panels
     names = d["garment"]
     tens = d["tensor"]
     if m is not None:
@@ -150,7 +150,7 @@ def check_patterns(dataset_dir, state: dict, checks: dict, failures: list, sampl
     if m is None:
         _fail(checks, failures, "pattern_outlines", "not run: manifest unreadable")
         return
-    from gp_data.analysis.validate import _READ_ERRORS, read_particles
+    from gp_data.analysis.validate import READ_ERRORS, read_particles
 
     ok_idx = np.flatnonzero(m.status == "ok")
     rng = np.random.default_rng(seed)
@@ -164,10 +164,10 @@ def check_patterns(dataset_dir, state: dict, checks: dict, failures: list, sampl
             continue
         try:
             parts = read_particles(root, m, int(i), files)
-        except _READ_ERRORS + (GPDataError,):
+        except READ_ERRORS + (GPDataError,):
             continue  # the integrity pass reports unreadable shards
-        uv = parts["uv"].astype(np.float64)
-        b, pan = parts["boundary"].astype(bool), parts["panel"]
+        uv = parts.uv.astype(np.float64)
+        b, pan = parts.boundary, parts.panel
         for k in range(int(pv[where[g]].sum())):
             pl = placements.get((g, k))
             sel = b & (pan == k)

@@ -107,7 +107,7 @@ def _plt():
 
 # ----------------------------------------------------------------------------- plots
 def histogram_png(hist: dict, title: str, xlabel: str, color: str = "#3b6fb6", log: bool = False) -> str | None:
-    """A bar plot of ``{"edges", "counts"}`` (from validate._histogram) as a data URI.
+    """A bar plot of ``{"edges", "counts"}`` (from gp_data.analysis.validate.common.histogram) as a data URI.
 
     ``log``: logarithmic count axis, for heavy-tailed quantities (small panels' density).
     """
@@ -162,8 +162,8 @@ def garment_png(parts: dict, title: str | None = None) -> str:
     garments look alike. The 3D view has equal axis scales (Y up, seen from the front-left).
     """
     plt = _plt()
-    uv, xyz = np.asarray(parts["uv"], dtype=np.float64), np.asarray(parts["xyz"], dtype=np.float64)
-    panel, b = np.asarray(parts["panel"]), np.asarray(parts["boundary"], dtype=bool)
+    uv, xyz = np.asarray(parts.uv, dtype=np.float64), np.asarray(parts.xyz, dtype=np.float64)
+    panel, b = np.asarray(parts.panel), np.asarray(parts.boundary, dtype=bool)
     n = max(len(uv), 1)
     s_in = float(np.clip(2.5e3 / n, 0.4, 7.0))
     cmap = plt.get_cmap(_CMAP)
@@ -186,7 +186,7 @@ def garment_png(parts: dict, title: str | None = None) -> str:
     scatter_upright(a3, xyz, zoom=1.25, s=s_in * 0.8, c=col, linewidths=0, depthshade=False, rasterized=True)
     a3.view_init(elev=12, azim=-62)
     a3.set_axis_off()
-    a3.set_title("3D (x, y, z)" + ("" if parts.get("draped", True) else ", rigid placement"), fontsize=8)
+    a3.set_title("3D (x, y, z)" + ("" if parts.draped else ", rigid placement"), fontsize=8)
     if title:
         fig.suptitle(title, fontsize=8)
     return _png(fig)
@@ -313,7 +313,7 @@ def _thumbs_section(title: str, items: list, note: str) -> str:
         r = rec.get("recovery") or {}
         iou = r.get("iou_mean")
         probs = rec.get("problems") or []
-        cap = f"{rec['garment']} · {len(parts['uv']):,} particles"
+        cap = f"{rec['garment']} · {len(parts):,} particles"
         if iou is not None:
             cap += f" · IoU {iou:.3f} · panels {r.get('n_recovered')}/{r.get('n_truth')}"
         uri = garment_png(parts)

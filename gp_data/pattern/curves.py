@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gp_data.geometry import cross2
 from gp_data.records import Edge, Panel
 
 # Gauss-Legendre nodes on [0, 1] for arc length of Bezier edges: 24 panels x 8 nodes
@@ -213,16 +214,6 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     return cache[key][0].copy(), cache[key][1].copy()
 
 
-def signed_area(points: np.ndarray) -> float:
-    """Shoelace area of a closed polygon (n, 2): positive when counter-clockwise (cm^2)."""
-    x, y = points[:, 0], points[:, 1]
-    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
-def _cross(a, b):
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
 def edge_area_term(panel: Panel, i: int) -> float:
     """Exact Green's-theorem term (1/2)∮ x dy − y dx of edge ``i`` (cm^2).
 
@@ -233,12 +224,12 @@ def edge_area_term(panel: Panel, i: int) -> float:
     s, e = _endpoints(panel, edge)
     if edge.kind == "circle":
         c, r, _, sweep = arc_geometry(s, e, *edge.circle)
-        return float(0.5 * _cross(c, e - s) + 0.5 * r * r * sweep)
+        return float(0.5 * cross2(c, e - s) + 0.5 * r * r * sweep)
     if edge.kind in ("quadratic", "cubic"):
         ctrl = np.vstack([s, edge.controls, e])
         t = (_GL_X + 1) / 2
-        return float(0.5 * (_cross(_bezier(ctrl, t), _bezier_deriv(ctrl, t)) @ (_GL_W / 2)))
-    return float(0.5 * _cross(s, e))
+        return float(0.5 * (cross2(_bezier(ctrl, t), _bezier_deriv(ctrl, t)) @ (_GL_W / 2)))
+    return float(0.5 * cross2(s, e))
 
 
 def panel_area(panel: Panel) -> float:

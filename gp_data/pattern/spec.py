@@ -17,6 +17,7 @@ import numpy as np
 
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
+from gp_data.geometry import polygon_area
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
 CURVE_KINDS = ("quadratic", "cubic", "circle")
@@ -348,7 +349,7 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
         panel = Panel(pname, verts, tuple(edges), rot, trans, raw.get("label"))
         # the build's outline resolution, so later stages reuse this cached outline
         outline, _ = curves.panel_outline(panel, DEFAULT.curve_max_segment_cm)
-        area = curves.signed_area(outline)
+        area = polygon_area(outline)
         if abs(area) < 1e-6:
             raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
         perimeter = float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data import geometry
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
 from gp_data.pattern import curves, spec
@@ -177,85 +178,6 @@ def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
                 found.extend(d / n for n in filenames if not n.startswith(".") and os.path.islink(d / n)
                              and not os.path.exists(d / n))
     return sorted(set(found), key=str)
-
-
-# ----------------------------------------------------------------------------- geometry helpers
-def _signed_areas(local: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(f,) signed triangle areas (cm^2), positive for counter-clockwise faces."""
-    a, b, c = local[faces[:, 0]], local[faces[:, 1]], local[faces[:, 2]]
-    u, v = b - a, c - a
-    return 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
-
-
-def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """(e, 2) int64 vertex pairs of the edges used by exactly one face, in face winding order."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    return e[cnt[inv] == 1]
-
-
-def _densify(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
-    """Points along segments a[i] -> b[i] at spacing <= step, endpoints included: (m, 2)."""
-    length = np.hypot(*(b - a).T)
-    n = np.maximum(np.ceil(length / step).astype(np.int64), 1)
-    seg = np.repeat(np.arange(a.shape[0]), n)
-    # Parameter of every sample: 0, 1/n, ..., (n-1)/n on each segment; the end point of a
-    # segment is the start of the next one in a loop, and it is added explicitly anyway.
-    t = (np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
-    pts = a[seg] + t[:, None] * (b[seg] - a[seg])
-    return np.concatenate([pts, b])
-
-
-def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, k: int = 4) -> np.ndarray:
-    """Exact distance from every point to the nearest of the segments a[j] -> b[j].
-
-    Candidates are the segments with the k nearest midpoints (cKDTree); a point whose
-    candidate set provably might miss the nearest segment (k-th midpoint closer than
-    best distance + half the longest segment) is re-queried with twice as many.
-
-    Parameters
-    ----------
-    p : (n, 2) float64; a, b : (m, 2) float64
-
-    Returns
-    -------
-    (n,) float64 distances.
-    """
-    from scipy.spatial import cKDTree
-
-    mid = 0.5 * (a + b)
-    half = 0.5 * float(np.hypot(*(b - a).T).max()) if a.shape[0] else 0.0
-    tree = cKDTree(mid)
-    out = np.empty(p.shape[0])
-    todo = np.arange(p.shape[0])
-    kk = min(k, a.shape[0])
-    while todo.size:
-        dmid, j = tree.query(p[todo], k=kk)
-        j = j.reshape(todo.size, kk)
-        dmid = dmid.reshape(todo.size, kk)
-        q = p[todo][:, None, :]
-        sa, sb = a[j], b[j]
-        d = sb - sa
-        t = np.clip(((q - sa) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
-        dist = np.hypot(*(q - (sa + t[..., None] * d)).transpose(2, 0, 1)).min(axis=1)
-        out[todo] = dist
-        if kk == a.shape[0]:
-            break
-        unsure = dmid[:, -1] < dist + half
-        todo = todo[unsure]
-        kk = min(2 * kk, a.shape[0])
-    return out
-
-
-def hausdorff_polylines(a0, a1, b0, b1, step: float = HAUSDORFF_STEP_CM) -> float:
-    """Symmetric Hausdorff distance (cm) between two sets of segments (a0->a1) and (b0->b1).
-
-    Each set is sampled at ``step`` and measured against the other's exact segments.
-    """
-    d_ab = points_to_segments(_densify(a0, a1, step), b0, b1).max()
-    d_ba = points_to_segments(_densify(b0, b1, step), a0, a1).max()
-    return float(max(d_ab, d_ba))
 
 
 # ----------------------------------------------------------------------------- checks
@@ -426,7 +348,7 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
             **where,
         )
 
-    area = _signed_areas(local, faces)
+    area = geometry.triangle_areas(local, faces)
     tiny = MIN_FACE_AREA_FRACTION * np.abs(area).mean()
     if (np.abs(area) <= tiny).any():
         f = int(np.argmax(np.abs(area) <= tiny))
@@ -441,8 +363,9 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
         faces = faces[:, [0, 2, 1]]
 
     outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
-    bnd = boundary_edges(faces, rows.size)
-    haus = hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], outline, np.roll(outline, -1, axis=0))
+    bnd = geometry.boundary_edges(faces, rows.size)
+    haus = geometry.hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], outline, np.roll(outline, -1, axis=0),
+                                        step=HAUSDORFF_STEP_CM)
     if not haus <= config.outline_tol_cm:
         raise GarmentError(
             "outline_mismatch",
@@ -581,7 +504,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
 
 def mesh_area(mesh: PanelMesh) -> float:
     """Area (cm^2) of a flat panel mesh (faces are counter-clockwise in ``local``)."""
-    return float(_signed_areas(mesh.local, mesh.faces).sum())
+    return float(geometry.triangle_areas(mesh.local, mesh.faces).sum())
 
 
 def inspect_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str | None = None) -> dict:

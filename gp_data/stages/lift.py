@@ -28,6 +28,7 @@ import numpy as np
 
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
+from gp_data.geometry import cross2, segment_projection
 from gp_data.records import Garment, PanelMesh, Samples, freeze
 
 BARY_EPS = 1e-9
@@ -50,18 +51,6 @@ class LiftReport:
     max_snap_cm: float
     snapped_per_panel: tuple[int, ...]
     max_snap_per_panel_cm: tuple[float, ...]
-
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
-def _segment_projection(q: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """Closest points of segments a -> b to q (broadcast, (..., 2)): parameter t (...), distance (...)."""
-    d = b - a
-    t = np.clip(((q - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
-    r = q - (a + t[..., None] * d)
-    return t, np.sqrt((r * r).sum(-1))
 
 
 def locate_points(local: np.ndarray, faces: np.ndarray, points: np.ndarray, eps: float = BARY_EPS):
@@ -117,9 +106,9 @@ def locate_points(local: np.ndarray, faces: np.ndarray, points: np.ndarray, eps:
         q = points[todo][:, None, :]
         a, b, c = va[cand], vb[cand], vc[cand]  # (m, k, 2)
         e1, e2, qa = b - a, c - a, q - a
-        det = _cross(e1, e2)
-        l1 = _cross(qa, e2) / det
-        l2 = _cross(e1, qa) / det
+        det = cross2(e1, e2)
+        l1 = cross2(qa, e2) / det
+        l2 = cross2(e1, qa) / det
         l0 = 1.0 - l1 - l2
         inside = (l0 >= -eps) & (l1 >= -eps) & (l2 >= -eps)
         hit = inside.any(axis=1)
@@ -134,9 +123,9 @@ def locate_points(local: np.ndarray, faces: np.ndarray, points: np.ndarray, eps:
         m = np.flatnonzero(~hit)
         if m.size:
             qm = q[m]
-            t_ab, d_ab = _segment_projection(qm, a[m], b[m])
-            t_bc, d_bc = _segment_projection(qm, b[m], c[m])
-            t_ca, d_ca = _segment_projection(qm, c[m], a[m])
+            t_ab, d_ab = segment_projection(qm, a[m], b[m])
+            t_bc, d_bc = segment_projection(qm, b[m], c[m])
+            t_ca, d_ca = segment_projection(qm, c[m], a[m])
             dd = np.stack([d_ab, d_bc, d_ca], axis=-1)  # (m, k, 3)
             flat = np.argmin(dd.reshape(m.size, -1), axis=1)  # first minimum: deterministic
             jj, ee = flat // 3, flat % 3
