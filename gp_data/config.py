@@ -98,6 +98,14 @@ class BuildConfig(ConfigFile):
     min_panel_width_cm: float = 0.1
     """Mean width 2·area/perimeter below which a panel is a sliver (``degenerate_panel``): a
     tenth of a millimetre-wide strip carries no cloth, only boundary particles."""
+    max_panels: int = 200
+    """More panels than this is ``too_large`` (GarmentCodeData: at most 34); packing is quadratic in them."""
+    max_panel_edges: int = 300
+    """More edges in one panel is ``too_large`` (GarmentCodeData: at most 33)."""
+    max_mesh_bytes_per_cm2: float = 10_000.0
+    """A mesh file larger than this times the pattern's area is refused unread as
+    ``input_too_large``: GarmentCode's 1 cm meshes take at most ~210 bytes per cm² (OBJ), so
+    this allows meshes ~50x denser than any real one (plus 64 KB)."""
     max_file_mb: float = 512.0
     """A garment input file larger than this is refused as ``input_too_large`` unread (the
     largest GarmentCodeData meshes are ~10 MB)."""
@@ -139,9 +147,11 @@ class BuildConfig(ConfigFile):
         if self.padding_cm < 0 or self.pack_steps < 0:
             raise ConfigError("padding_cm and pack_steps must be >= 0")
         if not (self.max_panel_extent_cm > 0 and self.min_panel_width_cm >= 0 and self.max_file_mb > 0
-                and self.garment_seconds >= 0 and self.garment_memory_mb >= 0):
-            raise ConfigError("max_panel_extent_cm and max_file_mb must be > 0; min_panel_width_cm, "
-                              "garment_seconds and garment_memory_mb >= 0")
+                and self.garment_seconds >= 0 and self.garment_memory_mb >= 0 and self.max_panels >= 1
+                and self.max_panel_edges >= 3 and self.max_mesh_bytes_per_cm2 > 0):
+            raise ConfigError("max_panel_extent_cm, max_file_mb, max_mesh_bytes_per_cm2 must be > 0; "
+                              "min_panel_width_cm, garment_seconds, garment_memory_mb >= 0; max_panels >= 1; "
+                              "max_panel_edges >= 3")
         if self.mesh_format not in ("ply", "obj"):
             raise ConfigError("mesh_format must be 'ply' or 'obj'")
         b = self.bbox

@@ -6,6 +6,8 @@ concerns, the JSON path or field inside that file when there is one, and a human
 """
 from __future__ import annotations
 
+import errno
+
 # The stable categories. Adding one is fine; renaming one breaks manifests.
 CATEGORIES = (
     "missing_file",
@@ -117,3 +119,40 @@ def classify(exc: BaseException) -> tuple[str, str]:
         where = f" [{exc.filename}]" if exc.filename else ""
         return "unreadable", f"cannot read an input file: {exc.strerror or exc}{where}"
     return "internal_error", text
+
+
+# What a user can cause (a full disk, a file-size limit, permissions, a read-only mount) and
+# how to say it; any other OSError is shown with the system's own text.
+OS_CAUSES = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EFBIG: "file too large (a file-size limit, ulimit -f, or the file system's maximum)",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EROFS: "read-only file system",
+    errno.ENOENT: "no such file or folder",
+    errno.ENOTDIR: "a path component is not a folder",
+    errno.EISDIR: "is a folder, not a file",
+    errno.EMFILE: "too many open files (ulimit -n)",
+    errno.ENFILE: "too many open files on the system",
+    errno.EIO: "input/output error (a failing disk or a lost network mount)",
+    errno.ENAMETOOLONG: "file name too long",
+    errno.ESTALE: "stale network file handle",
+}
+
+
+def os_error_line(exc: OSError, outputs: list[str] | None = None) -> str:
+    """One line for an OSError: the path (or the command's output folders when the OS did not
+    say which file) and the cause."""
+    cause = OS_CAUSES.get(exc.errno) or exc.strerror or str(exc)
+    code = f" (errno {exc.errno} {errno.errorcode.get(exc.errno, '')})" if exc.errno else ""
+    if exc.filename:
+        where = f"{exc.filename}" + (f" -> {exc.filename2}" if getattr(exc, "filename2", None) else "")
+    elif outputs:
+        where = "while writing under " + ", ".join(outputs)
+    else:
+        where = "an input or output file"
+    hint = ""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        hint = "; finished work is kept: free space (or raise the limit) and run the command again with --resume"
+    return f"{where}: {cause}{code}{hint}"

@@ -187,6 +187,36 @@ def spec_is_fifo(tmp_path):
     return g
 
 
+def thousand_panels(tmp_path):
+    """1,000 copies of a panel: packing is quadratic in the panel count."""
+    g = bi.copy_garment(tmp_path, SPEC_ONLY, "specs")
+
+    def fn(d):
+        pat = d["pattern"]
+        name, panel = sorted(pat["panels"].items())[0]
+        for k in range(1000):
+            pat["panels"][f"{name}_copy{k}"] = json.loads(json.dumps(panel))
+        pat.pop("panel_order", None)
+
+    bi.edit_spec(g, fn)
+    return g
+
+
+def polygon_of_5000_edges(tmp_path):
+    g = _sim(tmp_path)
+
+    def fn(d):
+        import math
+
+        p = _panel(d)
+        n = 5000
+        p["vertices"] = [[30 * math.cos(2 * math.pi * k / n), 30 * math.sin(2 * math.pi * k / n)] for k in range(n)]
+        p["edges"] = [{"endpoints": [k, (k + 1) % n]} for k in range(n)]
+
+    bi.edit_spec(g, fn)
+    return g
+
+
 # ----------------------------------------------------------------------------- meshes and segmentation
 def _replace(g: Path, suffix: str, how: str, tmp_path: Path) -> Path:
     p = bi.path_of(g, suffix)
@@ -259,6 +289,8 @@ CASES = [
     (deep_nesting, "nesting_too_deep", SPEC, None, "ply"),
     (huge_circle, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
     (huge_bezier, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
+    (thousand_panels, "too_large", SPEC, "$.pattern.panels", "ply"),
+    (polygon_of_5000_edges, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
     (spec_is_directory, "unreadable", SPEC, None, "ply"),
     (spec_dangling_link, "unreadable", SPEC, None, "ply"),
     (spec_is_dev_zero, "unreadable", SPEC, None, "ply"),

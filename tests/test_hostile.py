@@ -74,6 +74,15 @@ def test_memory_bomb_fails_before_meshing(tmp_path):
     assert time.perf_counter() - t0 < 2.0
 
 
+def test_mesh_far_denser_than_its_pattern_is_refused_unread(tmp_path):
+    """A mesh file far larger than its pattern's area can need is refused before it is parsed."""
+    g = hi._sim(tmp_path)
+    with pytest.raises(GarmentError) as info:
+        ingest.load_garment(g, DEFAULT.replace(max_mesh_bytes_per_cm2=1.0))
+    assert info.value.category == "input_too_large" and info.value.file.endswith("_boxmesh.ply")
+    assert ingest.load_garment(g).source_kind == "sim"  # the default bound leaves real meshes alone
+
+
 def test_caption_failure_is_a_warning(tmp_path):
     """Issue item 11: a design_params.yaml that cannot be read leaves the particles and says why."""
     g = hi._sim(tmp_path)

@@ -321,11 +321,17 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
             "schema_violation", f"panel_order names unknown panels {missing}", source, "$.pattern.panel_order"
         )
     order += sorted(set(raw_panels) - set(order))  # panels absent from panel_order still count
+    if len(order) > config.max_panels:
+        raise GarmentError("too_large", f"{len(order)} panels (max_panels={config.max_panels})", source,
+                           "$.pattern.panels")
 
     panels = []
     for pname in order:
         raw = raw_panels[pname]
         where = ["pattern", "panels", pname]
+        if max(len(raw["edges"]), len(raw["vertices"])) > config.max_panel_edges:
+            raise GarmentError("too_large", f"panel has {len(raw['edges'])} edges and {len(raw['vertices'])} vertices "
+                               f"(max_panel_edges={config.max_panel_edges})", source, _json_path(where))
         verts = np.asarray(raw["vertices"], dtype=np.float64).reshape(-1, 2) * scale
         if len(verts) < 3:
             raise GarmentError("degenerate_panel", f"panel has {len(verts)} vertices", source, _json_path(where))

@@ -450,6 +450,14 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     pattern = spec.load_pattern(files["spec"], config=config)
     sizes = {k: check_file(p, config, k.replace("box", "box mesh").replace("sim", "draped mesh"))
              for k, p in files.items() if p is not None and k not in ("spec", "labels")}
+    if "box" in sizes or "sim" in sizes:
+        area = sum(abs(curves.panel_area(p)) for p in pattern.panels)
+        cap = config.max_mesh_bytes_per_cm2 * area + 2**16
+        for k in ("box", "sim"):
+            if sizes.get(k, 0) > cap:
+                raise GarmentError("input_too_large", f"mesh is {sizes[k]} bytes for {area:.0f} cm^2 of pattern "
+                                   f"(max_mesh_bytes_per_cm2={config.max_mesh_bytes_per_cm2:g}): far denser than "
+                                   "any GarmentCode mesh", file=files[k])
     if "segmentation" in sizes and files["box"] is not None:
         _check_segmentation_size(files["segmentation"], sizes["segmentation"], sizes["box"])
     used = [files["spec"]]

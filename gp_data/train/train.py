@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from gp_data.dataset.io import append_line, atomic_write, remove_temps, write_text
-from gp_data.errors import ConfigError
+from gp_data.errors import ConfigError, GPDataError, os_error_line
 from gp_data.train.config import RESUMABLE_FIELDS, TrainConfig
 from gp_data.train.data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
 from gp_data.train.flow import EMA, FlowNoise, flow_loss, make_optimizer, make_scheduler
@@ -387,8 +387,15 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from gp_data.train.ppf_config import load_config
 
-    cfg = load_config(a.config, steps=a.steps, quiet=True if a.quiet else None)  # GPF or PPF
-    res = train(a.dataset, cfg, a.out, resume=a.resume, stop_at=a.stop_at, device=a.device)
+    try:  # under torchrun too, a user's mistake is one line per rank, not a traceback
+        cfg = load_config(a.config, steps=a.steps, quiet=True if a.quiet else None)  # GPF or PPF
+        res = train(a.dataset, cfg, a.out, resume=a.resume, stop_at=a.stop_at, device=a.device)
+    except GPDataError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"error: {os_error_line(exc, [a.out])}", file=sys.stderr)
+        return 1
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(res))
     return 0
