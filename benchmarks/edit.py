@@ -71,8 +71,8 @@ def bench_time(run, dress: np.ndarray, sizes, steps: int, seed: int) -> list[dic
     for n in sizes:
         for task, obs in (("pointcloud", xyz), ("complete", xyz[xyz[:, 1] > np.median(xyz[:, 1])])):
             obj = E.make_objective(task, obs, seed=seed)
-            g = E.guided_sample(run, n, obj, stop_t=0.8, steps=steps, seed=seed)
-            u = E.guided_sample(run, n, obj, stop_t=-1.0, steps=steps, seed=seed)
+            g = E.guided_sample(run, obj, n_points=n, stop_t=0.8, steps=steps, seed=seed)
+            u = E.guided_sample(run, obj, n_points=n, stop_t=-1.0, steps=steps, seed=seed)
             row = {"task": task, "n_points": n, "loss": obj.loss,
                    "method": obj.emd_method(n) if obj.loss == "emd" else "nearest",
                    "seconds": g["seconds"], "objective_seconds": g["objective_seconds"],
@@ -97,8 +97,8 @@ def bench_opt_n(run, dress: np.ndarray, n: int, samples: int, steps: int, seed: 
     obj = E.make_objective("pointcloud", dress[:, 2:5], seed=seed)
     rows = []
     for opt_n in (0, 1, 2, 4):
-        r = E.guided_sample(run, n, obj, stop_t=0.8 if opt_n else -1.0, opt_n=opt_n, steps=steps, seed=seed,
-                            n_samples=samples)
+        r = E.guided_sample(run, obj, n_points=n, stop_t=0.8 if opt_n else -1.0, opt_n=opt_n, steps=steps,
+                            seed=seed, n_samples=samples)
         d = metrics.pairwise_chamfer([p for p in r["xyz"]])
         div = float(d[np.triu_indices(samples, 1)].mean())
         row = {"opt_n": opt_n, "objective_mean": float(np.mean(r["objective"])),
@@ -113,7 +113,7 @@ def bench_emd(gs: dict[str, np.ndarray], sizes, seed: int) -> list[dict]:
     import torch
 
     from gp_data.analysis import metrics
-    from gp_data.train import objectives as O
+    from gp_data.analysis import metrics_torch as MT
 
     names = sorted(gs)
     rng = np.random.default_rng(seed)
@@ -123,16 +123,16 @@ def bench_emd(gs: dict[str, np.ndarray], sizes, seed: int) -> list[dict]:
         b = metrics.resample(gs[names[-1]][:, 2:5], n, rng)
         ta, tb = torch.from_numpy(a).float(), torch.from_numpy(b).float()
         t = time.perf_counter()
-        exact = float(O.emd_exact(ta, tb))
+        exact = float(MT.emd_exact(ta, tb))
         t_exact = time.perf_counter() - t
         for rel in (1e-3, 2e-3, 5e-3, 1e-2):
-            st = O.SinkhornState()
+            st = MT.SinkhornState()
             t = time.perf_counter()
-            v = float(O.emd_sinkhorn(ta, tb, rel_eps=rel, state=st))
+            v = float(MT.emd_sinkhorn(ta, tb, rel_eps=rel, state=st))
             t_sk = time.perf_counter() - t
             it_cold = st.iterations
             t = time.perf_counter()
-            O.emd_sinkhorn(ta + 0.5, tb, state=st)
+            MT.emd_sinkhorn(ta + 0.5, tb, state=st)
             t_warm = time.perf_counter() - t
             row = {"n_points": n, "rel_eps": rel, "exact_cm": exact, "exact_seconds": t_exact, "sinkhorn_cm": v,
                    "rel_error": v / exact - 1, "sinkhorn_seconds": t_sk, "iterations": it_cold,

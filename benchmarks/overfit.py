@@ -49,6 +49,7 @@ sys.path.insert(0, str(REPO / "tests"))
 
 
 SQUARED = {}  # (run, ema) -> mean squared-distance Chamfer (cm^2) of the last evaluation
+SHIFT = [1.0]  # the sampler's time shift (--shift)
 
 
 def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, seed: int = 0) -> float:
@@ -58,14 +59,15 @@ def evaluate(run_dir: Path, garments: list[dict], steps: int, use_ema: bool, see
     convention of the generation metrics) of the same nearest garment in ``SQUARED``.
     """
     from gp_data.analysis.metrics import chamfer
-    from gp_data.train.sample import chamfer_distance, load_run, sample
+    from gp_data.train.sample import load_run, sample
 
     run = load_run(run_dir, use_ema=use_ema)
     cds, sq = [], []
     for k, g in enumerate(garments):  # loop over a handful of garments
-        out = sample(run_dir, n_points=len(g["xyz"]), caption=g["caption"], steps=steps, seed=seed + k,
-                     write=False, run=run)
-        d = [chamfer_distance(out["xyz"][0], h["xyz"]) for h in garments]
+        out = sample(run_dir, n_points=len(g["xyz"]), caption=g["caption"], steps=steps, shift=SHIFT[0],
+                     seed=seed + k, write=False, run=run)
+        # plain distances, half the sum of the two means: this benchmark's historical figure
+        d = [0.5 * chamfer(out["xyz"][0], h["xyz"], squared=False) for h in garments]
         j = int(np.argmin(d))
         cds.append(d[j])
         sq.append(chamfer(out["xyz"][0], garments[j]["xyz"], squared=True))
@@ -83,6 +85,10 @@ def main(argv=None) -> int:
     ap.add_argument("--max-points", type=int, default=128)
     ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--sample-steps", type=int, default=100)
+    ap.add_argument("--shift", type=float, default=1.0, help="sampler time shift (1/0.3 is the official sampler's)")
+    ap.add_argument("--arch", default="paper", choices=["paper", "dit"],
+                    help="paper: RMSNorm, SwiGLU, t in [0, 1] (the defaults); dit: LayerNorm, GELU, 1000 t")
+    ap.add_argument("--full-captions", action="store_true", help="train on full captions (no keyword subsets)")
     ap.add_argument("--depth", type=int, default=2)
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--lr", type=float, default=6e-3)
@@ -126,7 +132,10 @@ def main(argv=None) -> int:
                       batch_particles=budget, steps=a.steps, warmup_steps=a.warmup, lr=a.lr, lr_schedule="cosine",
                       ema_decay=a.ema, repeat=a.repeat, num_workers=a.workers, ot_jitter=a.ot_jitter, t_sampler=a.t_sampler,
                       t_mean=a.t_mean, t_std=a.t_std, pairing=a.pairing,
-                      caption_dropout=0.0, split="all", seed=0, ckpt_every=10**6, keep_checkpoints=0, quiet=True)
+                      caption_dropout=0.0, split="all", seed=0, ckpt_every=10**6, keep_checkpoints=0, quiet=True,
+                      caption_subsets=not a.full_captions, val_every=0,
+                      **({} if a.arch == "paper" else {"norm": "layer", "swiglu": False, "time_scale": 1000.0}))
+    SHIFT[0] = a.shift
     run = out / "run"
     if run.exists():
         import shutil

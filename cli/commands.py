@@ -297,8 +297,9 @@ def train(dataset, config_file, out_dir, resume, steps, quiet):
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--n-points", type=int, required=True, help="Particles per sample.")
 @click.option("--caption", default=None, help="Text condition, e.g. 'dress; with sleeves'.")
-@click.option("--steps", default=100, show_default=True, help="Euler steps.")
-@click.option("--shift", default=1.0, show_default=True, help="Time shift of the step grid.")
+@click.option("--steps", default=250, show_default=True, help="Euler steps (the official sampler's 250).")
+@click.option("--shift", default=round(1 / 0.3, 4), show_default=True,
+              help="Time shift of the step grid (1/0.3: the official sampler's shift 0.3; 1 = uniform).")
 @click.option("--cfg-scale", default=1.0, show_default=True, help="Classifier-free guidance scale.")
 @click.option("--n-samples", default=1, show_default=True)
 @click.option("--seed", default=0, show_default=True)
@@ -311,10 +312,11 @@ def sample(run_dir, out, n_points, caption, steps, shift, cfg_scale, n_samples, 
       gpdata sample runs/tiny out/samples --n-points 1024 --caption "skirt" --n-samples 4
       gpdata show out/samples/sample.parquet --png sample.png
     """
+    from gp_data.train.config import SampleConfig
     from gp_data.train.sample import sample as draw
 
-    r = draw(run_dir, n_points, caption=caption, steps=steps, seed=seed, shift=shift, cfg_scale=cfg_scale,
-             n_samples=n_samples, out_dir=out)
+    r = draw(run_dir, n_points, SampleConfig(caption=caption, steps=steps, seed=seed, shift=shift, cfg_scale=cfg_scale,
+                                             n_samples=n_samples), out_dir=out)
     click.echo(f"{n_samples} sample(s) of {n_points} particles -> {r.get('parquet', out)}")
 
 
@@ -340,10 +342,12 @@ def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, ca
     Example:
       gpdata edit runs/tiny out/edit --task complete --observation partial.ply --n-points 1024
     """
+    from gp_data.train.config import EditConfig
     from gp_data.train.edit import edit_from_files
 
     kw = {k: v for k, v in dict(stop_t=stop_t, opt_n=opt_n, lr=lr, steps=steps).items() if v is not None}
-    r = edit_from_files(run_dir, task, observation, n_points, out, caption=caption, seed=seed, **kw)
+    r = edit_from_files(run_dir, observation, out, EditConfig(task=task, n_points=n_points).replace(
+        caption=caption, seed=seed, **kw))
     click.echo(f"{task}: objective {r['objective_mean']:.4g} vs unguided {r['objective_unguided_mean']:.4g} "
                f"(ratio {r['ratio']:.3f}) -> {out}")
 
@@ -352,7 +356,10 @@ def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, ca
 @click.command(name="eval")
 @click.argument("generated", type=click.Path(exists=True, path_type=Path))
 @click.argument("reference", type=click.Path(exists=True, path_type=Path))
-@click.option("--n-points", default=2048, show_default=True, help="Points per set (resampled).")
+@click.option("--n-points", type=int, default=None,
+              help="Points per set (resampled; default: the convention's, 8192 for paper, 2048 for cm).")
+@click.option("--convention", type=click.Choice(["paper", "cm"]), default="paper", show_default=True,
+              help="paper: metres and MMD x10^3 as in the paper's Table 1; cm: MMD in cm^2.")
 @click.option("--split", default="all", show_default=True, help="Split of a data-set source.")
 @click.option("--max-sets", type=int, default=None, help="Seeded random subset per side.")
 @click.option("--seed", default=0, show_default=True)
@@ -362,13 +369,14 @@ def edit(run_dir, out, task, observation, n_points, stop_t, opt_n, lr, steps, ca
               "set with pattern tables.")
 @quiet_option
 @library_errors
-def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, patterns, quiet):
+def eval_cmd(generated, reference, n_points, convention, split, max_sets, seed, as_json, patterns, quiet):
     """COV, MMD and 1-NNA (Chamfer) of generated garments against references; with --patterns the
     sewing-pattern metrics.
 
     \b
     Example:
-      gpdata eval out/samples out/sim --split val --n-points 2048
+      gpdata eval out/samples out/sim --split val
+      gpdata eval out/samples out/sim --split val --convention cm --n-points 2048
       gpdata eval out/sim out/sim --patterns
     """
     if patterns:
@@ -378,12 +386,13 @@ def eval_cmd(generated, reference, n_points, split, max_sets, seed, as_json, pat
     from gp_data.train.evaluate import evaluate_sets
 
     r = evaluate_sets(generated, reference, n_points=n_points, seed=seed, progress=not quiet, split=split,
-                      max_sets=max_sets)
+                      max_sets=max_sets, convention=convention)
     if as_json:
         echo_json(r)
     else:
-        click.echo(f"COV {r['cov']:.1f}%  MMD {r['mmd']:.4g} cm2  1-NNA {r['one_nna']:.1f}%  "
-                   f"({r['n_generated']} generated vs {r['n_reference']} reference, {n_points} points)")
+        mmd = f"MMD(x10^3) {r['mmd_x1e3']:.3f}" if convention == "paper" else f"MMD {r['mmd']:.4g} cm2"
+        click.echo(f"COV {r['cov']:.1f}%  {mmd}  1-NNA {r['one_nna']:.1f}%  "
+                   f"({r['n_generated']} generated vs {r['n_reference']} reference, {r['n_points']} points)")
 
 
 # sewing-pattern commands live in their own modules

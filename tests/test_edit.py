@@ -14,6 +14,7 @@ torch = pytest.importorskip("torch")
 from conftest_train import make_dataset, one_torch_thread  # noqa: F401  (real fixtures; autouse fixture)
 
 from gp_data.analysis import metrics
+from gp_data.analysis import metrics_torch as MT
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.train import edit as E
 from gp_data.train import objectives as O
@@ -67,13 +68,13 @@ def _real_pair(garments, k=300):
 def test_torch_objectives_match_the_numpy_metrics(garments):
     a, b = _real_pair(garments)
     ta, tb = torch.from_numpy(a), torch.from_numpy(b)
-    assert float(O.chamfer(ta, tb)) == pytest.approx(metrics.chamfer(a, b), rel=1e-12)
-    assert float(O.one_sided_chamfer(ta, tb)) == pytest.approx(metrics.one_sided_chamfer(a, b), rel=1e-12)
-    assert float(O.emd_exact(ta, tb)) == pytest.approx(metrics.emd_exact(a, b), rel=1e-12)
+    assert float(MT.chamfer(ta, tb)) == pytest.approx(metrics.chamfer(a, b), rel=1e-12)
+    assert float(MT.one_sided_chamfer(ta, tb)) == pytest.approx(metrics.one_sided_chamfer(a, b), rel=1e-12)
+    assert float(MT.emd_exact(ta, tb)) == pytest.approx(metrics.emd_exact(a, b), rel=1e-12)
     # blocked nearest neighbours (several blocks) agree with a k-d tree
     from scipy.spatial import cKDTree
 
-    idx, d2 = O.nearest(ta, tb, block=37)
+    idx, d2 = MT.nearest(ta, tb, block=37)
     dd, _jj = cKDTree(b).query(a)
     np.testing.assert_allclose(d2.numpy(), dd ** 2, rtol=1e-9, atol=1e-9)
     assert (np.linalg.norm(b[idx.numpy()] - a, axis=1) <= dd + 1e-9).all()
@@ -83,16 +84,16 @@ def test_sinkhorn_is_close_to_the_exact_emd_on_real_garments(garments):
     a, b = _real_pair(garments)
     exact = metrics.emd_exact(a, b)
     ta, tb = torch.from_numpy(a).float(), torch.from_numpy(b).float()
-    approx = float(O.emd_sinkhorn(ta, tb, rel_eps=1e-3))
+    approx = float(MT.emd_sinkhorn(ta, tb, rel_eps=1e-3))
     # a feasible plan costs at least the optimum; entropic blur adds a little
     assert exact * (1 - 1e-4) <= approx <= exact * 1.02, (exact, approx)
     # blocked without the cost cache == one cached block
-    st1, st2 = O.SinkhornState(), O.SinkhornState()
-    v1 = float(O.emd_sinkhorn(ta, tb, block=64, cache_bytes=0, state=st1))
-    v2 = float(O.emd_sinkhorn(ta, tb, state=st2))
+    st1, st2 = MT.SinkhornState(), MT.SinkhornState()
+    v1 = float(MT.emd_sinkhorn(ta, tb, block=64, cache_bytes=0, state=st1))
+    v2 = float(MT.emd_sinkhorn(ta, tb, state=st2))
     assert v1 == pytest.approx(v2, rel=1e-4)
     # a warm start from the converged potentials needs far fewer iterations
-    O.emd_sinkhorn(ta + 0.01, tb, state=st2)
+    MT.emd_sinkhorn(ta + 0.01, tb, state=st2)
     assert st2.iterations < st2.history[0] / 3
 
 
@@ -104,8 +105,8 @@ def test_sinkhorn_gradient_is_the_fixed_plan_gradient(p):
     eps = 2.0 if p == 1 else 40.0  # large enough to converge to 1e-10 in a few hundred iterations
     a1 = a.clone().requires_grad_()
     b1 = b.clone().requires_grad_()
-    O.emd_sinkhorn(a1, b1, eps=eps, p=p, tol=1e-10, max_iter=20000, block=16, cache_bytes=0).backward()
-    f, gg, _, err = O.sinkhorn_potentials(a, b, eps, p, 20000, 1e-10)
+    MT.emd_sinkhorn(a1, b1, eps=eps, p=p, tol=1e-10, max_iter=20000, block=16, cache_bytes=0).backward()
+    f, gg, _, err = MT.sinkhorn_potentials(a, b, eps, p, 20000, 1e-10)
     assert err < 1e-9
     a2, b2 = a.clone().requires_grad_(), b.clone().requires_grad_()
     c = torch.cdist(a2, b2) ** p
@@ -115,19 +116,19 @@ def test_sinkhorn_gradient_is_the_fixed_plan_gradient(p):
     torch.testing.assert_close(b1.grad, b2.grad, rtol=1e-9, atol=1e-12)
     # and it is a descent direction of the entropic EMD itself
     step = a - 0.05 * a1.grad / a1.grad.norm()
-    assert float(O.emd_sinkhorn(step, b, eps=eps, p=p)) < float(O.emd_sinkhorn(a, b, eps=eps, p=p))
+    assert float(MT.emd_sinkhorn(step, b, eps=eps, p=p)) < float(MT.emd_sinkhorn(a, b, eps=eps, p=p))
 
 
 def test_exact_emd_gradient_moves_matched_pairs_together():
     g = torch.Generator().manual_seed(1)
     a = (torch.randn(50, 2, generator=g, dtype=torch.float64) * 5).requires_grad_()
     b = torch.randn(50, 2, generator=g, dtype=torch.float64) * 5
-    val, (r, c) = O.emd_exact(a, b, reduction="sum", return_assignment=True)
+    val, (r, c) = MT.emd_exact(a, b, reduction="sum", return_assignment=True)
     val.backward()
     d = (a.detach()[r] - b[c])
     np.testing.assert_allclose(a.grad[r].numpy(), (d / d.norm(dim=1, keepdim=True)).numpy(), rtol=1e-12)
     with pytest.raises(ValueError):
-        O.emd_exact(a, b[:10])
+        MT.emd_exact(a, b[:10])
 
 
 def test_views_and_projections():
@@ -154,16 +155,16 @@ def test_views_and_projections():
 # ----------------------------------------------------------------------------- Algorithm 1
 def test_unguided_is_exactly_the_plain_sampler(run, run_dir):
     obj = E.make_objective("pointcloud", np.zeros((10, 3)))
-    res = E.guided_sample(run, 64, obj, stop_t=-1.0, steps=12, seed=5, n_samples=2)
-    ref = sample(run_dir, 64, steps=12, seed=5, n_samples=2, write=False, run=run)
+    res = E.guided_sample(run, obj, n_points=64, stop_t=-1.0, steps=12, seed=5, n_samples=2)
+    ref = sample(run_dir, 64, steps=12, shift=1.0, seed=5, n_samples=2, write=False, run=run)  # edit's grid
     assert np.array_equal(res["particles"], ref["particles"])
     assert res["guided_steps"] == 0 and res["trace"] == []
 
 
 def test_guided_sampling_is_deterministic(run, garments):
     obj = E.make_objective("complete", garments[1][:60, 2:5])
-    a = E.guided_sample(run, 64, obj, stop_t=0.5, steps=10, seed=2)
-    b = E.guided_sample(run, 64, obj, stop_t=0.5, steps=10, seed=2)
+    a = E.guided_sample(run, obj, n_points=64, stop_t=0.5, steps=10, seed=2, shift=1.0)
+    b = E.guided_sample(run, obj, n_points=64, stop_t=0.5, steps=10, seed=2, shift=1.0)
     assert np.array_equal(a["particles"], b["particles"])
     assert a["guided_steps"] == 6  # t = 0, 0.1, ..., 0.5
 
@@ -186,7 +187,7 @@ TASK_RESULTS = {}
 @pytest.mark.parametrize("task", ["pointcloud", "complete", "pattern", "silhouette"])
 def test_each_task_lowers_its_objective_against_unguided_sampling(run, garments, task):
     g = garments[-1]  # the dress
-    res = E.edit(run, task, _observation(task, g), N, stop_t=0.8, steps=STEPS, seed=0, n_samples=8)
+    res = E.edit(run, _observation(task, g), task=task, n_points=N, stop_t=0.8, steps=STEPS, seed=0, n_samples=8)
     guided, unguided = np.array(res["guided"]["objective"]), np.array(res["unguided"]["objective"])
     TASK_RESULTS[task] = (guided, unguided)
     print(f"{task}: guided {np.round(guided, 2)} unguided {np.round(unguided, 2)} "
@@ -285,7 +286,8 @@ def test_edit_from_files_writes_results_and_summary(tmp_path, run_dir, dataset, 
     shard = min((dataset / "particles").glob("*.parquet"))
     ds = GarmentDataset(dataset, split="all", normalize=False)
     out = tmp_path / "pattern"
-    s = E.edit_from_files(run_dir, "pattern", shard, 128, out, stop_t=0.8, steps=12, garment=ds.names[2], seed=3)
+    s = E.edit_from_files(run_dir, shard, out, task="pattern", n_points=128, stop_t=0.8, steps=12,
+                          garment=ds.names[2], seed=3)
     assert s["observation"]["garment"] == ds.names[2]
     assert s["observation"]["n_observed"] == len(garments[2])
     assert json.loads((out / "edit.json").read_text())["objective"] == s["objective"]
@@ -296,9 +298,9 @@ def test_edit_from_files_writes_results_and_summary(tmp_path, run_dir, dataset, 
 
     png = tmp_path / "sil.png"
     E.write_silhouette(png, O.Projection.view("left")(garments[3]), resolution=96, view="left")
-    s2 = E.edit_from_files(run_dir, "silhouette", png, 96, tmp_path / "sil", stop_t=0.8, steps=12,
+    s2 = E.edit_from_files(run_dir, png, tmp_path / "sil", task="silhouette", n_points=96, stop_t=0.8, steps=12,
                            n_samples=2, baseline=False)
     assert s2["view"] == "left" and s2["objective_unguided"] is None and len(s2["objective"]) == 2
     assert s2["observation"]["n_observed"] == 96 and s2["settings"]["emd_method"] == "exact"
     with pytest.raises(ConfigError):
-        E.edit_from_files(run_dir, "sculpt", png, 96, tmp_path / "x")
+        E.edit_from_files(run_dir, png, tmp_path / "x", task="sculpt", n_points=96)

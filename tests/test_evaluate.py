@@ -125,3 +125,21 @@ def test_bad_sources(tmp_path):
     with pytest.raises(GarmentError) as e:
         load_sets(tmp_path / "empty" / "panels.parquet")
     assert e.value.category == "schema_violation" and e.value.field == "x,y,z"
+
+
+def test_paper_convention_is_metres_at_8192_points(dataset):
+    """The default is the paper's scale: metres (MMD ×10³ as Table 1 prints it), 8,192 points; ``cm``
+    differs only by the unit (1 m² = 10⁴ cm²), COV and 1-NNA not at all."""
+    sets = load_sets(dataset)
+    half = len(sets) // 2
+    gen, ref = sets[:half], sets[half:]
+    paper = evaluate_sets(gen, ref, progress=False, pattern=False)
+    assert paper["convention"] == "paper" and paper["n_points"] == 8192 and paper["mmd_unit"] == "m^2"
+    assert paper["mmd_x1e3"] == pytest.approx(1e3 * paper["mmd"])
+    cm = evaluate_sets(gen, ref, n_points=8192, progress=False, pattern=False, convention="cm")
+    assert cm["mmd"] == pytest.approx(1e4 * paper["mmd"], rel=1e-9)
+    assert (cm["cov"], cm["one_nna"]) == (paper["cov"], paper["one_nna"])
+    # different real garments sit at the magnitude of the paper's Table 1 (MMD ×10³ between 1 and 50)
+    assert 1.0 < paper["mmd_x1e3"] < 50.0, paper["mmd_x1e3"]
+    with pytest.raises(ValueError):
+        evaluate_sets(gen, ref, progress=False, convention="inch")

@@ -15,13 +15,13 @@ torch = pytest.importorskip("torch")
 
 pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_dataset)
 
+from gp_data.analysis.metrics import chamfer
 from gp_data.dataset.format import arrow_schema
 from gp_data.errors import ConfigError
-from gp_data.train.config import TrainConfig
+from gp_data.train.config import SampleConfig, TrainConfig
 from gp_data.train.data import GarmentDataset
 from gp_data.train.sample import (
     assign_particles,
-    chamfer_distance,
     interpolate,
     load_run,
     sample,
@@ -179,15 +179,15 @@ def test_untrained_sample_is_the_unnormalised_noise(train_dataset, tmp_path):
 
 
 def test_interpolation_endpoints_and_counts(straight_run, tmp_path):
-    res = interpolate(straight_run, (40, 60), caption="pants", n_frames=5, seeds=(1, 2), steps=4,
+    res = interpolate(straight_run, (40, 60), SampleConfig(caption="pants", steps=4), n_frames=5, seeds=(1, 2),
                       out_dir=tmp_path)
     assert res["counts"] == [40, 45, 50, 55, 60]
     assert [len(f) for f in res["frames"]] == res["counts"]
     a, b = res["endpoints"]
     # frame 0 is sample a and the last frame sample b, up to particle order (equivariant model)
-    assert chamfer_distance(res["frames"][0][:, :5], a[:, :5]) < 1e-3
-    assert chamfer_distance(res["frames"][-1][:, :5], b[:, :5]) < 1e-3
-    assert chamfer_distance(res["frames"][2][:, :5], a[:, :5]) > 1e-2
+    assert chamfer(res["frames"][0][:, :5], a[:, :5]) < 1e-6
+    assert chamfer(res["frames"][-1][:, :5], b[:, :5]) < 1e-6
+    assert chamfer(res["frames"][2][:, :5], a[:, :5]) > 1e-4
     assert pq.read_table(res["parquet"]).num_rows == sum(res["counts"])
 
 
@@ -207,11 +207,3 @@ def test_assignment_dense_vs_sparse_and_slerp():
     np.testing.assert_allclose(slerp(za, zb, 1.0), zb, atol=1e-6)
     mid = slerp(za, zb, 0.5)
     assert abs(np.linalg.norm(mid) - np.linalg.norm(za)) < 0.1 * np.linalg.norm(za)
-
-
-def test_chamfer_matches_brute_force():
-    rng = np.random.default_rng(1)
-    a, b = rng.normal(size=(40, 3)), rng.normal(size=(55, 3))
-    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
-    assert chamfer_distance(a, b) == pytest.approx(0.5 * (d.min(1).mean() + d.min(0).mean()))
-    assert chamfer_distance(a, a) == 0.0

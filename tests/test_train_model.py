@@ -108,11 +108,14 @@ def test_config_sizes_and_parameter_counts():
     # meta-device counts equal an allocated model's count
     cfg = TrainConfig(model="tiny", text_encoder="hash", hash_dim=64)
     assert count_parameters(cfg, text_dim=64) == sum(p.numel() for p in build_model(cfg, 64).parameters())
-    # XL: 28 blocks of width 1152 — analytic count of a block, checked against the meta model
+    # XL, the paper's LightningDiT-XL: 28 blocks of width 1152, RMSNorm, SwiGLU of hidden ⌊2/3 · 4W⌋ —
+    # analytic count of a block, checked against the meta model
     W, D, T = 1152, 1152 // 16, 768
+    H = int(2 / 3 * 4 * W)
+    assert H == 3072
     block = (3 * W * W + 3 * W) + (W * W + W) + 2 * D  # self-attention + qk-norm
-    block += 2 * W + (W * W + W) + (2 * W * W + 2 * W) + (W * W + W) + 2 * D  # cross-attention
-    block += (4 * W * W + 4 * W) + (4 * W * W + W) + (6 * W * W + 6 * W)  # MLP + adaLN
+    block += W + (W * W + W) + (2 * W * W + 2 * W) + (W * W + W) + 2 * D  # cross-attention (RMSNorm weight)
+    block += (W * 2 * H + 2 * H) + (H * W + W) + (6 * W * W + 6 * W)  # SwiGLU MLP + adaLN
     rest = (6 * W + W) + (256 * W + W + W * W + W) + (T * W + W) + W + (2 * W * W + 2 * W) + (6 * W + 6)
     assert table["xl"] == 28 * block + rest
     with pytest.raises(ConfigError):

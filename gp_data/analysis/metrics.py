@@ -17,6 +17,10 @@ neighbours come from cKDTrees, never a dense |a| x |b| matrix.
 EMD (used by guided editing): :func:`emd_exact` solves the assignment problem exactly
 (dense cost, small sets); :func:`emd_sinkhorn` approximates it with log-domain entropic
 optimal transport computed in row blocks (memory ``O(block · m)``).
+
+The differentiable torch versions of the same distances, with the same defaults (:data:`SINKHORN`,
+:data:`EMD_EXACT_MAX`), are in :mod:`gp_data.analysis.metrics_torch` (kept apart so that this
+module needs no torch).
 """
 from __future__ import annotations
 
@@ -232,10 +236,12 @@ def generation_metrics(gen: list, ref: list, n_points: int | None = None, rng: n
 
 
 # ----------------------------------------------------------------------------- EMD
-SCALING = 0.5
-"""Epsilon-scaling factor between Sinkhorn stages (from the largest cost down to ``eps``)."""
-STAGE_ITERS = 10
-"""Sinkhorn iterations per intermediate stage."""
+SINKHORN = {"rel_eps": 1e-3, "scaling": 0.5, "stage_iters": 10, "max_iter": 1000, "tol": 1e-3, "block": 1024,
+            "cache_bytes": 1 << 28}
+"""The Sinkhorn defaults of both the numpy and the torch EMD: final ε = ``rel_eps`` × the largest
+cost, ε-scaling by ``scaling`` per stage with ``stage_iters`` iterations each, at most ``max_iter``
+at the final ε, stop at an L1 row-marginal error ``tol``, cost blocks of ``block`` rows, kept when
+the whole cost fits ``cache_bytes``."""
 EMD_EXACT_MAX = 4096
 """Largest set size :func:`emd_exact` accepts: its dense cost matrix takes n^2 x 8 bytes (128 MiB)."""
 
@@ -276,8 +282,9 @@ def _lse_rows(x: np.ndarray) -> np.ndarray:
     return m + np.log(np.exp(x - m[:, None]).sum(axis=1))
 
 
-def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = 1000, tol: float = 1e-3,
-                 block: int = 1024, cache_bytes: int = 1 << 28, return_info: bool = False):
+def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = SINKHORN["max_iter"],
+                 tol: float = SINKHORN["tol"], block: int = SINKHORN["block"],
+                 cache_bytes: int = SINKHORN["cache_bytes"], return_info: bool = False):
     """Entropic approximation of the EMD (log-domain Sinkhorn with epsilon scaling).
 
     Solves min_P <P, C> - eps·H(P) over couplings with uniform marginals 1/n and 1/m,
@@ -303,7 +310,7 @@ def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = 100
     eps : final entropic regularisation in cost units; None = 1e-3 x the largest cost
         (an upper bound from the two bounding boxes)
     p : 1 (distance) or 2 (squared distance)
-    max_iter : iterations at the final eps (each intermediate stage runs ``STAGE_ITERS``)
+    max_iter : iterations at the final eps (each intermediate stage runs ``SINKHORN['stage_iters']``)
     tol : stop when the L1 error of the row marginals (total mass 1) is below this
     block : rows per cost block
     cache_bytes : keep the cost blocks when they fit in this many bytes
@@ -320,7 +327,7 @@ def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = 100
     lo = np.minimum(a.min(0), b.min(0))
     hi = np.maximum(a.max(0), b.max(0))
     cmax = float(np.linalg.norm(hi - lo)) ** p or 1.0
-    eps_final = float(eps) if eps is not None else 1e-3 * cmax
+    eps_final = float(eps) if eps is not None else SINKHORN["rel_eps"] * cmax
     if eps_final <= 0:
         raise ValueError("eps must be > 0")
     log_a, log_b = -np.log(n), -np.log(m)
@@ -359,13 +366,13 @@ def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = 100
     e = cmax
     while e > eps_final:
         schedule.append(e)
-        e *= SCALING
+        e *= SINKHORN["scaling"]
     schedule.append(eps_final)
     it_total = 0
     err = np.inf
     for k, e in enumerate(schedule):
         last = k == len(schedule) - 1
-        for it in range(max_iter if last else STAGE_ITERS):
+        for it in range(max_iter if last else SINKHORN["stage_iters"]):
             err = update_f(e)
             if last and it > 0 and err < tol:
                 break  # the plan after the previous g-step already met the tolerance

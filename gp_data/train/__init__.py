@@ -6,13 +6,16 @@ Needs the ``train`` extra (torch)::
 
 Modules
 -------
-config  : :class:`TrainConfig` (frozen, stored in every checkpoint)
+config  : :class:`TrainConfig` (frozen, stored in every checkpoint), :class:`SampleConfig`, :class:`EditConfig`
 data    : :class:`GarmentDataset`, :class:`TokenBudgetBatchSampler`, :func:`pad_collate`, :class:`Normalizer`
 models  : :class:`GPF` (DiT over unordered particle sets), :func:`count_parameters`
 text    : text-encoder registry (``hash``, ``minilm``, ``clip``, ``none``)
-flow    : rectified-flow noise, loss, EMA, optimiser/schedule, Euler sampler
+flow    : the one diffusion module: rectified-flow noise, loss, EMA, optimiser/schedule, the guided
+          velocity (classifier-free guidance), the autocast rule, the Euler sampler
 train   : :func:`train` (library entry point), ``python -m gp_data.train.train`` (torchrun-ready)
-sample  : :func:`sample`, :func:`interpolate`, :func:`chamfer_distance`
+sample  : :func:`sample`, :func:`interpolate`
+edit    : objective-guided editing (Algorithm 1); objectives: its projections and losses
+evaluate: generation metrics (``gpdata eval``)
 """
 from __future__ import annotations
 
@@ -23,6 +26,6 @@ except ImportError as e:  # pragma: no cover - exercised only without torch
         "gp_data.train needs PyTorch: install the training extra with `pip install gp_data[train]`"
     ) from e
 
-from gp_data.train.config import MODEL_PRESETS, TrainConfig
+from gp_data.train.config import MODEL_PRESETS, EditConfig, SampleConfig, TrainConfig
 
-__all__ = ["MODEL_PRESETS", "TrainConfig"]
+__all__ = ["MODEL_PRESETS", "EditConfig", "SampleConfig", "TrainConfig"]

@@ -36,7 +36,11 @@ T_SAMPLERS = ("random", "stratified")
 # Fields that may change between a run and its resumption: they steer the process, not the maths
 # (except ``steps`` under lr_schedule="cosine", where a new total re-shapes the remaining decay).
 RESUMABLE_FIELDS = frozenset(
-    {"steps", "num_workers", "cache_dir", "rowgroup_cache_mb", "quiet", "log_every", "ckpt_every", "keep_checkpoints"})
+    {"steps", "num_workers", "cache_dir", "rowgroup_cache_mb", "quiet", "log_every", "ckpt_every", "keep_checkpoints",
+     "val_every", "val_garments", "tensorboard"})
+NORMS = ("rms", "layer")
+NULL_CAPTIONS = ("auto", "learned", "empty")
+PAD_TOKENS = ("auto", "batch", "max")
 
 
 @dataclass(frozen=True)
@@ -48,8 +52,12 @@ class TrainConfig(ConfigFile):
     width: int | None = None
     heads: int | None = None
     mlp_ratio: float = 4.0
-    swiglu: bool = False
-    """SwiGLU MLP (hidden = 2/3 · mlp_ratio · width, rounded up to a multiple of 8) instead of GELU."""
+    swiglu: bool = True
+    """SwiGLU MLP of hidden ⌊2/3 · mlp_ratio · width⌋ (the paper's LightningDiT); False: GELU (DiT)."""
+    norm: str = "rms"
+    """Block normalisation: ``rms`` (RMSNorm, the paper's LightningDiT) or ``layer`` (LayerNorm, DiT)."""
+    time_scale: float = 1.0
+    """The time embedding sees ``time_scale · t``: 1 (t in [0, 1], the official code) or 1000 (DiT)."""
     qk_norm: bool = True
     """RMS-normalise queries and keys per head (stabilises attention logits at large width)."""
     max_points: int = 8192
@@ -64,7 +72,17 @@ class TrainConfig(ConfigFile):
     clip_path: str | None = None
     """Local folder with CLIP text weights (``transformers`` format) for ``text_encoder="clip"``."""
     caption_dropout: float = 0.1
-    """Probability of replacing a caption by the learned null context (classifier-free guidance)."""
+    """Probability of dropping a caption (classifier-free guidance), see ``null_caption``."""
+    caption_subsets: bool = True
+    """Train on a random subset of each caption's keyword phrases, drawn per (seed, epoch, garment)
+    (gp_data.stages.captions.sample_caption; the paper's supplementary A.3); False: full captions."""
+    null_caption: str = "auto"
+    """What a dropped caption becomes: ``learned`` (a learned null token the context is always
+    prefixed with), ``empty`` (the encoding of the empty caption, the paper's CLIP scheme) or
+    ``auto`` (``empty`` with CLIP, ``learned`` otherwise)."""
+    pad_tokens: str = "auto"
+    """Text tokens: ``max`` (always ``text_max_tokens`` tokens, all attended: CLIP's 77), ``batch``
+    (padded to the batch's longest, padding masked) or ``auto`` (``max`` with CLIP, else ``batch``)."""
 
     # --- rectified flow ----------------------------------------------------------------
     t_mean: float = 0.0
@@ -112,6 +130,13 @@ class TrainConfig(ConfigFile):
     """Per-process budget of decoded row groups kept (LRU) when reading the shards directly."""
     mixed_precision: str = "auto"
     """``auto`` (bf16 autocast on CUDA, fp32 on CPU), ``bf16`` (CUDA only) or ``no``."""
+    val_every: int = 500
+    """Every this many steps (and at the end) log the flow loss on the ``val`` split (fixed noise and
+    times, so the numbers are comparable across steps) as ``val_loss`` in log.jsonl; 0 disables."""
+    val_garments: int = 64
+    """Validation garments used (a fixed seeded subset when the split has more)."""
+    tensorboard: bool = True
+    """Also write the loss curves to ``RUN/tensorboard`` when the ``tensorboard`` package is importable."""
 
     # --- bookkeeping -------------------------------------------------------------------
     log_every: int = 1
@@ -132,6 +157,14 @@ class TrainConfig(ConfigFile):
             raise ConfigError("mlp_ratio must be > 0")
         if self.max_points < 1:
             raise ConfigError("max_points must be >= 1")
+        if self.norm not in NORMS:
+            raise ConfigError(f"norm must be one of {NORMS}, got {self.norm!r}")
+        if self.time_scale <= 0:
+            raise ConfigError("time_scale must be > 0")
+        if self.null_caption not in NULL_CAPTIONS or self.pad_tokens not in PAD_TOKENS:
+            raise ConfigError(f"null_caption must be one of {NULL_CAPTIONS} and pad_tokens one of {PAD_TOKENS}")
+        if self.val_every < 0 or self.val_garments < 1:
+            raise ConfigError("val_every must be >= 0 and val_garments >= 1")
         if self.text_encoder not in TEXT_ENCODERS:
             raise ConfigError(f"text_encoder must be one of {TEXT_ENCODERS}, got {self.text_encoder!r}")
         if self.text_max_tokens < 1 or self.hash_dim < 1:
@@ -189,6 +222,20 @@ class TrainConfig(ConfigFile):
             h if self.heads is None else int(self.heads),
         )
 
+    @property
+    def null_mode(self) -> str:
+        """``learned`` or ``empty``: :attr:`null_caption` with ``auto`` resolved by the encoder."""
+        if self.null_caption != "auto":
+            return self.null_caption
+        return "empty" if self.text_encoder == "clip" else "learned"
+
+    @property
+    def pad_mode(self) -> str:
+        """``max`` or ``batch``: :attr:`pad_tokens` with ``auto`` resolved by the encoder."""
+        if self.pad_tokens != "auto":
+            return self.pad_tokens
+        return "max" if self.text_encoder == "clip" else "batch"
+
     # --- (de)serialisation: gp_data.config.ConfigFile (to_dict / from_dict / load) ---------
     _section = "train"
     _tuples = ("betas",)
@@ -200,3 +247,98 @@ class TrainConfig(ConfigFile):
         """Fields whose values differ: name -> (self value, other value)."""
         a, b = self.to_dict(), other.to_dict()
         return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """How a trained GPF is integrated: shared by ``sample``, ``interpolate`` and ``edit``.
+
+    The defaults are the official sampler's: 250 Euler steps and time shift 0.3 in its
+    parametrisation, ``1 / 0.3`` in ours (gp_data.train.flow.time_grid).
+    """
+
+    steps: int = 250
+    shift: float = 1.0 / 0.3
+    cfg_scale: float = 1.0
+    """Classifier-free guidance scale (1 = plain conditional, no unconditional pass)."""
+    seed: int = 0
+    """Noise seed; noise is drawn on the CPU so results do not depend on the device."""
+    caption: str | None = None
+    """Text condition (None = unconditional)."""
+    n_samples: int = 1
+    use_ema: bool = True
+    checkpoint: str | None = None
+    """Checkpoint file (name in RUN/checkpoints or a path); None = last.pt."""
+    device: str = "cpu"
+
+    def __post_init__(self):
+        if self.steps < 1 or self.shift <= 0 or self.n_samples < 1:
+            raise ConfigError("steps and n_samples must be >= 1, shift > 0")
+
+    def replace(self, **kw) -> SampleConfig:
+        return dataclasses.replace(self, **kw)
+
+
+EDIT_UPDATES = ("paper", "adam")
+
+
+@dataclass(frozen=True)
+class EditConfig:
+    """Every setting of an objective-guided edit (gp_data.train.edit, the paper's Algorithm 1).
+
+    ``opt_n`` / ``lr`` None take the defaults of the update and loss (gp_data.train.edit.LOSS_DEFAULTS;
+    for ``paper`` the supplementary A.5 ranges). ``update``: ``paper`` is Algorithm 1's step
+    X̂_1 <- X̂_1 − η ∇L on the per-point sum, in units of the data set's length scale of the
+    projected columns; ``adam`` (the default: it converged best on every task measured,
+    docs/editing.md) is the official code's variant (Adam of rate ``lr`` on X̂_1 in model space,
+    the result blended (1 − t) · X̂_1' + t · X̂_1, no re-noising).
+    """
+
+    task: str = "complete"
+    n_points: int = 1024
+    stop_t: float = 0.8
+    """Guide while t <= stop_t (t = 0 is noise); < 0 disables guidance."""
+    opt_n: int | None = None
+    lr: float | None = None
+    update: str = "adam"
+    emd_p: int = 2
+    """EMD guidance cost |a − b|^p: 2 (squared, the official code) or 1."""
+    loss: str | None = None
+    """Override the task's loss (``emd``, ``chamfer``, ``one_sided_chamfer``)."""
+    method: str = "auto"
+    """EMD solver: ``auto``, ``exact`` or ``sinkhorn``."""
+    view: object = None
+    """Silhouette view (a view name, an azimuth in degrees or a (3, 2) matrix); None = the PNG's or front."""
+    bounds: tuple | None = None
+    """Silhouette PNG extent (left, right, bottom, top) cm; None = its gp_data:bounds chunk."""
+    garment: str | None = None
+    """Garment of a multi-garment Parquet observation (default: the first)."""
+    scale: float | None = None
+    """Length unit s (cm) of the ``paper`` step; None = the projection's scale from the run's stats."""
+    baseline: bool = True
+    """Also draw the unguided samples of the same seeds (for the ratio)."""
+    sampler: SampleConfig = SampleConfig(shift=1.0)
+    """Steps, shift, guidance scale, caption, seed, sample count and checkpoint. The shift defaults
+    to 1, Algorithm 1's uniform grid t = δ / T (measured better for guidance than the sampler's
+    shifted grid, docs/editing.md)."""
+
+    def __post_init__(self):
+        if self.n_points < 1:
+            raise ConfigError("n_points must be >= 1")
+        if (self.opt_n is not None and self.opt_n < 0) or (self.lr is not None and self.lr < 0):
+            raise ConfigError("opt_n and lr must be >= 0")
+        if self.update not in EDIT_UPDATES:
+            raise ConfigError(f"update must be one of {EDIT_UPDATES}, got {self.update!r}")
+        if self.emd_p not in (1, 2):
+            raise ConfigError("emd_p must be 1 or 2")
+        if isinstance(self.sampler, dict):
+            object.__setattr__(self, "sampler", SampleConfig(**self.sampler))
+
+    def replace(self, **kw) -> EditConfig:
+        """A copy with fields replaced; SampleConfig fields (steps, seed, caption ...) go to ``sampler``."""
+        inner = {k: kw.pop(k) for k in list(kw) if k in SAMPLE_FIELDS}
+        sampler = kw.pop("sampler", self.sampler)
+        return dataclasses.replace(self, sampler=sampler.replace(**inner) if inner else sampler, **kw)
+
+
+SAMPLE_FIELDS = frozenset(f.name for f in dataclasses.fields(SampleConfig))

@@ -461,7 +461,8 @@ class GarmentDataset(torch.utils.data.Dataset):
         item = {"particles": torch.from_numpy(x), "caption": self.captions[i], "index": i}
         if self.noise is not None and isinstance(key, Key):
             x0, t, keep = self.noise.draw(key.epoch, key.index, len(x), x1=x)
-            item.update(x0=torch.from_numpy(x0), t=t, keep=keep)
+            item.update(x0=torch.from_numpy(x0), t=t, keep=keep,
+                        caption=self.noise.caption(key.epoch, key.index, item["caption"]))
         return item
 
 

@@ -13,10 +13,11 @@ Algorithm (flow convention X_t = t·X_1 + (1 − t)·X_0, noise X_0 at t = 0, da
 
 Outside the guided window the last line is exactly the Euler step X + Δt·v, which is computed as
 such, so ``stop_t < 0`` reproduces :func:`gp_data.train.sample.sample` bit for bit (same seed, same
-initial noise); the re-noising ε comes from a second generator seeded from ``seed``.
+initial noise); the re-noising ε comes from a second generator seeded from ``seed``. Every
+setting is one frozen :class:`~gp_data.train.config.EditConfig`.
 
-Units and the gradient step
----------------------------
+Units and the gradient step (``update="paper"``, the default)
+-------------------------------------------------------------
 ``L`` is evaluated in cm on un-normalised particles (the data-set mean/std stored in the run), as a
 per-point *sum* (the paper's one-sided Chamfer is a sum; a sum keeps the pull on one particle
 independent of the particle count). The model's own space standardises each column separately,
@@ -24,10 +25,13 @@ which would distort distances (u spans the front and back layouts: std 157 cm ag
 on tests/data/sim), so the step is taken isotropically in units of the data set's characteristic
 length ``s`` of the projected columns (:meth:`~gp_data.train.objectives.Projection.scale`): with
 ``z = x_cm / s`` the update is ``z <- z − η ∇_z (L / s^p)``, i.e. ``x_cm <- x_cm − η s^{2−p} ∇L``
-(p = 1 for EMD, 2 for the squared Chamfer losses), mapped back to model space per column. With this
-the paper's learning rates apply (EMD η ∈ [0.02, 0.1], opt_n 1–4; Chamfer η ∈ [0.01, 0.02],
-opt_n ≈ 10): an EMD step moves a particle by about η·s, a Chamfer step shrinks its offset to its
-target by a factor 1 − 2η.
+(p = 2 for the squared Chamfer losses and for the EMD of squared distances, the official code's
+cost and the default ``emd_p``; 1 for the plain EMD), mapped back to model space per column. With
+squared costs the step is unit-free: each matched offset shrinks by the factor 1 − 2η, so the
+paper's ranges (EMD η ∈ [0.02, 0.1], opt_n 1–4; Chamfer η ∈ [0.01, 0.02], opt_n ≈ 10) mean what
+they mean there. ``update="adam"`` is the official code's variant instead (Adam on X̂_1 in model
+space, blended with the unguided estimate by (1 − t), no re-noising). Which converges best on the
+test prior is measured by ``benchmarks/edit.py`` (docs/editing.md).
 
 Tasks (:data:`TASKS`)
 ---------------------
@@ -59,13 +63,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gp_data.analysis.metrics import resample
 from gp_data.dataset.format import VALUE_COLUMNS
 from gp_data.dataset.io import atomic_write, write_bytes, write_text
 from gp_data.dataset.reader import read_table, select_garment
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.stages.meshio import read_ply_vertices
-from gp_data.train.flow import time_grid
+from gp_data.train.config import EditConfig
+from gp_data.train.flow import guided_velocity, time_grid
 from gp_data.train.objectives import Objective, Projection, view_matrix
+from gp_data.train.sample import as_run, condition, split_sample, write_samples
 
 
 # ----------------------------------------------------------------------------- tasks
@@ -87,13 +94,15 @@ TASKS = {
 }
 
 LOSS_DEFAULTS = {
-    # the paper's supplementary "Objective Guided Editing Hyperparameters"
-    "emd": {"lr": 0.05, "opt_n": 2},
-    "chamfer": {"lr": 0.015, "opt_n": 10},
-    "one_sided_chamfer": {"lr": 0.015, "opt_n": 10},
+    # paper: the supplementary's "Objective Guided Editing Hyperparameters" (A.5)
+    "paper": {"emd": {"lr": 0.05, "opt_n": 2}, "chamfer": {"lr": 0.015, "opt_n": 10},
+              "one_sided_chamfer": {"lr": 0.015, "opt_n": 10}},
+    # adam: the official code's FlowDPS (Adam on X̂_1 in model space, blended by (1 − t)); the official
+    # rate 1 diverged on the test prior (guided/unguided 1.6 on completion), 0.1 was best of 0.01-1
+    "adam": {"emd": {"lr": 0.1, "opt_n": 2}, "chamfer": {"lr": 0.1, "opt_n": 10},
+             "one_sided_chamfer": {"lr": 0.1, "opt_n": 10}},
 }
-DEFAULT_STEPS = 250
-DEFAULT_STOP_T = 0.8
+"""Default (η, opt_n) per update rule and loss (benchmarks/edit.py --skip time opt_n emd; docs/editing.md)."""
 
 
 def get_task(task: str) -> Task:
@@ -103,7 +112,7 @@ def get_task(task: str) -> Task:
 
 
 def make_objective(task: str, observation: np.ndarray, view="front", loss: str | None = None,
-                   method: str = "auto", seed: int = 0, sinkhorn: dict | None = None) -> Objective:
+                   method: str = "auto", seed: int = 0, sinkhorn: dict | None = None, emd_p: int = 1) -> Objective:
     """The :class:`~gp_data.train.objectives.Objective` of a task.
 
     observation : (m, 3) cm for ``pointcloud`` / ``complete``, (m, 2) for ``pattern`` (u, v) and
@@ -114,7 +123,8 @@ def make_objective(task: str, observation: np.ndarray, view="front", loss: str |
     t = get_task(task)
     proj = {"image": Projection.image, "pattern": Projection.pattern}.get(t.projection)
     projection = proj() if proj else Projection.view(view)
-    return Objective(loss or t.loss, observation, projection, method=method, seed=seed, sinkhorn=sinkhorn or {})
+    return Objective(loss or t.loss, observation, projection, method=method, seed=seed, sinkhorn=sinkhorn or {},
+                     emd_p=emd_p)
 
 
 # ----------------------------------------------------------------------------- files: PNG
@@ -154,8 +164,6 @@ def read_silhouette(path: str | Path, n_points: int, bounds=None, seed: int = 0)
         (foreground count), ``pixel_cm`` (width, height of a pixel)
     """
     from PIL import Image, UnidentifiedImageError
-
-    from gp_data.analysis.metrics import resample
 
     path = Path(path)
     if not path.is_file():
@@ -345,145 +353,161 @@ def load_observation(task: str, path: str | Path, n_points: int, view="front", b
 
 
 # ----------------------------------------------------------------------------- Algorithm 1
-def _velocity(run, x, t, mask, tokens, tmask, keep, cfg_scale: float, autocast: bool) -> torch.Tensor:
-    """v_θ(X, t; c) with optional classifier-free guidance (as in flow.euler_sample), float32."""
-    B = x.shape[0]
-    tt = torch.full((B,), float(t), device=x.device, dtype=torch.float32)
-    with torch.no_grad(), torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
-        if cfg_scale != 1.0 and tokens is not None and bool(keep.any()):
-            v = run.model(torch.cat([x, x]), torch.cat([tt, tt]), torch.cat([mask, mask]),
-                          torch.cat([tokens, tokens]), torch.cat([tmask, tmask]),
-                          torch.cat([keep, torch.zeros_like(keep)])).float()
-            return v[B:] + cfg_scale * (v[:B] - v[B:])
-        return run.model(x, tt, mask, tokens, tmask, keep).float()
+def dps_step(x: torch.Tensor, v: torch.Tensor, t: float, t_next: float, guide, eps: torch.Tensor | None,
+             blend: bool = False) -> torch.Tensor:
+    """One guided step of Algorithm 1 from t to t_next = t + Δt (any (..., C) state).
+
+    X̂_0 = X − t·v, X̂_1 = X + (1 − t)·v; X̂_1' = guide(X̂_1); with ``eps`` the noise estimate is
+    re-noised, X̂_0 <- sqrt(t_next)·X̂_0 + sqrt(1 − t_next)·ε; returns t_next·X̂_1' + (1 − t_next)·X̂_0.
+    ``blend`` (the official code's Adam variant) uses (1 − t)·X̂_1' + t·X̂_1 in place of X̂_1'.
+    """
+    x1 = x + (1.0 - t) * v
+    x0 = x - t * v
+    x1g = guide(x1)
+    if blend:
+        x1g = (1.0 - t) * x1g + t * x1
+    if eps is not None:
+        x0 = math.sqrt(t_next) * x0 + math.sqrt(max(0.0, 1.0 - t_next)) * eps
+    return t_next * x1g + (1.0 - t_next) * x0
 
 
-def _as_run(run, device: str = "cpu"):
-    from gp_data.train.sample import Run, load_run
+class Guide:
+    """X̂_1 -> X̂_1' for one batch: ``opt_n`` steps on each sample's objective (see :func:`guided_sample`)."""
 
-    return run if isinstance(run, Run) else load_run(run, device=device)
+    def __init__(self, objective: Objective, normalizer, config: EditConfig, opt_n: int, lr: float, dev):
+        self.objective, self.config, self.opt_n, self.lr = objective, config, opt_n, lr
+        self.mean = torch.tensor(normalizer.mean[:5], dtype=torch.float32, device=dev)
+        self.std = torch.tensor(normalizer.std[:5], dtype=torch.float32, device=dev)
+        s = config.scale if config.scale is not None else objective.projection.scale(normalizer.std)
+        self.scale = float(s)
+        # paper: z = x_cm / s, z <- z − η ∇_z L(z), i.e. x_cm <- x_cm − η s^(2−p) ∇_cm L (L ~ cm^p)
+        self.step_cm = lr * self.scale ** (2 - objective.guidance_power)
+        self.losses: list[float] = []
+        self.seconds = 0.0
+
+    def _cm(self, y: torch.Tensor) -> torch.Tensor:
+        return torch.cat([y[:, :5] * self.std + self.mean, y[:, 5:]], dim=1)
+
+    def __call__(self, x1: torch.Tensor) -> torch.Tensor:
+        tic = time.perf_counter()
+        self.losses = []
+        out = x1.clone()
+        for b in range(x1.shape[0]):  # loop over samples: each has its own observation matching
+            out[b] = self._adam(x1[b], b) if self.config.update == "adam" else self._paper(x1[b], b)
+        self.seconds += time.perf_counter() - tic
+        return out
+
+    def _paper(self, y: torch.Tensor, b: int) -> torch.Tensor:
+        for k in range(self.opt_n):
+            cm = self._cm(y).detach().requires_grad_(True)
+            (grad,) = torch.autograd.grad(self.objective(cm, key=b), cm)  # per-point sum (guidance reduction)
+            if k == 0:
+                self.losses.append(self.objective.last_value)
+            y = torch.cat([y[:, :5] - self.step_cm * grad[:, :5] / self.std, y[:, 5:]], dim=1)
+        return y
+
+    def _adam(self, y: torch.Tensor, b: int) -> torch.Tensor:
+        z = y[:, :5].detach().clone().requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=self.lr)
+        for k in range(self.opt_n):
+            with torch.enable_grad():
+                loss = self.objective(torch.cat([z * self.std + self.mean, y[:, 5:]], dim=1), key=b)
+                opt.zero_grad()
+                loss.backward()
+            if k == 0:
+                self.losses.append(self.objective.last_value)
+            opt.step()
+        return torch.cat([z.detach(), y[:, 5:]], dim=1)
 
 
-def guided_sample(run, n_points: int, objective: Objective, stop_t: float = DEFAULT_STOP_T,
-                  opt_n: int | None = None, lr: float | None = None, steps: int = DEFAULT_STEPS,
-                  caption: str | None = None, seed: int = 0, shift: float = 1.0, *, n_samples: int = 1,
-                  cfg_scale: float = 1.0, scale: float | None = None, device: str = "cpu",
-                  progress: bool = False) -> dict:
+def guided_sample(run, objective: Objective, config: EditConfig | None = None, progress: bool = False,
+                  **settings) -> dict:
     """Diffusion posterior sampling of a GPF run guided by ``objective`` (the paper's Algorithm 1).
 
     Parameters
     ----------
     run : a :class:`~gp_data.train.sample.Run` or a run folder
-    n_points : particles per sample (N)
     objective : L(A(·), Y) (:func:`make_objective`), evaluated in cm
-    stop_t : guidance while t <= stop_t (t = 0 is noise); < 0 disables guidance
-    opt_n, lr : gradient steps per sampling step and their learning rate η (None = the loss's
-        default, :data:`LOSS_DEFAULTS`); see the module notes for the step's units
-    steps, shift : sampling steps T and time shift of :func:`~gp_data.train.flow.time_grid`
-        (shift 1 = the paper's uniform grid t = δ / T)
-    caption : text conditioning c (None = unconditional)
-    seed : initial noise seed; the same seed gives :func:`~gp_data.train.sample.sample`'s noise
-    n_samples : samples drawn together (a batch of noises from the one seed, like ``sample``)
-    scale : the step's length unit s in cm (default: the projection's scale from the run's stats)
+    config : n_points, stop_t, opt_n, lr, update and the sampler settings
+        (:class:`~gp_data.train.config.EditConfig`); the sampler's seed gives
+        :func:`~gp_data.train.sample.sample`'s noise, the re-noising ε comes from a second
+        generator seeded from it
+    settings : EditConfig / SampleConfig fields overriding ``config`` (``stop_t=0.5, steps=40``)
 
     Returns
     -------
     dict: ``particles`` (S, N, 6) float32 (u, v, x, y, z cm, boundary 0/1), ``uv``, ``xyz``,
     ``boundary``; ``objective`` list of S floats (:meth:`Objective.value` of each final sample:
     EMD cm, Chamfer cm²); ``trace`` list of (t, [objective of X̂_1 per sample]) at each guided step
-    before its first gradient step (mean-reduced, the units of ``objective``); ``seconds``, ``guided_steps``,
+    before its first gradient step (mean-reduced guidance loss); ``seconds``, ``guided_steps``,
     ``objective_seconds`` (time in L and its gradient), ``settings``.
     """
-    from gp_data.train.sample import _context, _split_sample
-
-    run = _as_run(run, device)
-    defaults = LOSS_DEFAULTS[objective.loss]
-    opt_n = defaults["opt_n"] if opt_n is None else int(opt_n)
-    lr = defaults["lr"] if lr is None else float(lr)
-    if n_points < 1 or n_samples < 1:
-        raise ConfigError("n_points and n_samples must be >= 1")
+    cfg = (config or EditConfig()).replace(**settings)
+    sc = cfg.sampler
+    run = as_run(run, sc)
+    defaults = LOSS_DEFAULTS[cfg.update][objective.loss]
+    opt_n = defaults["opt_n"] if cfg.opt_n is None else int(cfg.opt_n)
+    lr = defaults["lr"] if cfg.lr is None else float(cfg.lr)
+    n_points, n_samples = cfg.n_points, sc.n_samples
     if n_points > run.config.max_points:
         raise ConfigError(f"n_points {n_points} exceeds the model's max_points {run.config.max_points}")
-    if opt_n < 0 or lr < 0:
-        raise ConfigError("opt_n and lr must be >= 0")
     t0 = time.perf_counter()
     dev = run.device
-    ts = time_grid(steps, shift)
-    gen = torch.Generator().manual_seed(int(seed))
+    ts = time_grid(sc.steps, sc.shift)
+    gen = torch.Generator().manual_seed(int(sc.seed))
     x = torch.randn(n_samples, n_points, 6, generator=gen).to(dev)  # exactly sample()'s noise
-    renoise = torch.Generator().manual_seed(int(np.random.SeedSequence([int(seed), 1]).generate_state(1)[0]))
+    renoise = torch.Generator().manual_seed(int(np.random.SeedSequence([int(sc.seed), 1]).generate_state(1)[0]))
     mask = torch.ones(n_samples, n_points, dtype=torch.bool, device=dev)
-    tokens, tmask, keep = _context(run, [caption] * n_samples)
-    autocast = dev.type == "cuda" and run.config.mixed_precision in ("auto", "bf16")
-
-    mean = torch.tensor(run.normalizer.mean[:5], dtype=torch.float32, device=dev)
-    std = torch.tensor(run.normalizer.std[:5], dtype=torch.float32, device=dev)
-    s = float(scale) if scale is not None else objective.projection.scale(run.normalizer.std)
-    step_cm = lr * s ** (2 - objective.power)  # x_cm <- x_cm - step_cm * grad_cm(L_sum)
-    trace, guided, obj_seconds = [], 0, 0.0
-
-    rng_steps = range(steps)
+    (tokens, tmask, keep), uncond = condition(run, [sc.caption] * n_samples)
+    guide = Guide(objective, run.normalizer, cfg, opt_n, lr, dev)
+    trace, guided = [], 0
+    rng_steps = range(sc.steps)
     if progress:
         from tqdm import tqdm
 
         rng_steps = tqdm(rng_steps, desc=f"edit {objective.loss}", unit="step", dynamic_ncols=True)
     for i in rng_steps:
         t, t_next = float(ts[i]), float(ts[i + 1])
-        v = _velocity(run, x, t, mask, tokens, tmask, keep, cfg_scale, autocast)
-        if t > stop_t:
+        v = guided_velocity(run.model, x, t, mask, tokens, tmask, keep, sc.cfg_scale, run.autocast, uncond)
+        if t > cfg.stop_t:
             x = x + (t_next - t) * v  # plain Euler outside the guided window (== euler_sample)
             continue
-        x1 = x + (1.0 - t) * v
-        x0 = x - t * v
-        losses = []
-        tic = time.perf_counter()
-        for b in range(n_samples):  # loop over samples: each has its own observation matching
-            y = x1[b]
-            for k in range(opt_n):
-                cm = torch.cat([y[:, :5] * std + mean, y[:, 5:]], dim=1).detach().requires_grad_(True)
-                loss = objective(cm, key=b)  # the guidance reduction: per-point sum (balanced for Chamfer)
-                (grad,) = torch.autograd.grad(loss, cm)
-                if k == 0:
-                    losses.append(objective.last_value)
-                y = torch.cat([y[:, :5] - step_cm * grad[:, :5] / std, y[:, 5:]], dim=1)
-            x1[b] = y
-        obj_seconds += time.perf_counter() - tic
+        adam = cfg.update == "adam"
+        eps = None if adam else torch.randn(n_samples, n_points, 6, generator=renoise).to(dev)
+        x = dps_step(x, v, t, t_next, guide if opt_n else (lambda y: y), eps, blend=adam)
         if opt_n:
-            trace.append((t, losses))
-        eps = torch.randn(n_samples, n_points, 6, generator=renoise).to(dev)
-        x0 = math.sqrt(t_next) * x0 + math.sqrt(max(0.0, 1.0 - t_next)) * eps
-        x = t_next * x1 + (1.0 - t_next) * x0
+            trace.append((t, guide.losses))
         guided += 1
     p = run.normalizer.denormalize(x.float().cpu().numpy())
-    out = _split_sample(p)
+    out = split_sample(p)
     tic = time.perf_counter()
     out["objective"] = [float(objective.value(p[b])) for b in range(n_samples)]
-    out.update(trace=trace, guided_steps=guided, objective_seconds=obj_seconds,
+    out.update(trace=trace, guided_steps=guided, objective_seconds=guide.seconds,
                value_seconds=time.perf_counter() - tic, seconds=time.perf_counter() - t0,
-               settings={"stop_t": float(stop_t), "opt_n": opt_n, "lr": lr, "steps": int(steps),
-                         "shift": float(shift), "caption": caption, "seed": int(seed), "cfg_scale": float(cfg_scale),
-                         "scale_cm": s, "loss": objective.loss, "projection": objective.projection.name,
+               settings={"stop_t": float(cfg.stop_t), "opt_n": opt_n, "lr": lr, "update": cfg.update,
+                         "emd_p": cfg.emd_p, "steps": int(sc.steps), "shift": float(sc.shift), "caption": sc.caption,
+                         "seed": int(sc.seed), "cfg_scale": float(sc.cfg_scale), "scale_cm": guide.scale,
+                         "loss": objective.loss, "projection": objective.projection.name,
                          "emd_method": objective.emd_method(n_points) if objective.loss == "emd" else None})
     return out
 
 
-def edit(run, task: str, observation: np.ndarray, n_points: int, stop_t: float = DEFAULT_STOP_T,
-         opt_n: int | None = None, lr: float | None = None, steps: int = DEFAULT_STEPS, caption: str | None = None,
-         seed: int = 0, *, view="front", loss: str | None = None, method: str = "auto", n_samples: int = 1,
-         baseline: bool = True, shift: float = 1.0, cfg_scale: float = 1.0, device: str = "cpu",
-         progress: bool = False) -> dict:
-    """Guided sampling for one task on an in-memory observation, plus the unguided baseline.
+def edit(run, observation: np.ndarray, config: EditConfig | None = None, progress: bool = False, **settings) -> dict:
+    """Guided sampling for ``config.task`` on an in-memory observation, plus the unguided baseline.
+
+    ``settings``: EditConfig / SampleConfig fields overriding ``config``.
 
     Returns
     -------
     dict: ``guided`` (the :func:`guided_sample` dict), ``unguided`` (the same seeds without
     guidance, or None), ``objective`` (the task's :class:`Objective`).
     """
-    run = _as_run(run, device)
-    obj = make_objective(task, observation, view=view, loss=loss, method=method, seed=seed)
-    kw = {"caption": caption, "seed": seed, "shift": shift, "n_samples": n_samples, "cfg_scale": cfg_scale, "progress": progress}
-    res = guided_sample(run, n_points, obj, stop_t, opt_n, lr, steps, **kw)
-    base = guided_sample(run, n_points, obj, -1.0, 0, 0.0, steps, **kw) if baseline else None
+    cfg = (config or EditConfig()).replace(**settings)
+    run = as_run(run, cfg.sampler)
+    obj = make_objective(cfg.task, observation, view=cfg.view if cfg.view is not None else "front", loss=cfg.loss,
+                         method=cfg.method, seed=cfg.sampler.seed, emd_p=cfg.emd_p)
+    res = guided_sample(run, obj, cfg, progress)
+    base = guided_sample(run, obj, cfg.replace(stop_t=-1.0, opt_n=0), progress) if cfg.baseline else None
     return {"guided": res, "unguided": base, "objective": obj}
 
 
@@ -499,12 +523,8 @@ def _write_points_ply(path: Path, pts: np.ndarray) -> Path:
     return path
 
 
-def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path, n_points: int,
-                    out_dir: str | Path, stop_t: float = DEFAULT_STOP_T, opt_n: int | None = None,
-                    lr: float | None = None, steps: int = DEFAULT_STEPS, caption: str | None = None, seed: int = 0,
-                    *, view=None, bounds=None, loss: str | None = None, method: str = "auto", n_samples: int = 1,
-                    baseline: bool = True, garment: str | None = None, shift: float = 1.0, cfg_scale: float = 1.0,
-                    device: str = "cpu", progress: bool = False) -> dict:
+def edit_from_files(run_dir: str | Path, observation_path: str | Path, out_dir: str | Path,
+                    config: EditConfig | None = None, progress: bool = False, **settings) -> dict:
     """Load an observation file, run :func:`edit`, write the results; the library side of ``gpdata edit``.
 
     Writes into ``out_dir``: ``edit.parquet`` (particle schema, one row group per sample) and
@@ -512,14 +532,9 @@ def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path
     with ``baseline``, ``observation.ply`` (the points Y used, cm; 2D ones with z = 0) and
     ``edit.json`` (the returned summary). All files are written atomically.
 
-    Parameters
-    ----------
-    view : silhouette view (a :data:`~gp_data.train.objectives.VIEWS` name, an azimuth in degrees,
-        or a (3, 2) matrix); default the PNG's ``gp_data:view`` chunk, else ``front``
-    bounds : silhouette PNG extent (left, right, bottom, top) cm; default its ``gp_data:bounds`` chunk
-    loss, method : override the task's loss / the EMD solver (``auto``, ``exact``, ``sinkhorn``)
-    garment : garment of a multi-garment Parquet observation (default: the first)
-    Other parameters as :func:`guided_sample`.
+    ``config`` (:class:`~gp_data.train.config.EditConfig`): the silhouette view defaults to the
+    PNG's ``gp_data:view`` chunk, else ``front``; its bounds to the ``gp_data:bounds`` chunk.
+    ``settings``: EditConfig / SampleConfig fields overriding ``config``.
 
     Returns
     -------
@@ -529,12 +544,13 @@ def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path
     ``baseline``), ``objective_mean``, ``objective_unguided_mean`` (floats), ``ratio`` (mean guided /
     mean unguided), ``seconds``, ``seconds_unguided``, ``guided_steps``, ``files``.
     """
-    from gp_data.train.sample import _write
-
+    cfg = (config or EditConfig()).replace(**settings)
+    task, n_points, n_samples = cfg.task, cfg.n_points, cfg.sampler.n_samples
     run_dir = Path(run_dir)
     out = Path(out_dir)
     get_task(task)
-    run = _as_run(run_dir, device)
+    run = as_run(run_dir, cfg.sampler)
+    view = cfg.view
     if task == "silhouette" and view is None and Path(observation_path).suffix.lower() == ".png":
         from PIL import Image
 
@@ -544,17 +560,15 @@ def edit_from_files(run_dir: str | Path, task: str, observation_path: str | Path
         except OSError:
             view = None  # read_silhouette reports the unreadable file
     view = "front" if view is None else view
-    pts, info = load_observation(task, observation_path, n_points, view=view, bounds=bounds, seed=seed,
-                                 garment=garment)
-    res = edit(run, task, pts, n_points, stop_t, opt_n, lr, steps, caption, seed, view=view, loss=loss,
-               method=method, n_samples=n_samples, baseline=baseline, shift=shift, cfg_scale=cfg_scale,
-               progress=progress)
+    pts, info = load_observation(task, observation_path, n_points, view=view, bounds=cfg.bounds,
+                                 seed=cfg.sampler.seed, garment=cfg.garment)
+    res = edit(run, pts, cfg.replace(view=view), progress=progress)
     g, u, obj = res["guided"], res["unguided"], res["objective"]
     out.mkdir(parents=True, exist_ok=True)
-    files = {"edit": _write(out, run_dir, "edit", [f"edit_{k:05d}" for k in range(n_samples)], list(g["particles"]))}
+    files = {"edit": write_samples(out, "edit", [f"edit_{k:05d}" for k in range(n_samples)], list(g["particles"]))}
     if u is not None:
-        files["unguided"] = _write(out, run_dir, "unguided", [f"unguided_{k:05d}" for k in range(n_samples)],
-                                   list(u["particles"]))
+        files["unguided"] = write_samples(out, "unguided", [f"unguided_{k:05d}" for k in range(n_samples)],
+                                          list(u["particles"]))
     files["observation"] = str(_write_points_ply(out / "observation.ply", obj.target))
     files["summary"] = str(out / "edit.json")
     view_out = view if isinstance(view, (str, int, float)) else np.asarray(view_matrix(view)).tolist()

@@ -2,7 +2,7 @@
 
 :func:`evaluate_sets` computes, on the 3D side, the seed paper's COV, MMD and 1-NNA
 (supplementary "Generation Metrics") with the Chamfer distance between point sets resampled to a
-fixed count (:func:`gp_data.analysis.metrics.generation_metrics`: squared-distance Chamfer in cm², one
+fixed count (:func:`gp_data.analysis.metrics.generation_metrics`: squared-distance Chamfer, one
 cKDTree per set, a progress bar over pairs), and on the pattern side the training-free round trip
 of :mod:`gp_data.pattern.recover` on every garment's (u, v, boundary) particles: the number of recovered
 panels, how many of them hold boundary particles, and the share of boundary particles.
@@ -21,6 +21,15 @@ Sources (:func:`load_sets`), for both ``generated`` and ``reference``
 
 The 3D metrics need only x, y, z; a set without u, v (a bare point cloud) is left out of the
 pattern figures.
+
+Conventions (:data:`CONVENTIONS`)
+---------------------------------
+``paper`` (default): the scale of the paper's Table 1 — 8,192 points per garment, garments in
+metres (cm / 100, no per-garment recentring or rescaling), Chamfer = mean of squared nearest-
+neighbour distances both ways (PointFlow / LION, whose tables the paper's "MMD (×10³)" follows),
+MMD also reported ×10³. How it was read from the paper, and the check that real-vs-real figures
+land where Table 1 puts them, are in docs/training.md ("Generation metrics"). ``cm``: 2,048 points
+in cm (MMD in cm²), cheaper for quick comparisons. COV and 1-NNA do not depend on the unit.
 """
 from __future__ import annotations
 
@@ -35,6 +44,11 @@ from gp_data.dataset.reader import garment_runs, read_table
 from gp_data.errors import GarmentError
 
 log = logging.getLogger(__name__)
+
+CONVENTIONS = {"paper": {"n_points": 8192, "scale": 0.01, "unit": "m^2"},
+               "cm": {"n_points": 2048, "scale": 1.0, "unit": "cm^2"}}
+"""Point count per garment, factor applied to the cm coordinates, and the unit of MMD."""
+
 
 # ----------------------------------------------------------------------------- loading
 def _parquet_sets(path: Path, stem_prefix: bool = False) -> list[tuple[str, np.ndarray]]:
@@ -196,9 +210,9 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
 
 
 # ----------------------------------------------------------------------------- metrics
-def evaluate_sets(generated, reference, n_points: int = 2048, seed: int = 0, progress: bool = True, *,
+def evaluate_sets(generated, reference, n_points: int | None = None, seed: int = 0, progress: bool = True, *,
                   split: str = "all", max_sets: int | None = None, workers: int = 1, pattern: bool = True,
-                  return_matrices: bool = False) -> dict:
+                  return_matrices: bool = False, convention: str = "paper") -> dict:
     """COV / MMD / 1-NNA of ``generated`` against ``reference`` plus the pattern round-trip figures.
 
     Parameters
@@ -206,8 +220,9 @@ def evaluate_sets(generated, reference, n_points: int = 2048, seed: int = 0, pro
     generated, reference : sources of :func:`load_sets` (data-set folder, folder of particle
         files or sample outputs, Parquet file with a ``garment`` column, PLY file), or lists of
         (name, (n, 6) particles) / (n, 3) xyz arrays
-    n_points : every set's xyz is resampled to this many points (:func:`gp_data.analysis.metrics.resample`;
-        the paper uses 8,192 surface points per garment)
+    n_points : every set's xyz is resampled to this many points (:func:`gp_data.analysis.metrics.resample`);
+        None = the convention's (8,192 for ``paper``, the paper's count)
+    convention : ``paper`` (metres, MMD also ×10³) or ``cm`` (see the module notes)
     seed : resampling (and ``max_sets`` subset) seed
     progress : progress bars (reading, Chamfer pairs, recovery)
     split : data-set split used when a source is a data set
@@ -215,23 +230,32 @@ def evaluate_sets(generated, reference, n_points: int = 2048, seed: int = 0, pro
         ~(|S_g| + |S_r|)² / 2 Chamfer evaluations (about 2 ms each at 2,048 points)
     workers : threads per cKDTree query
     pattern : also compute :func:`pattern_stats` for both sides
-    return_matrices : include the Chamfer matrices ``d_gr``, ``d_gg``, ``d_rr`` (cm²)
+    return_matrices : include the Chamfer matrices ``d_gr``, ``d_gg``, ``d_rr`` (the MMD's unit)
 
     Returns
     -------
-    dict: ``cov`` (%), ``mmd`` (cm², squared-distance Chamfer), ``one_nna`` (%), ``n_generated``,
+    dict: ``cov`` (%), ``mmd`` (squared-distance Chamfer in ``mmd_unit``), ``mmd_x1e3`` (paper
+    convention: the figure Table 1 prints), ``one_nna`` (%), ``convention``, ``n_generated``,
     ``n_reference``, ``n_points``, ``pattern`` {``generated``, ``reference``}, ``seconds``.
     """
     from gp_data.analysis import metrics
 
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {sorted(CONVENTIONS)}, got {convention!r}")
+    conv = CONVENTIONS[convention]
+    n_points = conv["n_points"] if n_points is None else int(n_points)
     t0 = time.perf_counter()
     gen = _as_sets(generated, split, max_sets, seed, progress)
     ref = _as_sets(reference, split, max_sets, seed + 1, progress)
     rng = np.random.default_rng(seed)
-    m = metrics.generation_metrics([p[:, 2:5] for _, p in gen], [p[:, 2:5] for _, p in ref], n_points=n_points,
-                                   rng=rng, squared=True, progress=progress, workers=workers)
+    k = conv["scale"]
+    m = metrics.generation_metrics([k * p[:, 2:5] for _, p in gen], [k * p[:, 2:5] for _, p in ref],
+                                   n_points=n_points, rng=rng, squared=True, progress=progress, workers=workers)
     out = {"cov": m["cov"], "mmd": m["mmd"], "one_nna": m["one_nna"], "n_generated": len(gen),
-           "n_reference": len(ref), "n_points": int(n_points), "chamfer": "squared, cm^2", "seed": int(seed)}
+           "n_reference": len(ref), "n_points": int(n_points), "convention": convention,
+           "mmd_unit": conv["unit"], "chamfer": f"squared, {conv['unit']}", "seed": int(seed)}
+    if convention == "paper":
+        out["mmd_x1e3"] = 1e3 * m["mmd"]
     if pattern:
         out["pattern"] = {"generated": pattern_stats(gen, progress), "reference": pattern_stats(ref, progress)}
     if return_matrices:

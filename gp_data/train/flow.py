@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from gp_data.train.config import PAIRINGS, T_SAMPLERS
+from gp_data.stages.captions import sample_caption
+from gp_data.train.config import PAIRINGS, T_SAMPLERS, SampleConfig
 
 # ----------------------------------------------------------------------------- noise
 OT_MAX_POINTS = 2048
@@ -58,6 +59,7 @@ class FlowNoise:
     pairing: str = "independent"
     ot_jitter: float = 0.0
     t_sampler: str = "random"
+    caption_subsets: bool = False
 
     def __post_init__(self):
         if self.pairing not in PAIRINGS or self.t_sampler not in T_SAMPLERS:
@@ -65,8 +67,20 @@ class FlowNoise:
 
     @classmethod
     def from_config(cls, cfg) -> FlowNoise:
-        """The noise of a :class:`~gp_data.train.config.TrainConfig` (its fields of the same names)."""
-        return cls(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cls)})
+        """The noise of a config: its fields of the same names (those it lacks keep their defaults)."""
+        return cls(**{f.name: getattr(cfg, f.name, f.default) for f in dataclasses.fields(cls)})
+
+    def caption(self, epoch: int, index: int, caption: str) -> str:
+        """The caption a garment is trained with at (epoch, index).
+
+        With ``caption_subsets`` a random subset of its keyword phrases in random order
+        (:func:`gp_data.stages.captions.sample_caption`, the paper's supplementary A.3), drawn
+        from its own stream of (seed, epoch, index); otherwise the caption unchanged.
+        """
+        if not self.caption_subsets or not caption:
+            return caption
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, index, 0xCA]))
+        return sample_caption(caption, rng)
 
     def draw(self, epoch: int, index: int, n: int, x1: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Returns x0 (n, 6) float32 ~ N(0, I), t in (0, 1) logit-normal, keep-caption flag.
@@ -227,11 +241,24 @@ class EMA:
 
 
 # ----------------------------------------------------------------------------- sampling
+DEFAULT_STEPS = SampleConfig.steps
+"""Euler steps of the official sampler: 250 (``gpdata sample`` / ``edit`` defaults)."""
+DEFAULT_SHIFT = SampleConfig.shift
+"""The official sampler's time shift 0.3 in this module's parametrisation, 1 / 0.3 (see :func:`time_grid`)."""
+
+
+def use_autocast(device, mixed_precision: str = "auto") -> bool:
+    """The one bf16-autocast rule of training, sampling and editing: CUDA and ``auto`` / ``bf16``."""
+    return torch.device(device).type == "cuda" and mixed_precision in ("auto", "bf16")
+
+
 def time_grid(steps: int, shift: float = 1.0) -> np.ndarray:
     """(steps + 1,) float64 times from 0 (noise) to 1 (data).
 
     ``shift`` > 1 spends more steps near the noise end (SD3-style): with noise level σ = 1 − t,
-    σ' = shift · σ / (1 + (shift − 1) · σ).
+    σ' = shift · σ / (1 + (shift − 1) · σ). In terms of t this is t' = s·t / (1 + (s − 1)·t) with
+    s = 1 / shift — the official GarmentParticles sampler's ``timestep_shift`` s — so its s = 0.3
+    is ``shift = 1 / 0.3`` (:data:`DEFAULT_SHIFT`; the algebra is checked in tests/test_flow.py).
     """
     if steps < 1:
         raise ValueError("steps must be >= 1")
@@ -243,43 +270,69 @@ def time_grid(steps: int, shift: float = 1.0) -> np.ndarray:
 
 
 @torch.no_grad()
-def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, context_mask=None,
-                 steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0, record: tuple[int, ...] = (),
-                 autocast: bool = False, keep: torch.Tensor | None = None):
-    """Integrate dX/dt = v(X, t) from t = 0 (x0, noise) to t = 1 with Euler steps.
+def guided_velocity(model, x: torch.Tensor, t, mask: torch.Tensor, context=None, context_mask=None,
+                    keep: torch.Tensor | None = None, cfg_scale: float = 1.0, autocast: bool = False,
+                    uncond: tuple | None = None) -> torch.Tensor:
+    """v_θ(X, t; c) with classifier-free guidance v = v_u + s · (v_c − v_u): the one velocity of
+    sampling and editing (float32, (B, L, C)).
 
     Parameters
     ----------
-    x0 : (B, L, 6) noise; mask : (B, L) bool
-    context, context_mask : text tokens (B, T, D) / (B, T) bool, or None (unconditional)
-    cfg_scale : classifier-free guidance, v = v_u + s · (v_c − v_u); 1 disables the unconditional pass
+    x : (B, L, C); t : float or (B,) times; mask : (B, L) bool
+    context, context_mask : condition tokens (B, T, D) / (B, T) bool, or None (unconditional)
+    keep : (B,) bool, False makes that row unconditional; default all True
+    cfg_scale : guidance scale s; 1 skips the unconditional pass
+    autocast : bf16 autocast (:func:`use_autocast`)
+    uncond : (tokens, mask) of the unconditional pass, e.g. the empty caption's encoding for a
+        model without a null token; default: the same tokens with ``keep`` False (the null token)
+    """
+    B = x.shape[0]
+    tt = t if isinstance(t, torch.Tensor) else torch.full((B,), float(t), device=x.device, dtype=torch.float32)
+    keep_c = torch.ones(B, dtype=torch.bool, device=x.device) if keep is None else keep.to(x.device)
+    use_cfg = cfg_scale != 1.0 and context is not None and bool(keep_c.any())
+    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
+        if not use_cfg:
+            return model(x, tt, mask, context, context_mask, keep_c).float()
+        if uncond is None:
+            ctx_u, cmask_u, keep_u = context, context_mask, torch.zeros_like(keep_c)
+        else:
+            ctx_u, cmask_u, keep_u = uncond[0], uncond[1], torch.ones_like(keep_c)
+        if ctx_u.shape[1] == context.shape[1]:  # one batched pass
+            v = model(torch.cat([x, x]), torch.cat([tt, tt]), torch.cat([mask, mask]), torch.cat([context, ctx_u]),
+                      torch.cat([context_mask, cmask_u]), torch.cat([keep_c, keep_u])).float()
+            v_c, v_u = v[:B], v[B:]
+        else:
+            v_c = model(x, tt, mask, context, context_mask, keep_c).float()
+            v_u = model(x, tt, mask, ctx_u, cmask_u, keep_u).float()
+    return v_u + cfg_scale * (v_c - v_u)
+
+
+@torch.no_grad()
+def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, context_mask=None,
+                 steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0, record: tuple[int, ...] = (),
+                 autocast: bool = False, keep: torch.Tensor | None = None, uncond: tuple | None = None):
+    """Integrate dX/dt = v(X, t) from t = 0 (x0, noise) to t = 1 with Euler steps.
+
+    Generic over the state's shape: (B, L, C) with a (B, L) mask, any conditioning the model takes.
+    The user-facing defaults (``gpdata sample``) are :data:`DEFAULT_STEPS` / :data:`DEFAULT_SHIFT`.
+
+    Parameters
+    ----------
+    x0 : (B, L, C) noise; mask : (B, L) bool
+    context, context_mask, keep, cfg_scale, autocast, uncond : as :func:`guided_velocity`
     record : step indices (0..steps) whose states are also returned (for particle assignment)
-    keep : (B,) bool, False makes that row unconditional (null context); default all True
 
     Returns
     -------
-    x1 : (B, L, 6) final state; states : list of (B, L, 6) for ``record`` (in that order)
+    x1 : (B, L, C) final state; states : list of (B, L, C) for ``record`` (in that order)
     """
     ts = time_grid(steps, shift)
     x = x0.clone()
-    B = x.shape[0]
     states = {}
-    keep_c = torch.ones(B, dtype=torch.bool, device=x.device) if keep is None else keep.to(x.device)
-    use_cfg = cfg_scale != 1.0 and context is not None and bool(keep_c.any())
-    no_c = torch.zeros_like(keep_c)
     if 0 in record:
         states[0] = x.clone()
     for i in range(steps):
-        t = torch.full((B,), float(ts[i]), device=x.device, dtype=torch.float32)
-        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
-            if use_cfg:
-                v = model(torch.cat([x, x]), torch.cat([t, t]), torch.cat([mask, mask]),
-                          torch.cat([context, context]), torch.cat([context_mask, context_mask]),
-                          torch.cat([keep_c, no_c])).float()
-                v_c, v_u = v[:B], v[B:]
-                v = v_u + cfg_scale * (v_c - v_u)
-            else:
-                v = model(x, t, mask, context, context_mask, keep_c).float()
+        v = guided_velocity(model, x, float(ts[i]), mask, context, context_mask, keep, cfg_scale, autocast, uncond)
         x = x + float(ts[i + 1] - ts[i]) * v
         if i + 1 in record:
             states[i + 1] = x.clone()

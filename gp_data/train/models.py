@@ -2,18 +2,25 @@
 
 Architecture (per block, pre-norm, DiT adaLN-Zero time conditioning; cross-attention as in TRELLIS)::
 
-    c = MLP(sinusoidal(1000 · t))                        # (B, W) time embedding
+    c = MLP(sinusoidal(time_scale · t))                  # (B, W) time embedding
     shift1, scale1, gate1, shift2, scale2, gate2 = Linear(SiLU(c))     # zero-initialised
-    x = x + gate1 · SelfAttn(LN(x) · (1 + scale1) + shift1, key mask = particle mask)
-    x = x + CrossAttn(LN'(x), text tokens, key mask = text mask)       # LN' has affine weights
-    x = x + gate2 · MLP(LN(x) · (1 + scale2) + shift2)
+    x = x + gate1 · SelfAttn(N(x) · (1 + scale1) + shift1, key mask = particle mask)
+    x = x + CrossAttn(N'(x), text tokens, key mask = text mask)        # N' has affine weights
+    x = x + gate2 · MLP(N(x) · (1 + scale2) + shift2)
+
+The defaults are the paper's LightningDiT block: N = RMSNorm, a SwiGLU MLP of hidden size
+⌊2/3 · mlp_ratio · W⌋, and t ∈ [0, 1] embedded as is (``time_scale`` 1). ``norm="layer"``,
+``swiglu=False`` and ``time_scale=1000`` give the original DiT block (GELU MLP, LayerNorm, DiT's
+1000 · t), which checkpoints of format ``gp_data.train/1`` were trained with.
 
 Input is a linear map 6 -> W, output an adaLN-modulated linear map W -> 6 initialised to zero (the
 untrained model predicts v = 0). There is **no positional encoding**: the network is permutation
 equivariant, and padding never reaches a real particle (attention masks exclude padded keys; every
-other layer acts per token). The text context is always prefixed by a learned null token, so a
-dropped or empty caption attends to that token alone (classifier-free guidance) and a row of the
-cross-attention is never fully masked.
+other layer acts per token). With ``null_token`` (the default for the hash and MiniLM encoders) the
+text context is prefixed by a learned null token, so a dropped or empty caption attends to that
+token alone (classifier-free guidance) and a row of the cross-attention is never fully masked;
+without it (the paper's CLIP scheme) a dropped caption is the encoding of the empty caption, and
+the encoder returns its full 77 tokens, all attended.
 
 Attention uses ``torch.nn.functional.scaled_dot_product_attention`` with a boolean mask (True =
 attend), which dispatches to fused kernels on CUDA and to the flash CPU kernel on CPU.
@@ -27,11 +34,12 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def timestep_embedding(t: torch.Tensor, dim: int = 256, max_period: float = 10_000.0) -> torch.Tensor:
-    """Sinusoidal embedding of t in [0, 1] (scaled by 1000, the DiT range): (B,) -> (B, dim) float32."""
+def timestep_embedding(t: torch.Tensor, dim: int = 256, max_period: float = 10_000.0,
+                       scale: float = 1.0) -> torch.Tensor:
+    """Sinusoidal embedding of ``scale · t`` for t in [0, 1]: (B,) -> (B, dim) float32."""
     half = dim // 2
     freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
-    args = (1000.0 * t.float())[:, None] * freqs[None]
+    args = (scale * t.float())[:, None] * freqs[None]
     emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
     if dim % 2:
         emb = F.pad(emb, (0, 1))
@@ -39,13 +47,22 @@ def timestep_embedding(t: torch.Tensor, dim: int = 256, max_period: float = 10_0
 
 
 class TimestepEmbedder(nn.Module):
-    def __init__(self, width: int, freq_dim: int = 256):
+    def __init__(self, width: int, freq_dim: int = 256, scale: float = 1.0):
         super().__init__()
-        self.freq_dim = freq_dim
+        self.freq_dim, self.scale = freq_dim, float(scale)
         self.mlp = nn.Sequential(nn.Linear(freq_dim, width), nn.SiLU(), nn.Linear(width, width))
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
-        return self.mlp(timestep_embedding(t, self.freq_dim).to(self.mlp[0].weight.dtype))
+        return self.mlp(timestep_embedding(t, self.freq_dim, scale=self.scale).to(self.mlp[0].weight.dtype))
+
+
+def make_norm(kind: str, width: int, affine: bool = False) -> nn.Module:
+    """RMSNorm (the paper's LightningDiT) or LayerNorm over the last dimension, eps 1e-6."""
+    if kind == "rms":
+        return nn.RMSNorm(width, eps=1e-6, elementwise_affine=affine)
+    if kind == "layer":
+        return nn.LayerNorm(width, eps=1e-6, elementwise_affine=affine)
+    raise ValueError(f"norm must be 'rms' or 'layer', got {kind!r}")
 
 
 class Attention(nn.Module):
@@ -83,8 +100,8 @@ class MLP(nn.Module):
     def __init__(self, width: int, ratio: float, swiglu: bool):
         super().__init__()
         self.swiglu = swiglu
-        if swiglu:
-            hidden = int(math.ceil(2 / 3 * ratio * width / 8) * 8)
+        if swiglu:  # LightningDiT's SwiGLU: hidden ⌊2/3 · ratio · width⌋ (same parameters as the GELU MLP)
+            hidden = int(2 / 3 * ratio * width)
             self.fc1 = nn.Linear(width, 2 * hidden)
         else:
             hidden = int(ratio * width)
@@ -106,15 +123,16 @@ def modulate(x, shift, scale):
 
 
 class Block(nn.Module):
-    def __init__(self, width: int, heads: int, mlp_ratio: float, swiglu: bool, qk_norm: bool, cross: bool):
+    def __init__(self, width: int, heads: int, mlp_ratio: float, swiglu: bool, qk_norm: bool, cross: bool,
+                 norm: str = "rms"):
         super().__init__()
-        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.norm1 = make_norm(norm, width)
         self.attn = Attention(width, heads, qk_norm)
         self.cross = cross
         if cross:
-            self.norm_c = nn.LayerNorm(width, eps=1e-6)
+            self.norm_c = make_norm(norm, width, affine=True)
             self.cross_attn = Attention(width, heads, qk_norm, context_dim=width)
-        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.norm2 = make_norm(norm, width)
         self.mlp = MLP(width, mlp_ratio, swiglu)
         self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
 
@@ -128,9 +146,9 @@ class Block(nn.Module):
 
 
 class FinalLayer(nn.Module):
-    def __init__(self, width: int, out_dim: int):
+    def __init__(self, width: int, out_dim: int, norm: str = "rms"):
         super().__init__()
-        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.norm = make_norm(norm, width)
         self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
         self.linear = nn.Linear(width, out_dim)
 
@@ -145,22 +163,28 @@ class GPF(nn.Module):
     Parameters
     ----------
     width, depth, heads : transformer size; mlp_ratio, swiglu, qk_norm : block options
+    norm : ``rms`` (the paper) or ``layer``; time_scale : t is embedded as ``time_scale · t``
     text_dim : size of the text encoder's tokens (projected to ``width``); 0 disables cross-attention
+    null_token : prefix a learned null token to the text context (see the module notes)
     in_dim : particle channels (6: u, v, x, y, z, boundary)
     """
 
     def __init__(self, width: int = 64, depth: int = 2, heads: int = 4, mlp_ratio: float = 4.0,
-                 swiglu: bool = False, qk_norm: bool = True, text_dim: int = 0, in_dim: int = 6):
+                 swiglu: bool = True, qk_norm: bool = True, text_dim: int = 0, in_dim: int = 6,
+                 norm: str = "rms", time_scale: float = 1.0, null_token: bool = True):
         super().__init__()
         self.in_dim, self.width, self.text_dim = in_dim, width, text_dim
         self.x_embed = nn.Linear(in_dim, width)
-        self.t_embed = TimestepEmbedder(width)
+        self.t_embed = TimestepEmbedder(width, scale=time_scale)
         self.cross = text_dim > 0
+        self.null_token = bool(null_token)
         if self.cross:
             self.text_proj = nn.Linear(text_dim, width)
-            self.null_context = nn.Parameter(torch.zeros(1, 1, width))
-        self.blocks = nn.ModuleList(Block(width, heads, mlp_ratio, swiglu, qk_norm, self.cross) for _ in range(depth))
-        self.final = FinalLayer(width, in_dim)
+            if self.null_token:
+                self.null_context = nn.Parameter(torch.zeros(1, 1, width))
+        self.blocks = nn.ModuleList(Block(width, heads, mlp_ratio, swiglu, qk_norm, self.cross, norm)
+                                    for _ in range(depth))
+        self.final = FinalLayer(width, in_dim, norm)
         self.reset_parameters()
 
     def reset_parameters(self):
@@ -178,11 +202,17 @@ class GPF(nn.Module):
         nn.init.zeros_(self.final.ada[-1].bias)
         nn.init.zeros_(self.final.linear.weight)
         nn.init.zeros_(self.final.linear.bias)
-        if self.cross:
+        if self.cross and self.null_token:
             nn.init.normal_(self.null_context, std=0.02)
 
     def context(self, tokens, token_mask, keep, batch: int, device, dtype):
-        """Projected text context with the null token prefixed: ((B, 1 + T, W), (B, 1 + T) bool)."""
+        """Projected text context, with the null token prefixed when the model has one:
+        ((B, 1 + T, W), (B, 1 + T) bool), else ((B, T, W), (B, T) bool) and ``keep`` is ignored
+        (a dropped caption is then the empty caption's encoding, chosen by the caller)."""
+        if not self.null_token:
+            if tokens is None or tokens.shape[1] == 0:
+                raise ValueError("a model without a null token needs text tokens (the empty caption's at least)")
+            return self.text_proj(tokens.to(dtype)), token_mask.to(device)
         null = self.null_context.to(dtype).expand(batch, 1, self.width)
         if tokens is None or tokens.shape[1] == 0:
             # A masked dummy token keeps text_proj in the graph (DDP wants every parameter used).
@@ -219,7 +249,8 @@ def build_model(config, text_dim: int | None = None) -> GPF:
     if text_dim is None:
         text_dim = 0 if config.text_encoder == "none" else encoder_dim(config.text_encoder, config)
     return GPF(width=width, depth=depth, heads=heads, mlp_ratio=config.mlp_ratio, swiglu=config.swiglu,
-               qk_norm=config.qk_norm, text_dim=text_dim)
+               qk_norm=config.qk_norm, text_dim=text_dim, norm=config.norm, time_scale=config.time_scale,
+               null_token=config.null_mode == "learned")
 
 
 def count_parameters(config=None, text_dim: int = 768, **kw) -> int:
@@ -232,7 +263,7 @@ def count_parameters(config=None, text_dim: int = 768, **kw) -> int:
     return sum(p.numel() for p in m.parameters())
 
 
-def parameter_table(text_dim: int = 768, swiglu: bool = False) -> list[tuple[str, int, int, int, int]]:
+def parameter_table(text_dim: int = 768, swiglu: bool = True) -> list[tuple[str, int, int, int, int]]:
     """(preset, depth, width, heads, parameters) for every preset (text tokens of ``text_dim``, CLIP-L size)."""
     from gp_data.train.config import MODEL_PRESETS
 

@@ -1,7 +1,8 @@
-"""Sampling a trained GPF run: :func:`sample`, :func:`interpolate`, and :func:`chamfer_distance`.
+"""Sampling a trained GPF run: :func:`sample` and :func:`interpolate`, both configured by one
+:class:`~gp_data.train.config.SampleConfig`.
 
-Samples integrate the flow ODE from noise with Euler steps (optional SD3-style time shift and
-classifier-free guidance), are un-normalised with the statistics stored in the checkpoint
+Samples integrate the flow ODE from noise with Euler steps (by default the official sampler's 250
+steps and time shift, :func:`gp_data.train.flow.guided_velocity` for classifier-free guidance), are un-normalised with the statistics stored in the checkpoint
 (boundary thresholded at 0.5 back to bool), and are written as Parquet in the shard schema
 (``garment``, ``panel`` = -1 (no panel assignment), ``u, v, x, y, z`` float32 cm, ``boundary`` bool) plus
 one binary PLY per sample (xyz, with u, v and boundary as vertex properties; boundary red).
@@ -38,10 +39,11 @@ import torch
 from gp_data.dataset.format import arrow_schema, particle_table
 from gp_data.dataset.io import atomic_write, write_bytes
 from gp_data.errors import ConfigError
-from gp_data.train.config import TrainConfig
+from gp_data.train.config import SampleConfig, TrainConfig
 from gp_data.train.data import Normalizer
-from gp_data.train.flow import EMA, euler_sample
+from gp_data.train.flow import EMA, euler_sample, use_autocast
 from gp_data.train.models import build_model
+from gp_data.train.text import condition as text_condition
 from gp_data.train.text import get_encoder
 
 
@@ -54,6 +56,10 @@ class Run:
     encoder: object
     step: int
     device: torch.device
+
+    @property
+    def autocast(self) -> bool:
+        return use_autocast(self.device, self.config.mixed_precision)
 
 
 def _checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
@@ -82,20 +88,33 @@ def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool =
     return Run(model, cfg, Normalizer.from_dict(ck["normalizer"]), encoder, int(ck["step"]), dev)
 
 
-def _context(run: Run, captions: list[str | None]):
-    """Text tokens for a batch; a None caption is unconditional (keep = False)."""
-    keep = torch.tensor([c is not None for c in captions], dtype=torch.bool, device=run.device)
-    if run.config.text_encoder == "none":
-        return None, None, keep
-    tokens, tmask = run.encoder.encode([c or "" for c in captions], run.device)
-    return tokens, tmask, keep
+def as_run(run, config: SampleConfig | None = None) -> Run:
+    """``run`` if it is a loaded :class:`Run`, else the run folder loaded with ``config``'s checkpoint settings."""
+    if isinstance(run, Run):
+        return run
+    c = config or SampleConfig()
+    return load_run(run, c.checkpoint, c.use_ema, c.device)
 
 
-def _integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, steps, shift, cfg_scale, record=()):
-    tokens, tmask, keep = _context(run, captions)
-    autocast = run.device.type == "cuda" and run.config.mixed_precision in ("auto", "bf16")
-    return euler_sample(run.model, x0, mask, tokens, tmask, steps=steps, shift=shift, cfg_scale=cfg_scale,
-                        record=record, autocast=autocast, keep=keep)
+def condition(run: Run, captions: list[str | None]) -> tuple:
+    """((tokens, mask, keep), uncond) for a batch; a None caption is unconditional.
+
+    ``uncond`` is the unconditional pass of classifier-free guidance: None for a model with a learned
+    null token (keep = False selects it), else the empty caption's tokens (the paper's CLIP scheme).
+    """
+    B = len(captions)
+    ctx = text_condition(run.encoder, run.config.null_mode, captions, torch.ones(B, dtype=torch.bool), run.device)
+    uncond = None
+    if ctx[0] is not None and run.config.null_mode == "empty":
+        uncond = run.encoder.encode([""] * B, run.device)
+    return ctx, uncond
+
+
+def integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, config: SampleConfig, record=()):
+    """Euler-integrate noise ``x0`` (B, L, 6) to model-space samples with ``config``'s steps, shift and guidance."""
+    (tokens, tmask, keep), uncond = condition(run, captions)
+    return euler_sample(run.model, x0, mask, tokens, tmask, steps=config.steps, shift=config.shift,
+                        cfg_scale=config.cfg_scale, record=record, autocast=run.autocast, keep=keep, uncond=uncond)
 
 
 # ----------------------------------------------------------------------------- writers
@@ -131,57 +150,58 @@ def write_ply(path: Path, particles: np.ndarray) -> Path:
     return path
 
 
-def _write(out_dir: Path | None, run_dir: Path, name: str, names: list[str], parts: list[np.ndarray]) -> dict:
-    out = Path(out_dir) if out_dir is not None else run_dir / "samples"
+def write_samples(out: Path, name: str, names: list[str], parts: list[np.ndarray]) -> dict:
+    """``out/{name}.parquet`` (particle schema, one row group per sample) and one PLY per sample."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pq_path = _write_parquet(out / f"{name}.parquet", names, parts)
     plys = [str(write_ply(out / f"{n}.ply", p)) for n, p in zip(names, parts)]
     return {"parquet": str(pq_path), "ply": plys}
 
 
-def _split_sample(p: np.ndarray) -> dict:
+def split_sample(p: np.ndarray) -> dict:
+    """The result dict of samples (..., N, 6) cm: ``particles``, ``uv``, ``xyz``, ``boundary``."""
     return {"particles": p, "uv": p[..., 0:2], "xyz": p[..., 2:5], "boundary": p[..., 5] >= 0.5}
 
 
 # ----------------------------------------------------------------------------- sample
-def sample(run_dir: str | Path, n_points: int, caption: str | list[str | None] | None = None, steps: int = 100,
-           seed: int = 0, shift: float = 1.0, cfg_scale: float = 1.0, n_samples: int = 1, *,
-           use_ema: bool = True, checkpoint: str | None = None, out_dir: str | Path | None = None,
-           write: bool = True, name: str = "sample", device: str = "cpu", run: Run | None = None) -> dict:
-    """Generate ``n_samples`` garments of ``n_points`` particles each.
+def sample(run_dir: str | Path, n_points: int, config: SampleConfig | None = None, *,
+           out_dir: str | Path | None = None, write: bool = True, name: str = "sample",
+           run: Run | None = None, **settings) -> dict:
+    """Generate ``config.n_samples`` garments of ``n_points`` particles each.
 
     Parameters
     ----------
-    caption : one caption for all samples, one per sample, or None (unconditional)
-    steps, shift : Euler steps and time shift (:func:`gp_data.train.flow.time_grid`)
-    cfg_scale : classifier-free guidance scale (1 = plain conditional)
-    seed : noise seed; noise is drawn on the CPU so results do not depend on the device
+    config : steps, shift, guidance, caption (one for all samples, a list of one per sample, or
+        None = unconditional), seed, sample count, checkpoint (:class:`~gp_data.train.config.SampleConfig`)
     out_dir : where to write ``{name}.parquet`` and ``{name}_{k:05d}.ply`` (default ``run_dir/samples``)
     run : an already loaded :class:`Run` (skips reading the checkpoint)
+    settings : SampleConfig fields overriding ``config`` (``sample(run, 512, steps=50, seed=3)``)
 
     Returns
     -------
     dict: ``particles`` (S, N, 6) float32 (cm, boundary 0/1), ``uv`` (S, N, 2), ``xyz`` (S, N, 3),
     ``boundary`` (S, N) bool, and when written ``parquet`` / ``ply`` paths.
     """
+    cfg = (config or SampleConfig()).replace(**settings)
     run_dir = Path(run_dir)
-    if n_points < 1 or n_samples < 1:
-        raise ConfigError("n_points and n_samples must be >= 1")
-    run = run or load_run(run_dir, checkpoint, use_ema, device)
+    if n_points < 1:
+        raise ConfigError("n_points must be >= 1")
+    run = run or as_run(run_dir, cfg)
     if n_points > run.config.max_points:
         raise ConfigError(f"n_points {n_points} exceeds the model's max_points {run.config.max_points}")
-    captions = caption if isinstance(caption, list) else [caption] * n_samples
-    if len(captions) != n_samples:
-        raise ConfigError(f"{len(captions)} captions for {n_samples} samples")
-    g = torch.Generator().manual_seed(int(seed))
-    x0 = torch.randn(n_samples, n_points, 6, generator=g).to(run.device)
-    mask = torch.ones(n_samples, n_points, dtype=torch.bool, device=run.device)
-    x1, _ = _integrate(run, x0, mask, captions, steps, shift, cfg_scale)
+    captions = cfg.caption if isinstance(cfg.caption, list) else [cfg.caption] * cfg.n_samples
+    if len(captions) != cfg.n_samples:
+        raise ConfigError(f"{len(captions)} captions for {cfg.n_samples} samples")
+    g = torch.Generator().manual_seed(int(cfg.seed))
+    x0 = torch.randn(cfg.n_samples, n_points, 6, generator=g).to(run.device)
+    mask = torch.ones(cfg.n_samples, n_points, dtype=torch.bool, device=run.device)
+    x1, _ = integrate(run, x0, mask, captions, cfg)
     p = run.normalizer.denormalize(x1.float().cpu().numpy())
-    out = _split_sample(p)
+    out = split_sample(p)
     if write:
-        names = [f"{name}_{k:05d}" for k in range(n_samples)]
-        out.update(_write(out_dir, run_dir, name, names, list(p)))
+        names = [f"{name}_{k:05d}" for k in range(cfg.n_samples)]
+        out.update(write_samples(out_dir if out_dir is not None else run_dir / "samples", name, names, list(p)))
     return out
 
 
@@ -247,24 +267,28 @@ def slerp(za: np.ndarray, zb: np.ndarray, s: float) -> np.ndarray:
     return out.reshape(za.shape).astype(np.float32)
 
 
-def interpolate(run_dir: str | Path, n_points: tuple[int, int], caption: str | None = None, n_frames: int = 5,
-                seeds: tuple[int, int] = (0, 1), steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0,
-                assign_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0), *, use_ema: bool = True,
-                checkpoint: str | None = None, out_dir: str | Path | None = None, write: bool = True,
-                name: str = "interp", device: str = "cpu", dense_limit: int = 4096 * 4096,
+def interpolate(run_dir: str | Path, n_points: tuple[int, int], config: SampleConfig | None = None,
+                n_frames: int = 5, seeds: tuple[int, int] = (0, 1),
+                assign_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0), *, out_dir: str | Path | None = None,
+                write: bool = True, name: str = "interp", dense_limit: int = 4096 * 4096,
                 run: Run | None = None) -> dict:
     """Interpolate between the samples of two noises (see the module notes).
+
+    ``config`` gives steps, shift, guidance, caption and checkpoint (its seed and n_samples are
+    not used: the two noises come from ``seeds``).
 
     Returns
     -------
     dict: ``frames`` list of (N_s, 6) float32 (cm, boundary 0/1), ``counts`` [N_s], ``s`` (n_frames,),
     ``endpoints`` (sample a, sample b), ``assignment_cost`` (mean matched cost, model units), paths.
     """
+    cfg = config or SampleConfig()
+    steps, caption = cfg.steps, cfg.caption
     run_dir = Path(run_dir)
     na, nb = int(n_points[0]), int(n_points[1])
     if n_frames < 2:
         raise ConfigError("n_frames must be >= 2")
-    run = run or load_run(run_dir, checkpoint, use_ema, device)
+    run = run or as_run(run_dir, cfg)
     for n in (na, nb):
         if not 1 <= n <= run.config.max_points:
             raise ConfigError(f"point count {n} outside [1, max_points={run.config.max_points}]")
@@ -275,7 +299,7 @@ def interpolate(run_dir: str | Path, n_points: tuple[int, int], caption: str | N
     def run_one(z):
         z = z.to(run.device)
         m = torch.ones(z.shape[:2], dtype=torch.bool, device=run.device)
-        x1, states = _integrate(run, z, m, [caption], steps, shift, cfg_scale, record)
+        x1, states = integrate(run, z, m, [caption], cfg, record)
         return x1[0].float().cpu().numpy(), [s[0].float().cpu().numpy() for s in states]
 
     xa, sa = run_one(za)
@@ -308,26 +332,12 @@ def interpolate(run_dir: str | Path, n_points: tuple[int, int], caption: str | N
         z = slerp(za_np[ia[sel]], zb_np[ib[sel]], float(s))
         z = torch.from_numpy(z)[None].to(run.device)
         mask = torch.ones(1, n_s, dtype=torch.bool, device=run.device)
-        x1, _ = _integrate(run, z, mask, [caption], steps, shift, cfg_scale)
+        x1, _ = integrate(run, z, mask, [caption], cfg)
         frames.append(run.normalizer.denormalize(x1[0].float().cpu().numpy()))
         counts.append(n_s)
     out = {"frames": frames, "counts": counts, "s": s_values, "assignment_cost": mean_cost,
            "endpoints": (run.normalizer.denormalize(xa), run.normalizer.denormalize(xb))}
     if write:
         names = [f"{name}_{k:03d}" for k in range(n_frames)]
-        out.update(_write(out_dir, run_dir, name, names, frames))
+        out.update(write_samples(out_dir if out_dir is not None else run_dir / "samples", name, names, frames))
     return out
-
-
-# ----------------------------------------------------------------------------- metrics
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric Chamfer distance, ½ (mean_a min_b |a − b| + mean_b min_a |b − a|), in the input unit.
-
-    a : (n, d), b : (m, d); cKDTree nearest neighbours (no n × m matrix).
-    """
-    from scipy.spatial import cKDTree
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    da, _ = cKDTree(b).query(a, k=1)
-    db, _ = cKDTree(a).query(b, k=1)
-    return 0.5 * (float(da.mean()) + float(db.mean()))

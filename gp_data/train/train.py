@@ -13,7 +13,9 @@ Run folder
 ----------
 ``config.json``                 the TrainConfig and data-set fingerprint of the run
 ``log.jsonl``                   one line per logged step: step, epoch, loss (per-garment mean over the
-                                global batch), grad_norm, lr, garments, particles, elapsed_s
+                                global batch), grad_norm, lr, garments, particles, elapsed_s; every
+                                ``val_every`` steps also ``val_loss`` (val split, fixed noise)
+``tensorboard/``                the same curves for TensorBoard (when ``tensorboard`` is installed)
 ``checkpoints/last.pt``         latest checkpoint; ``step-NNNNNNN.pt`` the last ``keep_checkpoints``
 
 A checkpoint holds model, EMA, optimizer, scheduler, step, sampler epoch/position, RNG states,
@@ -39,14 +41,25 @@ import torch
 from gp_data.dataset.io import append_line, atomic_write, remove_temps, write_text
 from gp_data.errors import ConfigError, GPDataError, os_error_line
 from gp_data.train.config import RESUMABLE_FIELDS, TrainConfig
-from gp_data.train.data import GarmentDataset, TokenBudgetBatchSampler, pad_collate
-from gp_data.train.flow import EMA, FlowNoise, flow_loss, make_optimizer, make_scheduler
+from gp_data.train.data import GarmentDataset, Key, TokenBudgetBatchSampler, pad_collate
+from gp_data.train.flow import (
+    EMA,
+    FlowNoise,
+    flow_loss,
+    make_optimizer,
+    make_scheduler,
+    use_autocast,
+)
 from gp_data.train.models import build_model
-from gp_data.train.text import get_encoder
+from gp_data.train.text import condition, get_encoder
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_FORMAT = "gp_data.train/1"
+CHECKPOINT_FORMAT = "gp_data.train/2"
+LEGACY_FORMATS = {"gp_data.train/1": {"norm": "layer", "time_scale": 1000.0, "swiglu": False,
+                                      "null_caption": "learned", "pad_tokens": "batch", "caption_subsets": False}}
+"""Older checkpoint formats and the values their configs had implicitly (format 1 predates RMSNorm,
+t in [0, 1], SwiGLU by default, caption subsets and the empty-caption scheme)."""
 # What every reader of a checkpoint needs, and the type each must have.
 CHECKPOINT_KEYS = {"step": int, "model": dict, "config": dict, "normalizer": dict, "text_dim": int}
 
@@ -87,7 +100,10 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
         # weights_only=False included) must not reach the user as the way out
         raise ConfigError(f"{path} is not a readable {CHECKPOINT_FORMAT} checkpoint ({type(exc).__name__}; "
                           "corrupt, truncated, or not written by gp_data)") from None
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+    fmt = ck.get("format") if isinstance(ck, dict) else None
+    if fmt in LEGACY_FORMATS and isinstance(ck.get("config"), dict):  # what the old config left implicit
+        ck["config"] = {**LEGACY_FORMATS[fmt], **ck["config"]}
+    elif fmt != CHECKPOINT_FORMAT:
         raise ConfigError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
     bad = [f"{k} ({'missing' if k not in ck else type(ck[k]).__name__})" for k, t in CHECKPOINT_KEYS.items()
            if not isinstance(ck.get(k), t)]
@@ -174,6 +190,56 @@ def _truncate_log(path: Path, step: int) -> None:
     write_text(path, "".join(ln + "\n" for ln in keep))
 
 
+# ----------------------------------------------------------------------------- validation
+def validation_items(dataset_dir, cfg: TrainConfig) -> list[dict]:
+    """Fixed validation items: up to ``val_garments`` garments of the ``val`` split (a seeded subset)
+    with their flow noise, time and caption drawn once (epoch 0 of seed + 1, no caption dropout), so
+    :func:`validation_loss` measures the same problem at every step. [] when the split is empty."""
+    if cfg.val_every <= 0:
+        return []
+    noise = FlowNoise.from_config(cfg.replace(seed=cfg.seed + 1, caption_dropout=0.0))
+    ds = GarmentDataset(dataset_dir, split="val", max_points=cfg.max_points, rowgroup_cache_mb=cfg.rowgroup_cache_mb,
+                        noise=noise)
+    idx = np.arange(len(ds))
+    if len(idx) > cfg.val_garments:
+        idx = np.sort(np.random.default_rng(cfg.seed).choice(len(idx), cfg.val_garments, replace=False))
+    return [ds[Key(int(i), 0)] for i in idx]
+
+
+@torch.no_grad()
+def validation_loss(model, items: list[dict], encoder, cfg: TrainConfig, dev, use_amp: bool) -> float:
+    """Mean per-garment flow loss of ``model`` on :func:`validation_items`, in batches of
+    ``batch_particles`` padded particles."""
+    was_training = model.training
+    model.eval()
+    total, start = 0.0, 0
+    while start < len(items):
+        stop = start + 1
+        while stop < len(items) and (stop + 1 - start) * max(len(it["particles"]) for it in items[start:stop + 1]) \
+                <= cfg.batch_particles:
+            stop += 1
+        batch = pad_collate(items[start:stop])
+        b = {k: batch[k].to(dev) for k in ("particles", "x0", "t", "mask")}
+        tokens, tmask, keep = condition(encoder, cfg.null_mode, batch["caption"], batch["keep"], dev)
+        with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
+            total += float(flow_loss(model, b, tokens, tmask, keep).sum())
+        start = stop
+    model.train(was_training)
+    return total / max(1, len(items))
+
+
+def _tensorboard(out: Path, enabled: bool):
+    """A SummaryWriter in ``out/tensorboard``, or None (disabled, or the package is not installed)."""
+    if not enabled:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # torch's writer needs the separate `tensorboard` package
+        log.info("tensorboard is not installed: curves only in log.jsonl (pip install tensorboard)")
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+
+
 # ----------------------------------------------------------------------------- train
 def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = False,
           stop_at: int | None = None, device: str = "auto") -> dict:
@@ -211,7 +277,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     dev = torch.device(f"cuda:{local_rank}" if device_kind == "cuda" else "cpu")
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
-    use_amp = dev.type == "cuda" and cfg.mixed_precision in ("auto", "bf16")
+    use_amp = use_autocast(dev, cfg.mixed_precision)
     if cfg.mixed_precision == "bf16" and dev.type != "cuda":
         log.warning("mixed_precision='bf16' is CUDA-only; training in float32 on %s", dev)
 
@@ -276,6 +342,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
             _truncate_log(log_path, step)
         del ck
 
+    val_items = validation_items(dataset_dir, cfg) if rank == 0 else []
+    board = _tensorboard(out, cfg.tensorboard) if rank == 0 else None
     if rank == 0:
         write_text(out / "config.json", json.dumps(
             {"train": cfg.to_dict(), "dataset": str(dataset_dir) if "://" in str(dataset_dir) else str(Path(dataset_dir).resolve()),
@@ -323,8 +391,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
                 x1 = batch["particles"].to(dev, non_blocking=True)
                 b = {"particles": x1, "x0": batch["x0"].to(dev, non_blocking=True),
                      "t": batch["t"].to(dev), "mask": batch["mask"].to(dev, non_blocking=True)}
-                keep = batch["keep"].to(dev)
-                tokens, tmask = encoder.encode(batch["caption"], dev)
+                tokens, tmask, keep = condition(encoder, cfg.null_mode, batch["caption"], batch["keep"], dev)
                 with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
                     per = flow_loss(net, b, tokens, tmask, keep)  # (B_local,) float32
                 # DDP averages gradients over ranks; scaling by world / n_global turns that average
@@ -339,7 +406,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
                 ema.update(model)
                 step += 1
                 position += 1
-                if step % cfg.log_every == 0 or step == end:
+                val_due = bool(val_items) and (step % cfg.val_every == 0 or step == end)
+                if step % cfg.log_every == 0 or step == end or val_due:
                     tot = per.detach().sum().float()
                     if world > 1:
                         dist.all_reduce(tot)
@@ -348,7 +416,13 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
                         rec = {"step": step, "epoch": epoch, "loss": last_loss, "grad_norm": float(gn), "lr": lr,
                                "garments": n_global, "particles": int(sampler.lengths[gb].sum()),
                                "elapsed_s": round(time.perf_counter() - t0, 3)}
+                        if val_due:
+                            rec["val_loss"] = validation_loss(model, val_items, encoder, cfg, dev, use_amp)
                         append_line(log_path, json.dumps(rec))  # fsynced per line: survives a crash
+                        if board is not None:
+                            for k in ("loss", "val_loss", "grad_norm", "lr"):
+                                if k in rec:
+                                    board.add_scalar(f"train/{k}" if k != "val_loss" else "val/loss", rec[k], step)
                         bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
                 bar.update(1)
                 if step % cfg.ckpt_every == 0 or step == end:
@@ -363,6 +437,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
             checkpoint()
     finally:
         bar.close()
+        if board is not None:
+            board.close()
         if world > 1:
             dist.barrier()
         if we_init:
