@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     shuffled = [(f"copy_{n}", p[rng.permutation(len(p))]) for n, p in (val[i] for i in rng.permutation(len(val)))]
     rows = [("val vs itself", val, val, "paper"), ("val vs shuffled copy", val, shuffled, "paper"),
             ("train vs val (real vs real)", train, val, "paper"), ("train vs val, cm", train, val, "cm")]
-    print(f"{ds}: {len(val)} val garments, {len(train)} train garments; paper: 8192 points, metres")
+    print(f"{ds}: {len(val)} val garments, {len(train)} train garments; paper: 8192 points, metres", flush=True)
     for name, gen, ref, conv in rows:
         r = evaluate_sets(gen, ref, seed=a.seed, progress=False, pattern=False, convention=conv,
                           n_points=8192)

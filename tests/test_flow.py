@@ -15,7 +15,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest_train import one_torch_thread, sim_garments, write_dataset  # noqa: F401  (autouse fixture)
+import shutil
+
+from conftest_train import SIM_ROOT, one_torch_thread  # noqa: F401  (autouse fixture)
 
 from gp_data.analysis import metrics
 from gp_data.train import edit as E
@@ -55,14 +57,15 @@ class ExactVelocity(torch.nn.Module):
 
 
 class OracleVelocity(torch.nn.Module):
-    """The conditional velocity of known noise: X_1 − X_0 = (X_t − X_0) / t (t > 0)."""
+    """The conditional velocity of known noise, X_1 − X_0 = (X_t − X_0) / t (t > 0), and junk in padding
+    (which the loss must ignore)."""
 
     def __init__(self, x0):
         super().__init__()
         self.x0 = x0
 
     def forward(self, x, t, mask, *args):
-        return (x - self.x0) / t.view(-1, 1, 1)
+        return ((x - self.x0) / t.view(-1, 1, 1)).masked_fill(~mask[..., None], 99.0)
 
 
 def test_the_exact_velocity_has_zero_loss_and_a_wrong_one_does_not():
@@ -74,7 +77,7 @@ def test_the_exact_velocity_has_zero_loss_and_a_wrong_one_does_not():
     batch = {"particles": x1, "x0": x0, "t": torch.tensor([0.2, 0.55, 0.9]), "mask": mask}
     assert float(flow_loss(OracleVelocity(x0), batch).max()) < 1e-10
     # v = x0 − x1 (the sign flipped) costs 4 |x1 − x0|² per coordinate
-    flipped = flow_loss(lambda x, t, m, *a: -(x - x0) / t.view(-1, 1, 1), batch)
+    flipped = flow_loss(lambda x, t, m, *a: (-(x - x0) / t.view(-1, 1, 1)).masked_fill(~m[..., None], 99.0), batch)
     expect = 4 * ((x1 - x0) ** 2).sum((1, 2)) / (mask.sum(1) * 6)
     torch.testing.assert_close(flipped, expect)
     # the interpolant itself: X_t = t X_1 + (1 − t) X_0, noise at t = 0
@@ -133,6 +136,10 @@ def test_dps_step_with_a_quadratic_objective():
     torch.testing.assert_close(out, expect)
     # without guidance and re-noising the step is exactly Euler's
     torch.testing.assert_close(E.dps_step(x, v, t, t_next, lambda z: z, None), x + (t_next - t) * v)
+    # the official variant blends the guided estimate with the unguided one by (1 − t) and does not re-noise
+    blended = (1 - t) * x1_new + t * x1_hat
+    torch.testing.assert_close(E.dps_step(x, v, t, t_next, guide, None, blend=True),
+                               t_next * blended + (1 - t_next) * x0_hat)
 
 
 def test_guide_moves_the_posterior_mean_by_the_expected_amount():
@@ -162,31 +169,26 @@ def test_guide_moves_the_posterior_mean_by_the_expected_amount():
     assert (np.sign(step) == np.sign(delta)).all()
 
 
-# ----------------------------------------------------------------------------- learning
+# ----------------------------------------------------------------------------- fixtures
+def build(tmp, names, **config):
+    """``gpdata build`` of some of the real draped fixtures (tests/data/sim) into ``tmp / "ds"``."""
+    from gp_data.config import BuildConfig
+    from gp_data.dataset.build import build_dataset
+
+    raw = tmp / "raw"
+    for n in names:
+        shutil.copytree(SIM_ROOT / n, raw / n)
+    build_dataset(raw, tmp / "ds", config=BuildConfig(**config), jobs=1, progress=False)
+    return tmp / "ds"
+
+
 @pytest.fixture(scope="module")
 def one_garment(tmp_path_factory):
-    g = [x for x in sim_garments(max_points=256) if x["garment"].startswith("rand_R88")][:1]
-    g[0]["caption"] = "dress; fitted bodice; with sleeves; long skirt"  # keyword phrases, as the builder writes
-    return write_dataset(tmp_path_factory.mktemp("one") / "ds", g, val_fraction=0.0), g[0]
-
-
-def test_a_tiny_model_trained_on_one_garment_moves_samples_toward_it(one_garment, tmp_path):
-    ds, g = one_garment
-    cfg = TrainConfig(model="tiny", max_points=256, batch_particles=256, steps=200, warmup_steps=20,
-                      lr=3e-3, ema_decay=0.95, caption_dropout=0.0, split="all", text_encoder="none",
-                      ckpt_every=10_000, quiet=True, seed=0, val_every=0)
-    train(ds, cfg.replace(steps=0), tmp_path / "init")
-    train(ds, cfg, tmp_path / "run")
-    n = len(g["xyz"])
-    xyz = g["xyz"].astype(np.float64)
-
-    def cd(run):
-        out = sample(run, n, steps=50, seed=7, n_samples=4, write=False)
-        return np.mean([metrics.chamfer(p, xyz) for p in out["xyz"]])
-
-    before, after = cd(tmp_path / "init"), cd(tmp_path / "run")
-    print(f"Chamfer to the garment: untrained {before:.1f} cm², after 200 steps {after:.1f} cm²")
-    assert after < before / 2, (before, after)  # measured 77.0 -> 27.2 cm² (2.8x) on this box
+    """The real dress rand_R88D5W5AG0 built at <= 256 particles, and its particles (cm)."""
+    ds = build(tmp_path_factory.mktemp("one"), ["rand_R88D5W5AG0"], max_particles=256, val_fraction=0.0)
+    d = GarmentDataset(ds, split="all", normalize=False)
+    assert len(d) == 1
+    return ds, {"xyz": d.read(0)[:, 2:5].astype(np.float64), "caption": d.captions[0]}
 
 
 # ----------------------------------------------------------------------------- paper defaults (items 1-6)
@@ -201,9 +203,10 @@ def test_keyword_subset_captions_in_training(one_garment):
     assert noise.caption(5, 0, caption) == noise.caption(5, 0, caption)  # a function of (seed, epoch, index)
     assert FlowNoise(seed=3).caption(5, 0, caption) == caption  # off: the full caption
     assert TrainConfig().caption_subsets and FlowNoise.from_config(TrainConfig()).caption_subsets
-    ds, _ = one_garment
+    ds, g = one_garment
     d = GarmentDataset(ds, split="all", noise=FlowNoise(seed=0, caption_subsets=True))
-    full = set(d.captions[0].split("; "))
+    full = set(g["caption"].split("; "))
+    assert len(full) >= 4  # the builder's keyword phrases
     got = [d[Key(0, e)]["caption"] for e in range(12)]
     assert all(set(c.split("; ")) <= full for c in got) and len(set(got)) > 1
 
@@ -262,7 +265,8 @@ def test_text_schemes_clip_and_offline():
 
 
 def test_training_with_the_empty_caption_scheme_and_validation_loss(tmp_path):
-    ds = write_dataset(tmp_path / "ds", sim_garments(max_points=128), val_fraction=0.5)
+    names = sorted(p.name for p in SIM_ROOT.iterdir() if p.is_dir() and p.name != "rand_LFTCUPK1PE")
+    ds = build(tmp_path, names, max_particles=128, val_fraction=0.5)
     assert len(GarmentDataset(ds, split="val")) >= 1
     cfg = TrainConfig(model="tiny", max_points=256, batch_particles=512, steps=4, warmup_steps=1, split="all",
                       null_caption="empty", pad_tokens="max", hash_dim=16, caption_dropout=0.5, quiet=True,
@@ -283,7 +287,26 @@ def test_editing_defaults():
     c = EditConfig()
     # the official code's Adam variant (measured best), its squared EMD, Algorithm 1's grid t = δ / T
     assert c.update == "adam" and c.emd_p == 2 and c.sampler.shift == 1.0
-    assert E.LOSS_DEFAULTS["adam"]["emd"] == {"lr": 0.1, "opt_n": 2}
+    assert E.LOSS_DEFAULTS["adam"]["emd"] == {"lr": 0.3, "opt_n": 2}
     assert E.LOSS_DEFAULTS["paper"]["emd"] == {"lr": 0.05, "opt_n": 2}
     assert E.LOSS_DEFAULTS["paper"]["chamfer"]["opt_n"] == 10
     assert c.replace(steps=40, stop_t=0.5).sampler.steps == 40
+
+
+# ----------------------------------------------------------------------------- learning (last: the slowest)
+def test_a_tiny_model_trained_on_one_garment_moves_samples_toward_it(one_garment, tmp_path):
+    ds, g = one_garment
+    cfg = TrainConfig(model="tiny", max_points=256, batch_particles=256, steps=200, warmup_steps=20,
+                      lr=3e-3, ema_decay=0.95, caption_dropout=0.0, split="all", text_encoder="none",
+                      ckpt_every=10_000, quiet=True, seed=0, val_every=0)
+    train(ds, cfg.replace(steps=0), tmp_path / "init")
+    train(ds, cfg, tmp_path / "run")
+    n, xyz = len(g["xyz"]), g["xyz"]
+
+    def cd(run):
+        out = sample(run, n, steps=50, seed=7, n_samples=4, write=False)
+        return np.mean([metrics.chamfer(p, xyz) for p in out["xyz"]])
+
+    before, after = cd(tmp_path / "init"), cd(tmp_path / "run")
+    print(f"Chamfer to the garment: untrained {before:.1f} cm², after 200 steps {after:.1f} cm²")
+    assert after < before / 2, (before, after)  # measured 77.0 -> 27.2 cm² (2.8x) on this box

@@ -97,9 +97,10 @@ LOSS_DEFAULTS = {
     # paper: the supplementary's "Objective Guided Editing Hyperparameters" (A.5)
     "paper": {"emd": {"lr": 0.05, "opt_n": 2}, "chamfer": {"lr": 0.015, "opt_n": 10},
               "one_sided_chamfer": {"lr": 0.015, "opt_n": 10}},
-    # adam: the official code's FlowDPS (Adam on X̂_1 in model space, blended by (1 − t)); the official
-    # rate 1 diverged on the test prior (guided/unguided 1.6 on completion), 0.1 was best of 0.01-1
-    "adam": {"emd": {"lr": 0.1, "opt_n": 2}, "chamfer": {"lr": 0.1, "opt_n": 10},
+    # adam: the official code's FlowDPS (Adam on X̂_1 in model space, blended by (1 − t)); its rate 1
+    # diverged on the test prior (guided/unguided 1.6 on completion); of 0.01-1, 0.3 was best for
+    # EMD and 0.1 for the Chamfer losses (docs/editing.md)
+    "adam": {"emd": {"lr": 0.3, "opt_n": 2}, "chamfer": {"lr": 0.1, "opt_n": 10},
              "one_sided_chamfer": {"lr": 0.1, "opt_n": 10}},
 }
 """Default (η, opt_n) per update rule and loss (benchmarks/edit.py --skip time opt_n emd; docs/editing.md)."""
