@@ -33,6 +33,7 @@ import os
 import random
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -241,55 +242,35 @@ def _tensorboard(out: Path, enabled: bool):
 
 
 # ----------------------------------------------------------------------------- train
-def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = False,
-          stop_at: int | None = None, device: str = "auto") -> dict:
-    """Train (or resume) a GPF run.
+@dataclass
+class _State:
+    """What a checkpoint holds besides the configuration: the model, its EMA, the optimiser and
+    the loop's position (step, sampler epoch and position)."""
 
-    Parameters
-    ----------
-    dataset_dir : a built data set (``gp_data/1``)
-    config : TrainConfig, dict, or path of a JSON/YAML file
-    out_dir : run folder (created); refuses to overwrite an existing run unless ``resume``
-    resume : continue from ``out_dir/checkpoints/last.pt`` (same config except RESUMABLE_FIELDS,
-        same data set)
-    stop_at : stop (with a checkpoint) after this global step, before ``config.steps`` — for
-        time-boxed jobs; resuming later continues the identical run
-    device : ``auto`` (CUDA when available), ``cpu`` or ``cuda``
+    model: torch.nn.Module
+    ema: EMA
+    opt: torch.optim.Optimizer
+    sched: object
+    step: int = 0
+    epoch: int = 0
+    position: int = 0
 
-    Returns
-    -------
-    dict: ``step``, ``loss`` (last logged), ``checkpoint``, ``log``, ``n_skipped`` (garments above
-    max_points), ``world_size``, ``n_garments``
-    """
-    import torch.distributed as dist
-    from torch.nn.parallel import DistributedDataParallel as DDP
 
-    cfg = as_config(config)
-    if not isinstance(cfg, TrainConfig):  # the model kind of the config: PPF (gp_data.train.ppf_train)
-        from gp_data.train.ppf_train import train_ppf
-
-        return train_ppf(dataset_dir, cfg, out_dir, resume=resume, stop_at=stop_at, device=device)
-    if device == "auto":
-        device_kind = "cuda" if torch.cuda.is_available() else "cpu"
-    else:
-        device_kind = device
-    rank, world, local_rank, we_init = _init_distributed(device_kind)
-    dev = torch.device(f"cuda:{local_rank}" if device_kind == "cuda" else "cpu")
+def _devices(cfg: TrainConfig, device: str):
+    """(dev, rank, world, we_initialised, use_amp) for ``device`` (``auto``, ``cpu``, ``cuda``)."""
+    kind = ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
+    rank, world, local_rank, we_init = _init_distributed(kind)
+    dev = torch.device(f"cuda:{local_rank}" if kind == "cuda" else "cpu")
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
-    use_amp = use_autocast(dev, cfg.mixed_precision)
     if cfg.mixed_precision == "bf16" and dev.type != "cuda":
         log.warning("mixed_precision='bf16' is CUDA-only; training in float32 on %s", dev)
+    return dev, rank, world, we_init, use_autocast(dev, cfg.mixed_precision)
 
-    out = Path(out_dir)
-    ckdir = out / "checkpoints"
-    log_path = out / "log.jsonl"
-    last = ckdir / "last.pt"
-    if rank == 0:
-        ckdir.mkdir(parents=True, exist_ok=True)
-        _remove_partial_writes(out, ckdir)
-    if not resume and (last.exists() or any(ckdir.glob("step-*.pt"))):
-        raise ConfigError(f"{out} already holds a run (checkpoints/); pass resume=True or a new out_dir")
+
+def _data(dataset_dir, cfg: TrainConfig, rank: int, world: int, dev):
+    """(dataset, sampler, loader) of the training split."""
+    import torch.distributed as dist
 
     def open_dataset():
         return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
@@ -313,127 +294,159 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     loader = torch.utils.data.DataLoader(ds, batch_sampler=sampler, collate_fn=pad_collate,
                                          num_workers=cfg.num_workers, pin_memory=dev.type == "cuda",
                                          persistent_workers=cfg.num_workers > 0)
+    return ds, sampler, loader
+
+
+def _restore(st: _State, ck: dict, cfg: TrainConfig, fingerprint: str, last: Path) -> None:
+    """Load a resume checkpoint into ``st`` after checking its data set and config."""
+    if ck["dataset_fingerprint"] != fingerprint:
+        raise ConfigError(f"{last} was trained on another data set (dataset.json sha256 "
+                          f"{ck['dataset_fingerprint'][:12]}… != {fingerprint[:12]}…)")
+    saved = TrainConfig.from_dict(ck["config"])
+    bad = {k: v for k, v in saved.diff(cfg).items() if k not in RESUMABLE_FIELDS}
+    if bad:
+        raise ConfigError(f"resume with a different config: {bad} (only {sorted(RESUMABLE_FIELDS)} may change)")
+    st.model.load_state_dict(ck["model"])
+    st.ema.load_state_dict(ck["ema"])
+    st.opt.load_state_dict(ck["optimizer"])
+    st.sched.load_state_dict(ck["scheduler"])
+    st.step, st.epoch, st.position = int(ck["step"]), int(ck["epoch"]), int(ck["position"])
+    _set_rng_state(ck["rng"])
+
+
+def _checkpoint(st: _State, cfg: TrainConfig, ds, text_dim: int, world: int, ckdir: Path, last: Path) -> None:
+    """``step-NNNNNNN.pt`` and ``last.pt`` (atomic), pruned to ``keep_checkpoints`` step files."""
+    obj = {
+        "format": CHECKPOINT_FORMAT, "step": st.step, "epoch": st.epoch, "position": st.position,
+        "model": st.model.state_dict(), "ema": st.ema.state_dict(), "optimizer": st.opt.state_dict(),
+        "scheduler": st.sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
+        "dataset_fingerprint": ds.fingerprint, "normalizer": ds.normalizer.to_dict(),
+        "text_dim": text_dim, "world_size": world,
+    }
+    save_checkpoint(obj, ckdir / f"step-{st.step:07d}.pt")
+    # last.pt is a second atomic copy rather than a link: survives pruning and copying the folder.
+    save_checkpoint(obj, last)
+    olds = sorted(ckdir.glob("step-*.pt"))
+    for p in olds[: max(0, len(olds) - cfg.keep_checkpoints)]:
+        p.unlink(missing_ok=True)
+
+
+def _log(log_path: Path, board, rec: dict) -> None:
+    """One log.jsonl line (fsynced per line: survives a crash) and the TensorBoard scalars."""
+    append_line(log_path, json.dumps(rec))
+    if board is not None:
+        for k in ("loss", "val_loss", "grad_norm", "lr"):
+            if k in rec:
+                board.add_scalar("val/loss" if k == "val_loss" else f"train/{k}", rec[k], rec["step"])
+
+
+def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = False,
+          stop_at: int | None = None, device: str = "auto") -> dict:
+    """Train (or resume) a GPF run.
+
+    Parameters
+    ----------
+    dataset_dir : a built data set (``gp_data/1``)
+    config : TrainConfig, dict, or path of a JSON/YAML file
+    out_dir : run folder (created); refuses to overwrite an existing run unless ``resume``
+    resume : continue from ``out_dir/checkpoints/last.pt`` (same config except RESUMABLE_FIELDS,
+        same data set)
+    stop_at : stop (with a checkpoint) after this global step, before ``config.steps`` — for
+        time-boxed jobs; resuming later continues the identical run
+    device : ``auto`` (CUDA when available), ``cpu`` or ``cuda``
+
+    Returns
+    -------
+    dict: ``step``, ``loss`` (last logged), ``checkpoint``, ``log``, ``n_skipped`` (garments above
+    max_points), ``world_size``, ``n_garments``
+    """
+    import torch.distributed as dist
+    from torch.nn.parallel import DistributedDataParallel as DDP
+    from tqdm import tqdm
+
+    cfg = as_config(config)
+    if not isinstance(cfg, TrainConfig):  # the model kind of the config: PPF (gp_data.train.ppf_train)
+        from gp_data.train.ppf_train import train_ppf
+
+        return train_ppf(dataset_dir, cfg, out_dir, resume=resume, stop_at=stop_at, device=device)
+    dev, rank, world, we_init, use_amp = _devices(cfg, device)
+    out = Path(out_dir)
+    ckdir, log_path = out / "checkpoints", out / "log.jsonl"
+    last = ckdir / "last.pt"
+    if rank == 0:
+        ckdir.mkdir(parents=True, exist_ok=True)
+        _remove_partial_writes(out, ckdir)
+    if not resume and (last.exists() or any(ckdir.glob("step-*.pt"))):
+        raise ConfigError(f"{out} already holds a run (checkpoints/); pass resume=True or a new out_dir")
+    ds, sampler, loader = _data(dataset_dir, cfg, rank, world, dev)
     encoder = get_encoder(cfg.text_encoder, cfg)
     text_dim = 0 if cfg.text_encoder == "none" else encoder.dim
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg, text_dim=text_dim).to(dev)
-    ema = EMA(model, cfg.ema_decay)
     opt = make_optimizer(model, cfg.lr, cfg.betas, cfg.weight_decay)
-    sched = make_scheduler(opt, cfg.warmup_steps, cfg.steps, cfg.lr_schedule)
-    step, epoch, position = 0, 0, 0
-
+    st = _State(model, EMA(model, cfg.ema_decay), opt, make_scheduler(opt, cfg.warmup_steps, cfg.steps,
+                                                                        cfg.lr_schedule))
     if resume:
-        ck = _resume_checkpoint(ckdir, last)
-        if ck["dataset_fingerprint"] != ds.fingerprint:
-            raise ConfigError(f"{last} was trained on another data set (dataset.json sha256 "
-                              f"{ck['dataset_fingerprint'][:12]}… != {ds.fingerprint[:12]}…)")
-        saved = TrainConfig.from_dict(ck["config"])
-        bad = {k: v for k, v in saved.diff(cfg).items() if k not in RESUMABLE_FIELDS}
-        if bad:
-            raise ConfigError(f"resume with a different config: {bad} (only {sorted(RESUMABLE_FIELDS)} may change)")
-        model.load_state_dict(ck["model"])
-        ema.load_state_dict(ck["ema"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        step, epoch, position = int(ck["step"]), int(ck["epoch"]), int(ck["position"])
-        _set_rng_state(ck["rng"])
+        _restore(st, _resume_checkpoint(ckdir, last), cfg, ds.fingerprint, last)
         if rank == 0:
-            _truncate_log(log_path, step)
-        del ck
-
+            _truncate_log(log_path, st.step)
     val_items = validation_items(dataset_dir, cfg) if rank == 0 else []
     board = _tensorboard(out, cfg.tensorboard) if rank == 0 else None
     if rank == 0:
         write_text(out / "config.json", json.dumps(
-            {"train": cfg.to_dict(), "dataset": str(dataset_dir) if "://" in str(dataset_dir) else str(Path(dataset_dir).resolve()),
+            {"train": cfg.to_dict(),
+             "dataset": str(dataset_dir) if "://" in str(dataset_dir) else str(Path(dataset_dir).resolve()),
              "dataset_fingerprint": ds.fingerprint, "world_size": world}, indent=2))
-        n_params = sum(p.numel() for p in model.parameters())
         log.info("GPF %s: %.2f M parameters, %d garments (%d skipped above max_points=%d), world %d",
-                 cfg.dims, n_params / 1e6, len(ds), ds.n_skipped, cfg.max_points, world)
-
+                 cfg.dims, sum(p.numel() for p in model.parameters()) / 1e6, len(ds), ds.n_skipped,
+                 cfg.max_points, world)
     net = DDP(model, device_ids=[dev.index] if dev.type == "cuda" else None) if world > 1 else model
-
-    saved = {"step": step if resume else None}
+    saved_step = st.step if resume else None
 
     def checkpoint():
-        saved["step"] = step
-        if rank != 0:
-            return
-        obj = {
-            "format": CHECKPOINT_FORMAT, "step": step, "epoch": epoch, "position": position,
-            "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
-            "dataset_fingerprint": ds.fingerprint, "normalizer": ds.normalizer.to_dict(),
-            "text_dim": text_dim, "world_size": world,
-        }
-        named = ckdir / f"step-{step:07d}.pt"
-        save_checkpoint(obj, named)
-        # last.pt is a second atomic copy rather than a link: survives pruning and copying the folder.
-        save_checkpoint(obj, last)
-        olds = sorted(ckdir.glob("step-*.pt"))
-        for p in olds[: max(0, len(olds) - cfg.keep_checkpoints)]:
-            p.unlink(missing_ok=True)
+        nonlocal saved_step
+        saved_step = st.step
+        if rank == 0:
+            _checkpoint(st, cfg, ds, text_dim, world, ckdir, last)
 
     end = cfg.steps if stop_at is None else min(cfg.steps, int(stop_at))
-    from tqdm import tqdm
-
-    bar = tqdm(total=end, initial=step, disable=cfg.quiet or rank != 0, desc="gpf", dynamic_ncols=True)
+    bar = tqdm(total=end, initial=st.step, disable=cfg.quiet or rank != 0, desc="gpf", dynamic_ncols=True)
     t0 = time.perf_counter()
-    last_loss = _last_logged_loss(log_path, step) if resume else float("nan")  # a finished run resumed: its loss
+    last_loss = _last_logged_loss(log_path, st.step) if resume else float("nan")  # a finished run resumed
     try:
-        while step < end:
-            sampler.set_epoch(epoch, position)
-            plan = sampler.global_batches(epoch)
+        while st.step < end:
+            sampler.set_epoch(st.epoch, st.position)
+            plan = sampler.global_batches(st.epoch)
             for batch in loader:
-                gb = plan[position]
-                n_global = len(gb)
-                x1 = batch["particles"].to(dev, non_blocking=True)
-                b = {"particles": x1, "x0": batch["x0"].to(dev, non_blocking=True),
-                     "t": batch["t"].to(dev), "mask": batch["mask"].to(dev, non_blocking=True)}
-                tokens, tmask, keep = condition(encoder, cfg.null_mode, batch["caption"], batch["keep"], dev)
-                with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
-                    per = flow_loss(net, b, tokens, tmask, keep)  # (B_local,) float32
-                # DDP averages gradients over ranks; scaling by world / n_global turns that average
-                # into the per-garment mean over the whole global batch (see gp_data.train.flow).
-                loss = per.sum() * (world / n_global)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                lr = opt.param_groups[0]["lr"]
-                opt.step()
-                sched.step()
-                ema.update(model)
-                step += 1
-                position += 1
-                val_due = bool(val_items) and (step % cfg.val_every == 0 or step == end)
-                if step % cfg.log_every == 0 or step == end or val_due:
+                gb = plan[st.position]
+                per, gn, lr = _optimiser_step(st, net, batch, encoder, cfg, dev, use_amp, world / len(gb))
+                st.step += 1
+                st.position += 1
+                val_due = bool(val_items) and (st.step % cfg.val_every == 0 or st.step == end)
+                if st.step % cfg.log_every == 0 or st.step == end or val_due:
                     tot = per.detach().sum().float()
                     if world > 1:
                         dist.all_reduce(tot)
-                    last_loss = float(tot) / n_global
+                    last_loss = float(tot) / len(gb)
                     if rank == 0:
-                        rec = {"step": step, "epoch": epoch, "loss": last_loss, "grad_norm": float(gn), "lr": lr,
-                               "garments": n_global, "particles": int(sampler.lengths[gb].sum()),
+                        rec = {"step": st.step, "epoch": st.epoch, "loss": last_loss, "grad_norm": float(gn),
+                               "lr": lr, "garments": len(gb), "particles": int(sampler.lengths[gb].sum()),
                                "elapsed_s": round(time.perf_counter() - t0, 3)}
                         if val_due:
                             rec["val_loss"] = validation_loss(model, val_items, encoder, cfg, dev, use_amp)
-                        append_line(log_path, json.dumps(rec))  # fsynced per line: survives a crash
-                        if board is not None:
-                            for k in ("loss", "val_loss", "grad_norm", "lr"):
-                                if k in rec:
-                                    board.add_scalar(f"train/{k}" if k != "val_loss" else "val/loss", rec[k], step)
-                        bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
+                        _log(log_path, board, rec)
+                        bar.set_postfix(loss=f"{last_loss:.4f}", epoch=st.epoch)
                 bar.update(1)
-                if step % cfg.ckpt_every == 0 or step == end:
+                if st.step % cfg.ckpt_every == 0 or st.step == end:
                     checkpoint()
-                if step >= end:
+                if st.step >= end:
                     break
             else:  # epoch exhausted
-                epoch, position = epoch + 1, 0
+                st.epoch, st.position = st.epoch + 1, 0
                 continue
             break
-        if saved["step"] != step:  # e.g. steps=0: an initialised run to sample baselines from
+        if saved_step != st.step:  # e.g. steps=0: an initialised run to sample baselines from
             checkpoint()
     finally:
         bar.close()
@@ -443,8 +456,30 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
             dist.barrier()
         if we_init:
             dist.destroy_process_group()
-    return {"step": step, "loss": last_loss, "checkpoint": str(last), "log": str(log_path),
+    return {"step": st.step, "loss": last_loss, "checkpoint": str(last), "log": str(log_path),
             "n_skipped": ds.n_skipped, "world_size": world, "n_garments": len(ds)}
+
+
+def _optimiser_step(st: _State, net, batch: dict, encoder, cfg: TrainConfig, dev, use_amp: bool, scale: float):
+    """One optimiser step on a local batch: returns (per-garment losses (B_local,), grad norm, lr used).
+
+    ``scale`` = world / n_global: DDP averages gradients over ranks, and scaling the summed
+    per-garment losses by it turns that average into the per-garment mean over the whole global
+    batch (see gp_data.train.flow).
+    """
+    b = {"particles": batch["particles"].to(dev, non_blocking=True), "x0": batch["x0"].to(dev, non_blocking=True),
+         "t": batch["t"].to(dev), "mask": batch["mask"].to(dev, non_blocking=True)}
+    tokens, tmask, keep = condition(encoder, cfg.null_mode, batch["caption"], batch["keep"], dev)
+    with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
+        per = flow_loss(net, b, tokens, tmask, keep)  # (B_local,) float32
+    st.opt.zero_grad(set_to_none=True)
+    (per.sum() * scale).backward()
+    gn = torch.nn.utils.clip_grad_norm_(st.model.parameters(), cfg.grad_clip)
+    lr = st.opt.param_groups[0]["lr"]
+    st.opt.step()
+    st.sched.step()
+    st.ema.update(st.model)
+    return per, gn, lr
 
 
 # ----------------------------------------------------------------------------- CLI (torchrun)
