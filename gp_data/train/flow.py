@@ -91,7 +91,7 @@ class FlowNoise:
         its Gaussian sampler is ~3.5x faster than numpy's float32 ziggurat on this machine (noise
         was half of the loader's time per particle, benchmarks/loader.py).
         """
-        g = _generator(np.random.SeedSequence([self.seed, epoch, index]).generate_state(2, np.uint32))
+        g = seeded_generator(np.random.SeedSequence([self.seed, epoch, index]).generate_state(2, np.uint32))
         x0 = torch.randn((n, 6), generator=g, dtype=torch.float32).numpy()
         z, u_keep = torch.randn(1, generator=g, dtype=torch.float64), torch.rand(1, generator=g, dtype=torch.float64)
         if self.t_sampler == "stratified":
@@ -131,7 +131,7 @@ _NORMAL = statistics.NormalDist()
 _LOCAL = threading.local()
 
 
-def _generator(state: np.ndarray) -> torch.Generator:
+def seeded_generator(state: np.ndarray) -> torch.Generator:
     """This thread's reusable CPU generator, re-seeded with the 64 bits of ``state`` (2 uint32).
 
     Re-seeding is cheap and creating a generator is not; a forked DataLoader worker gets its own

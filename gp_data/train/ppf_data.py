@@ -49,7 +49,7 @@ from gp_data.dataset.reader import read_garments, read_info
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.pattern.tensor import VALID
 from gp_data.train.data import GarmentDataset, Key
-from gp_data.train.flow import _generator
+from gp_data.train.flow import seeded_generator
 
 log = logging.getLogger(__name__)
 
@@ -250,7 +250,7 @@ class PPFDataset(torch.utils.data.Dataset):
     def __getitem__(self, key):
         key = Key(*key)
         i = key.index % len(self)
-        g = _generator(np.random.SeedSequence([self.config.seed, key.epoch, key.index]).generate_state(2, np.uint32))
+        g = seeded_generator(np.random.SeedSequence([self.config.seed, key.epoch, key.index]).generate_state(2, np.uint32))
         x0 = torch.randn(self.shape, generator=g, dtype=torch.float32)
         t = float(torch.sigmoid(self.config.t_mean + self.config.t_std * torch.randn(1, generator=g, dtype=torch.float64)))
         p = condition(self.particles.read(i), self.config, self.particles.normalizer, g)

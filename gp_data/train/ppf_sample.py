@@ -68,10 +68,10 @@ def is_ppf_run(run_dir: str | Path) -> bool:
 def load_ppf_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True,
                  device: str = "cpu") -> PPFRun:
     """The model of a PPF run folder (EMA weights by default), in eval mode on ``device``."""
-    from gp_data.train.sample import _checkpoint_path
+    from gp_data.train.sample import checkpoint_path
     from gp_data.train.train import load_checkpoint
 
-    ck = load_checkpoint(_checkpoint_path(Path(run_dir), checkpoint))
+    ck = load_checkpoint(checkpoint_path(Path(run_dir), checkpoint))
     if ck.get("kind") != "ppf":
         raise ConfigError(f"{run_dir} is not a PPF run (train one with a config holding a 'ppf' section)")
     cfg = PPFConfig.from_dict(ck["config"])

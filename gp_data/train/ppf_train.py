@@ -25,12 +25,12 @@ from gp_data.train.ppf_config import PPF_RESUMABLE_FIELDS, PPFConfig
 from gp_data.train.ppf_data import PPFBatchSampler, PPFDataset, ppf_collate
 from gp_data.train.train import (
     CHECKPOINT_FORMAT,
-    _init_distributed,
-    _rng_state,
-    _set_rng_state,
-    _truncate_log,
+    init_distributed,
     load_checkpoint,
+    rng_state,
     save_checkpoint,
+    set_rng_state,
+    truncate_log,
 )
 
 log = logging.getLogger(__name__)
@@ -71,7 +71,7 @@ def train_ppf(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool
 
     cfg = as_ppf_config(config)
     device_kind = ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
-    rank, world, local_rank, we_init = _init_distributed(device_kind)
+    rank, world, local_rank, we_init = init_distributed(device_kind)
     dev = torch.device(f"cuda:{local_rank}" if device_kind == "cuda" else "cpu")
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
@@ -123,9 +123,9 @@ def train_ppf(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
         step, epoch, position = int(ck["step"]), int(ck["epoch"]), int(ck["position"])
-        _set_rng_state(ck["rng"])
+        set_rng_state(ck["rng"])
         if rank == 0:
-            _truncate_log(log_path, step)
+            truncate_log(log_path, step)
         ck = None
 
     if rank == 0:
@@ -143,7 +143,7 @@ def train_ppf(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool
             return
         obj = {"format": CHECKPOINT_FORMAT, "kind": "ppf", "step": step, "epoch": epoch, "position": position,
                "model": model.state_dict(), "ema": ema.state_dict(), "optimizer": opt.state_dict(),
-               "scheduler": sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
+               "scheduler": sched.state_dict(), "rng": rng_state(), "config": cfg.to_dict(),
                "dataset_fingerprint": ds.fingerprint, "pattern_normalizer": ds.normalizer.to_dict(),
                "normalizer": ds.particles.normalizer.to_dict(), "shape": list(ds.shape), "world_size": world,
                "text_dim": 0}

@@ -62,7 +62,7 @@ class Run:
         return use_autocast(self.device, self.config.mixed_precision)
 
 
-def _checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
+def checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
     if checkpoint is None:
         return run_dir / "checkpoints" / "last.pt"
     p = Path(checkpoint)
@@ -74,7 +74,7 @@ def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool =
     from gp_data.train.train import load_checkpoint
 
     run_dir = Path(run_dir)
-    ck = load_checkpoint(_checkpoint_path(run_dir, checkpoint))
+    ck = load_checkpoint(checkpoint_path(run_dir, checkpoint))
     cfg = TrainConfig.from_dict(ck["config"])
     model = build_model(cfg, text_dim=int(ck["text_dim"]))
     model.load_state_dict(ck["model"])

@@ -113,7 +113,7 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
     return ck
 
 
-def _rng_state() -> dict:
+def rng_state() -> dict:
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     st = {"torch": torch.get_rng_state(), "python": random.getstate(),
           "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(gauss))}
@@ -122,7 +122,7 @@ def _rng_state() -> dict:
     return st
 
 
-def _set_rng_state(st: dict) -> None:
+def set_rng_state(st: dict) -> None:
     torch.set_rng_state(st["torch"])
     random.setstate(tuple(x if not isinstance(x, list) else tuple(x) for x in st["python"]))
     kind, keys, pos, has_gauss, gauss = st["numpy"]
@@ -131,7 +131,7 @@ def _set_rng_state(st: dict) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-def _init_distributed(device_kind: str):
+def init_distributed(device_kind: str):
     """(rank, world_size, local_rank, we_initialised) from torchrun's environment (1 process otherwise)."""
     import torch.distributed as dist
 
@@ -183,7 +183,7 @@ def _last_logged_loss(path: Path, step: int) -> float:
     return loss
 
 
-def _truncate_log(path: Path, step: int) -> None:
+def truncate_log(path: Path, step: int) -> None:
     """Keep only the log lines up to ``step`` (a crash may have logged past the last checkpoint)."""
     if not path.exists():
         return
@@ -259,7 +259,7 @@ class _State:
 def _devices(cfg: TrainConfig, device: str):
     """(dev, rank, world, we_initialised, use_amp) for ``device`` (``auto``, ``cpu``, ``cuda``)."""
     kind = ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
-    rank, world, local_rank, we_init = _init_distributed(kind)
+    rank, world, local_rank, we_init = init_distributed(kind)
     dev = torch.device(f"cuda:{local_rank}" if kind == "cuda" else "cpu")
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
@@ -311,7 +311,7 @@ def _restore(st: _State, ck: dict, cfg: TrainConfig, fingerprint: str, last: Pat
     st.opt.load_state_dict(ck["optimizer"])
     st.sched.load_state_dict(ck["scheduler"])
     st.step, st.epoch, st.position = int(ck["step"]), int(ck["epoch"]), int(ck["position"])
-    _set_rng_state(ck["rng"])
+    set_rng_state(ck["rng"])
 
 
 def _checkpoint(st: _State, cfg: TrainConfig, ds, text_dim: int, world: int, ckdir: Path, last: Path) -> None:
@@ -319,7 +319,7 @@ def _checkpoint(st: _State, cfg: TrainConfig, ds, text_dim: int, world: int, ckd
     obj = {
         "format": CHECKPOINT_FORMAT, "step": st.step, "epoch": st.epoch, "position": st.position,
         "model": st.model.state_dict(), "ema": st.ema.state_dict(), "optimizer": st.opt.state_dict(),
-        "scheduler": st.sched.state_dict(), "rng": _rng_state(), "config": cfg.to_dict(),
+        "scheduler": st.sched.state_dict(), "rng": rng_state(), "config": cfg.to_dict(),
         "dataset_fingerprint": ds.fingerprint, "normalizer": ds.normalizer.to_dict(),
         "text_dim": text_dim, "world_size": world,
     }
@@ -390,7 +390,7 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
     if resume:
         _restore(st, _resume_checkpoint(ckdir, last), cfg, ds.fingerprint, last)
         if rank == 0:
-            _truncate_log(log_path, st.step)
+            truncate_log(log_path, st.step)
     val_items = validation_items(dataset_dir, cfg) if rank == 0 else []
     board = _tensorboard(out, cfg.tensorboard) if rank == 0 else None
     if rank == 0:
