@@ -54,14 +54,17 @@ def garment_times(folders: list[Path], repeat: int) -> dict:
 def fresh_call(folder: Path, runs: int) -> dict:
     code = ("import time; t0 = time.perf_counter()\n"
             "from gp_data.dataset.build import garment_task; from gp_data.config import DEFAULT\n"
-            "t1 = time.perf_counter()\n"
+            "t1 = time.perf_counter(); c1 = time.process_time()\n"
             f"garment_task({folder.name!r}, {folder.name!r}, {str(folder.parent)!r}, DEFAULT)\n"
-            "t2 = time.perf_counter(); print(t1 - t0, t2 - t1)")
+            "t2 = time.perf_counter(); print(t1 - t0, t2 - t1, c1, time.process_time())")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    best = {"import_ms": float("inf"), "first_garment_ms": float("inf"), "total_ms": float("inf")}
+    best = {"import_ms": float("inf"), "first_garment_ms": float("inf"), "total_ms": float("inf"),
+            "import_cpu_ms": float("inf"), "first_garment_cpu_ms": float("inf")}
     for _ in range(runs):
         r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-        imp, first = map(float, r.stdout.split())
+        imp, first, c1, c2 = map(float, r.stdout.split())
+        best["import_cpu_ms"] = min(best["import_cpu_ms"], c1 * 1e3)  # includes the interpreter's start
+        best["first_garment_cpu_ms"] = min(best["first_garment_cpu_ms"], (c2 - c1) * 1e3)
         best["import_ms"] = min(best["import_ms"], imp * 1e3)
         best["first_garment_ms"] = min(best["first_garment_ms"], first * 1e3)
         best["total_ms"] = min(best["total_ms"], (imp + first) * 1e3)
@@ -99,8 +102,9 @@ def main(argv=None) -> int:
         print(f"garment task (CPU ms, best of {a.repeat}): median {np.median(v):.1f}, min {v.min():.1f}, "
               f"max {v.max():.1f} over {len(v)} garments")
         res["fresh"] = fresh_call(folders[0], a.fresh)
-        print("fresh process (wall ms, best of {}): import {import_ms:.0f}, first garment {first_garment_ms:.0f}, "
-              "total {total_ms:.0f}".format(a.fresh, **res["fresh"]))
+        print("fresh process (best of {}): import {import_ms:.0f} ms wall ({import_cpu_ms:.0f} CPU, with the "
+              "interpreter), first garment {first_garment_ms:.0f} ms wall ({first_garment_cpu_ms:.0f} CPU), "
+              "total {total_ms:.0f} ms wall".format(a.fresh, **res["fresh"]))
         if not a.no_stages:
             import particles as stage_bench
 

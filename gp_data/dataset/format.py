@@ -154,15 +154,22 @@ def particle_table(garment: str, panel, uv, xyz, boundary) -> pa.Table:
     n = len(uv)
     arrays = [
         repeated_string(garment, n),
-        pa.array(np.asarray(panel, dtype=np.int16)),
-        pa.array(np.ascontiguousarray(uv[:, 0])),
-        pa.array(np.ascontiguousarray(uv[:, 1])),
-        pa.array(np.ascontiguousarray(xyz[:, 0])),
-        pa.array(np.ascontiguousarray(xyz[:, 1])),
-        pa.array(np.ascontiguousarray(xyz[:, 2])),
-        pa.array(np.asarray(boundary, dtype=bool)),
+        _numeric(np.asarray(panel, dtype=np.int16), pa.int16()),
+        _numeric(uv[:, 0], pa.float32()),
+        _numeric(uv[:, 1], pa.float32()),
+        _numeric(xyz[:, 0], pa.float32()),
+        _numeric(xyz[:, 1], pa.float32()),
+        _numeric(xyz[:, 2], pa.float32()),
+        pa.Array.from_buffers(pa.bool_(), n, [None, pa.py_buffer(np.packbits(np.asarray(boundary, dtype=bool),
+                                                                             bitorder="little"))]),
     ]
     return pa.Table.from_arrays(arrays, schema=arrow_schema("particles"))
+
+
+def _numeric(a: np.ndarray, typ: pa.DataType) -> pa.Array:
+    """A null-free Arrow array over a copy of ``a``'s values. Built from buffers: ``pa.array``
+    on numpy imports pandas (~0.3 s) the first time a worker makes a table."""
+    return pa.Array.from_buffers(typ, len(a), [None, pa.py_buffer(np.ascontiguousarray(a).copy())])
 
 
 def repeated_string(value: str, n: int) -> pa.Array:

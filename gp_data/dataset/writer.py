@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
 
-import jsonschema
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -278,6 +277,8 @@ def counts_of(rows: list[dict], n_particles: int) -> dict:
 
 def validate_info(doc: dict) -> None:
     """Check a dataset.json document against schemas/dataset.schema.json."""
+    import jsonschema  # here, not at the top: workers never validate a manifest (~0.2 s of imports)
+
     try:
         jsonschema.validate(doc, load_schema("dataset.schema.json"))
     except jsonschema.ValidationError as exc:

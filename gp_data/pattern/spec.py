@@ -25,18 +25,46 @@ CURVE_KINDS = ("quadratic", "cubic", "circle")
 
 @lru_cache(maxsize=1)
 def _validator():
-    """(fast boolean check, full error reporter) for the specification schema.
+    """The fast boolean check of the specification schema (a function raising on a violation).
 
     fastjsonschema compiles the schema to Python (~0.3 ms per garment, vs ~30 ms for
-    jsonschema); jsonschema runs only on failure, to list every violation with its path.
+    jsonschema). The generated code is kept in gp_data's cache folder under the schema's
+    sha256, so a fresh worker imports it (with its .pyc) instead of compiling it (~90 ms).
     """
-    import fastjsonschema
-    import jsonschema
+    import hashlib
+    import importlib.util
+    import os
 
     from gp_data.resources import load_schema
 
     schema = load_schema("specification.schema.json")
-    return fastjsonschema.compile(schema), jsonschema.Draft7Validator(schema)
+    key = hashlib.sha256(json.dumps(schema, sort_keys=True).encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("GPDATA_CACHE") or Path.home() / ".cache" / "gp_data") / "schemas"
+    path = cache / f"spec_{key}.py"
+    if not path.is_file():
+        import fastjsonschema
+
+        try:
+            from gp_data.dataset.io import write_text
+
+            cache.mkdir(parents=True, exist_ok=True)
+            write_text(path, fastjsonschema.compile_to_code(schema))
+        except OSError:  # no writable cache: compile in memory
+            return fastjsonschema.compile(schema)
+    spec = importlib.util.spec_from_file_location(f"gp_data_spec_schema_{key}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.validate
+
+
+@lru_cache(maxsize=1)
+def _full_validator():
+    """jsonschema's validator: runs only on failure, to list every violation with its path."""
+    import jsonschema
+
+    from gp_data.resources import load_schema
+
+    return jsonschema.Draft7Validator(load_schema("specification.schema.json"))
 
 
 def _json_path(parts) -> str:
@@ -161,13 +189,12 @@ def load_pattern(path: str | Path, check_geometry: bool = True, config: BuildCon
 
 def validate_schema(doc: dict, source: str = "") -> None:
     """Raise ``schema_violation`` listing every schema error with its JSON path."""
-    fast, full = _validator()
     try:
-        fast(doc)
+        _validator()(doc)
         return
     except Exception:  # fastjsonschema.JsonSchemaException; report with jsonschema below
         pass
-    errors = sorted(full.iter_errors(doc), key=lambda e: list(map(str, e.absolute_path)))
+    errors = sorted(_full_validator().iter_errors(doc), key=lambda e: list(map(str, e.absolute_path)))
     if not errors:  # the two validators disagree: trust the full one
         return
     if errors:
