@@ -59,11 +59,14 @@ def recover_full(particles: Path, spec: Path, garment: str | None, as_json: bool
 
 def eval_patterns(generated: Path, reference: Path, as_json: bool, quiet: bool) -> None:
     """``gpdata eval GENERATED REFERENCE --patterns``: the four sewing-pattern metrics."""
+    from gp_data.analysis.simready import mesher_share, spec_files
     from gp_data.pattern.metrics import evaluate_patterns
 
     r = evaluate_patterns(generated, reference, progress=not quiet)
+    r.update(mesher_share(spec_files(generated)))  # when GarmentCode's box mesher is available
     if as_json:
         echo_json(r)
     else:
         click.echo(f"Panel Acc {r['panel_acc']:.4f}  Edge Acc {r['edge_acc']:.4f}  Stitch Acc {r['stitch_acc']:.4f}  "
-                   f"Panel IoU {r['panel_iou']:.4f}  ({r['garments']} garments, {r['missing']} missing)")
+                   f"Panel IoU {r['panel_iou']:.4f}  ({r['garments']} garments, {r['missing']} missing)"
+                   + (f"  box-meshed {r['boxmesh_ok']:.1%} of {r['boxmesh_n']} specs" if "boxmesh_ok" in r else ""))
