@@ -82,8 +82,10 @@ def main() -> int:
 
     torch.set_num_threads(1)  # a shared 2-core box: one thread is faster than two (docs/ppf.md)
     from gp_data.dataset.build import build_dataset
+    from gp_data.errors import GarmentError
     from gp_data.pattern.tensor import decode_pattern, write_specification
     from gp_data.pattern.vectorize import recover_pattern
+    from gp_data.records import Pattern
     from gp_data.train.data import GarmentDataset
     from gp_data.train.ppf_config import PPFConfig
     from gp_data.train.ppf_data import pattern_tensors
@@ -138,9 +140,7 @@ def main() -> int:
             q = noisy(p, lv, seed=1000 + k)
             try:
                 preds.append(recover_pattern(q[:, :2], q[:, 2:5], q[:, 5] >= 0.5, name=val.names[k]).pattern)
-            except Exception:  # noqa: BLE001  (nothing recovered scores 0, as the metric's own reader does)
-                from gp_data.records import Pattern
-
+            except GarmentError:  # nothing recovered scores 0, as the metric's own reader does
                 preds.append(Pattern(val.names[k], (), ()))
         table[(lv, "training-free")] = {**score_all(preds, truths),
                                         "s_per_garment": (time.perf_counter() - t) / len(parts)}

@@ -116,7 +116,7 @@ class PatternNormalizer:
     extent : (panels, rows) of the tensor the training data uses (its largest valid panel slot and
         edge row, + 1); the model works on ``tensor[:panels, :rows]``, the rest is always invalid.
         Attention cost grows with the square of the token count, so cropping 37 × 38 = 1406
-        tokens to what a data set uses (12 × 14 on the test garments) is what makes CPU training
+        tokens to what a data set uses (11 × 12 on 4 of the test garments: 15× less time per step) is what makes CPU training
         possible; on GarmentCodeData the extent is the full tensor (the paper sized it so).
     """
 
