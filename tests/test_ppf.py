@@ -212,3 +212,23 @@ def test_resume_is_exact(small_dataset, tmp_path):
         assert torch.equal(v, kb["model"][k]), k
     with pytest.raises(Exception, match="already holds a run"):
         train_ppf(small_dataset, cfg, tmp_path / "a")
+
+
+def test_eval_reports_the_box_mesher_share(tmp_path):
+    """The share of specs GarmentCode's box mesher accepts (what `gpdata eval --patterns` adds)."""
+    from gp_data.analysis.simready import find_mesher
+
+    if find_mesher() is None:
+        pytest.skip("gc-boxmesh not present")
+    out = tmp_path / "gen"
+    out.mkdir()
+    for g in FOUR_PANEL:
+        shutil.copy(SIM / g / f"{g}_specification.json", out)
+    bad = json.loads((SIM / FOUR_PANEL[0] / f"{FOUR_PANEL[0]}_specification.json").read_text())
+    first = next(iter(bad["pattern"]["panels"].values()))
+    first["edges"] = first["edges"][:1]  # a panel the mesher cannot close
+    (out / "broken_specification.json").write_text(json.dumps(bad))
+    from gp_data.analysis.simready import mesher_share, spec_files
+
+    r = mesher_share(spec_files(out))
+    assert r["boxmesh_n"] == 3 and r["boxmesh_ok"] == pytest.approx(2 / 3), r
