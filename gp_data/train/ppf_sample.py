@@ -14,9 +14,11 @@ Repairs (on the raw tensor, before :func:`gp_data.pattern.tensor.decode_pattern`
 * simple outlines: a sampled curve can loop over its panel's outline; the curved edges of a panel
   whose outline intersects itself are made straight (its corners stay where they were sampled);
 * stitches in equal-count pairs: every stitch-flagged edge must have exactly one partner. Flagged
-  edges are paired greedily by closest stitch tag (the decoder's rule), each pair's two tags are set
-  to their mean (so the decoder finds the same pairs) and an edge left without a partner loses its
-  flag (the number of stitched edges is even, each seam joins two edges).
+  edges are paired greedily, closest first (the decoder's rule), by the distance of their stitch
+  tags (cm) and edge lengths (cm, × ``length_weight``: a seam's two edges are about equally long;
+  on the 4-garment overfit at step 1000, Stitch Acc 0.79 with tags alone, 0.86 with weight 1,
+  docs/ppf.md); each pair's two tags are set to their mean (so the decoder finds the same pairs)
+  and an edge left without a partner loses its flag (each seam joins two edges).
 """
 from __future__ import annotations
 
@@ -149,7 +151,7 @@ def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: in
 
 
 # ----------------------------------------------------------------------------- repair
-def repair_tensor(tensor: np.ndarray) -> tuple[np.ndarray, dict]:
+def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0) -> tuple[np.ndarray, dict]:
     """Repair one raw pattern tensor (M_MAX, E_MAX + 1, D) (see the module docstring).
 
     Returns
@@ -175,7 +177,10 @@ def repair_tensor(tensor: np.ndarray) -> tuple[np.ndarray, dict]:
     pv = x[:, 0, VALID] > 0.5
     ei, ej = np.nonzero(pv[:, None] & (x[:, 1:, VALID] > 0.5) & (np.abs(x[:, 1:, STITCH]) > 0.5))
     ej = ej + 1
-    pairs = _pair_stitches([(int(i), int(j), x[i, j, TAG], x[i, j, STITCH]) for i, j in zip(ei, ej)])
+    # The two edges of a seam have about the same length: |dx| joins the tag in the pairing distance.
+    key = np.concatenate([x[ei, ej, TAG], length_weight * np.hypot(x[ei, ej, DX.start], x[ei, ej, DX.start + 1])[:, None]],
+                         axis=1)
+    pairs = _pair_stitches([(int(i), int(j), key[k], x[i, j, STITCH]) for k, (i, j) in enumerate(zip(ei, ej))])
     paired = np.zeros(len(ei), bool)
     for a, b in pairs:  # a loop over seams
         paired[[a, b]] = True
