@@ -233,17 +233,22 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
     cmap = plt.get_cmap("tab20")
     for k, s in enumerate(pattern.stitches):
         seam_colour[(s.panel_a, s.edge_a)] = seam_colour[(s.panel_b, s.edge_b)] = cmap(k % 20)
-    x_off = 0.0
-    for p in pattern.panels:  # a loop over panels
-        pts, _ = panel_outline(p, 1.0)
-        lo = pts.min(axis=0)
-        shift = np.array([x_off - lo[0], -lo[1]])
+    outlines = [panel_outline(p, 1.0)[0] for p in pattern.panels]
+    widths = [float(np.ptp(o[:, 0])) + 10.0 for o in outlines]
+    row_width = max(max(widths, default=1.0), sum(widths) / max(1.0, np.ceil(np.sqrt(len(widths)))))
+    x_off = y_off = row_h = 0.0
+    for p, pts, w in zip(pattern.panels, outlines, widths):  # a loop over panels, wrapped in rows
+        if x_off > 0 and x_off + w > row_width:
+            x_off, y_off, row_h = 0.0, y_off - row_h - 15.0, 0.0
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        shift = np.array([x_off - lo[0], y_off - hi[1]])
         ax.fill(*(pts + shift).T, color="0.9", lw=0)
         for j in range(len(p.edges)):
             e = sample_edge(p, j, 16) + shift
             ax.plot(*e.T, color=seam_colour.get((p.name, j), "k"), lw=2 if (p.name, j) in seam_colour else 0.8)
-        ax.text(x_off + np.ptp(pts[:, 0]) / 2, -8, p.name, ha="center", fontsize=6)
-        x_off += np.ptp(pts[:, 0]) + 10.0
+        ax.text(x_off + (hi[0] - lo[0]) / 2, y_off - (hi[1] - lo[1]) - 6, p.name, ha="center", fontsize=6)
+        x_off += w
+        row_h = max(row_h, float(hi[1] - lo[1]) + 6)
     ax.set_aspect("equal")
     ax.set_title(f"{title}: {len(pattern.panels)} panels, {len(pattern.stitches)} stitches")
     if particles is not None:
@@ -254,7 +259,7 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
         a2.set_aspect("equal")
         a2.set_title("input particles (u, v)")
     buf = io.BytesIO()
-    fig.savefig(buf, dpi=90, format="png")
+    fig.savefig(buf, dpi=90, format="png", bbox_inches="tight")
     plt.close(fig)
     path = Path(path)
     write_bytes(path, buf.getvalue())
