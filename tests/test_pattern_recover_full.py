@@ -111,3 +111,19 @@ def test_cli_recover_spec_and_eval(tmp_path):
     pq.write_table(t.drop_columns(["boundary"]), tmp_path / "nob.parquet")
     res = run.invoke(main, ["recover", str(tmp_path / "nob.parquet"), "--spec", str(tmp_path / "x.json")])
     assert res.exit_code == 1 and "boundary" in res.output and "Traceback" not in res.output
+
+
+def test_denoise_uv_uses_the_clean_3d_side():
+    """Noise on (u, v) only: local affine fits to the clean xyz remove most of it; clean input is kept."""
+    from gp_data.pattern.vectorize import denoise_uv
+
+    _, _, _, parts = garment_particles(DATA / "specs" / "rand_00YONAPXZE")
+    uv, xyz = parts.uv.astype(np.float64), parts.xyz.astype(np.float64)
+    hat, res = denoise_uv(uv, xyz, 12, rounds=1)
+    assert res < 1e-3 and np.median(np.abs(hat - uv)) < 1e-3  # (so recover_pattern leaves clean input alone)
+    sigma = 4.0
+    noisy = uv + np.random.default_rng(0).normal(0.0, sigma, uv.shape)
+    hat, res = denoise_uv(noisy, xyz)
+    assert res > sigma  # the detector sees the noise
+    err = np.median(np.linalg.norm(hat - uv, axis=1))
+    assert err < 0.3 * np.median(np.linalg.norm(noisy - uv, axis=1))

@@ -57,7 +57,7 @@ def frames_of(pattern: Pattern, to_common, max_segment_cm: float = 0.25) -> Pane
     for panel, f in zip(pattern.panels, to_common):
         pts, _ = panel_outline(panel, max_segment_cm)
         centers.append(panel.place(pts).mean(axis=0))
-        polys.append(shapely.make_valid(shapely.Polygon(f(pts))))
+        polys.append(shapely.make_valid(shapely.Polygon(f(pts))) if len(pts) >= 3 else shapely.Polygon())
         m = np.vstack([edge_points(panel, k, [0.5]) for k in range(len(panel.edges))])
         mids.append(np.asarray(f(m)))
         mids3.append(panel.place(m))

@@ -37,12 +37,16 @@ class VectorizeConfig:
     coincide : boundary particles closer than this x s in 3D are on the same seam point
     fit_tol : a curve model is accepted when its worst deviation is under this x s
     min_run : partner runs shorter than this many particles are absorbed by their neighbours
+    denoise : "auto" (denoise (u, v) when it is noisy, see :func:`denoise_uv`), "on" or "off"
+    denoise_k : 3D neighbours of the local affine fits
     """
 
     corner_deg: float = 20.0
     coincide: float = 0.05
     fit_tol: float = 0.03
     min_run: int = 2
+    denoise: str = "auto"
+    denoise_k: int = 48
 
 
 DEFAULT_VECTORIZE = VectorizeConfig()
@@ -203,6 +207,50 @@ def _euler_xyz(r: np.ndarray) -> np.ndarray:
         return Rotation.from_matrix(r).as_euler("xyz", degrees=True)
 
 
+# ----------------------------------------------------------------------------- denoising
+def denoise_uv(uv: np.ndarray, xyz: np.ndarray, k: int = 48, rounds: int = 2):
+    """Estimate clean (u, v) from noisy (u, v) and clean 3D positions.
+
+    The pattern map is locally affine (exactly so for a rigid placement, nearly so for a drape): each
+    particle's (u, v) is replaced by an affine function of xyz fitted to its ``k`` nearest 3D neighbours
+    that belong to the same panel. Neighbours across a seam (adjacent in 3D, far apart in the pattern)
+    are excluded: a neighbour counts when its pattern distance exceeds its 3D distance by less than
+    3 robust standard deviations (+ 1 cm) of that excess. Two rounds (the second on the first's output).
+
+    Returns
+    -------
+    uv_hat : (n, 2) float64 cm
+    residual : float, median |uv - uv_hat| of the input (cm; ~0 for clean particles)
+    """
+    from scipy.spatial import cKDTree
+
+    uv = np.asarray(uv, dtype=np.float64)
+    xyz = np.asarray(xyz, dtype=np.float64)
+    k = int(min(k, len(uv) - 1))
+    d3, nb = cKDTree(xyz).query(xyz, k=k + 1)
+    x = xyz[nb] - xyz[:, None]  # (n, k+1, 3), centred on the particle
+    design = np.concatenate([x, np.ones(x.shape[:2] + (1,))], axis=2)  # (n, k+1, 4)
+    cur = uv
+    residual = 0.0
+    for r in range(rounds):
+        excess = np.linalg.norm(cur[nb] - cur[:, None], axis=2) - d3
+        e = excess[:, 1:]
+        med = np.median(e)
+        mad = 1.4826 * np.median(np.abs(e - med))
+        w = (excess <= med + 3 * mad + 1.0).astype(np.float64)
+        w[:, 0] = 1.0
+        a = np.einsum("nki,nk,nkj->nij", design, w, design) + 1e-6 * np.eye(4)
+        rhs = np.einsum("nki,nk,nkj->nij", design, w, uv[nb])
+        coef = np.linalg.solve(a, rhs)  # (n, 4, 2)
+        new = coef[:, 3]  # the fit at the particle itself (x = 0)
+        few = w.sum(axis=1) < 8  # too few same-panel neighbours for a stable fit: keep the input
+        new[few] = cur[few]
+        if r == 0:
+            residual = float(np.median(np.linalg.norm(uv - new, axis=1)))
+        cur = new
+    return cur, residual
+
+
 # ----------------------------------------------------------------------------- main
 def _check(uv, xyz, boundary):
     uv = np.asarray(uv, dtype=np.float64)
@@ -247,6 +295,13 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     from gp_data.pattern.recover import recover_panels, recover_triangles
 
     uv, xyz, b = _check(uv, xyz, boundary)
+    if config.denoise != "off":
+        from gp_data.pattern.recover import estimate_spacing
+
+        # clean particles fit small local affine maps (12 neighbours) to a small fraction of the spacing
+        noisy = config.denoise == "on" or denoise_uv(uv, xyz, 12, rounds=1)[1] > 0.2 * estimate_spacing(uv)
+        if noisy:
+            uv = denoise_uv(uv, xyz, config.denoise_k)[0]
     _, _, labels, s = recover_triangles(uv, b)
     regions = recover_panels(uv, b, spacing=s)
     if len(regions) < 2:
