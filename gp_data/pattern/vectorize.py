@@ -21,6 +21,7 @@ apart, so there only corners split edges and no stitches are found (docs/pattern
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,7 @@ class VectorizeConfig:
     min_run : partner runs shorter than this many particles are absorbed by their neighbours
     denoise : "auto" (denoise (u, v) when it is noisy, see :func:`denoise_uv`), "on" or "off"
     denoise_k : 3D neighbours of the local affine fits
+    min_panel_points : after denoising, clusters of fewer particles are dropped as noise
     """
 
     corner_deg: float = 20.0
@@ -47,6 +49,7 @@ class VectorizeConfig:
     min_run: int = 2
     denoise: str = "auto"
     denoise_k: int = 48
+    min_panel_points: int = 12
 
 
 DEFAULT_VECTORIZE = VectorizeConfig()
@@ -292,9 +295,10 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     """
     from scipy.spatial import cKDTree
 
-    from gp_data.pattern.recover import recover_panels, recover_triangles
+    from gp_data.pattern.recover import DEFAULT_RECOVER, recover_panels, recover_triangles
 
     uv, xyz, b = _check(uv, xyz, boundary)
+    noisy = False
     if config.denoise != "off":
         from gp_data.pattern.recover import estimate_spacing
 
@@ -302,8 +306,12 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
         noisy = config.denoise == "on" or denoise_uv(uv, xyz, 12, rounds=1)[1] > 0.2 * estimate_spacing(uv)
         if noisy:
             uv = denoise_uv(uv, xyz, config.denoise_k)[0]
-    _, _, labels, s = recover_triangles(uv, b)
-    regions = recover_panels(uv, b, spacing=s)
+    rc = DEFAULT_RECOVER
+    if config.denoise != "off" and noisy:
+        # what noise leaves after denoising: stray particles forming tiny clusters; drop them
+        rc = dataclasses.replace(rc, min_points=max(rc.min_points, config.min_panel_points))
+    _, _, labels, s = recover_triangles(uv, b, config=rc)
+    regions = recover_panels(uv, b, spacing=s, config=rc)
     if len(regions) < 2:
         raise GarmentError("bad_particles", f"{len(regions)} panel found: a garment needs at least two panels")
     tree_uv = cKDTree(uv)
@@ -460,13 +468,30 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
                 best = max(cnt, key=lambda x: (cnt[x], -x[0], -x[1]))
                 if cnt[best] >= 0.5 * len(inner):
                     votes[(k, a)] = best
+    def ends(key):
+        k, a = key
+        m = len(loops[k])
+        c = next(c for a2, c in pieces[k] if a2 == a)
+        return xyz[loops[k][a]], xyz[loops[k][c % m]]
+
+    def _right_wrong(a_key, b_key, panel_a, panel_b) -> bool:
+        # GarmentCode joins a stitch's edges start-to-end unless it is flagged right_wrong (start-to-start);
+        # the export may reverse either loop to restore GarmentCode's winding, which flips that edge. The sense
+        # (not the xor) was chosen by GarmentCode's mesher on the 12 drapes: 9/12 recovered specs mesh, 8/12 the other way
+        from gp_data.pattern.tensor import _faces_outward
+
+        (sa, ea), (sb, eb) = ends(a_key), ends(b_key)
+        same = np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb)
+        return not (bool(same) ^ (not _faces_outward(panel_a)) ^ (not _faces_outward(panel_b)))
+
     stitches, seen = [], set()
     for a_key, b_key in votes.items():
         if votes.get(b_key) == a_key and frozenset((a_key, b_key)) not in seen and a_key in piece_edge \
                 and b_key in piece_edge:
             seen.add(frozenset((a_key, b_key)))
             (pa, ea), (pb, eb) = piece_edge[a_key], piece_edge[b_key]
-            stitches.append(Stitch(panels[pa].name, ea, panels[pb].name, eb))
+            stitches.append(Stitch(panels[pa].name, ea, panels[pb].name, eb,
+                                   _right_wrong(a_key, b_key, panels[pa], panels[pb])))
     stitches.sort(key=lambda st: ([p.name for p in panels].index(st.panel_a), st.edge_a))
     pat = Pattern(name, tuple(panels), tuple(stitches), "", 100.0)
     return RecoveredPattern(pat, np.asarray(offsets, dtype=np.float64).reshape(-1, 2), regions, float(s))
