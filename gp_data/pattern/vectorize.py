@@ -295,7 +295,11 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     """
     from scipy.spatial import cKDTree
 
-    from gp_data.pattern.recover import DEFAULT_RECOVER, recover_panels, recover_triangles
+    from gp_data.pattern.recover import (
+        DEFAULT_RECOVER,
+        recover_panels,
+        recover_triangles,
+    )
 
     uv, xyz, b = _check(uv, xyz, boundary)
     noisy = False
@@ -520,7 +524,7 @@ def read_source(source, garment: str | None = None) -> tuple[str, dict]:
         raise GarmentError("bad_particles", f"particle table lacks column(s) {', '.join(missing)}"
                            + (" (no boundary flags: the outline cannot be recovered)" if "boundary" in missing else ""),
                            file=str(src), field=missing[0])
-    col = lambda c: np.asarray(t.column(c).to_numpy(zero_copy_only=False), dtype=np.float64)  # noqa: E731
+    col = lambda c: np.asarray(t.column(c).to_numpy(zero_copy_only=False), dtype=np.float64)
     arrays = {"uv": np.stack([col("u"), col("v")], 1), "xyz": np.stack([col("x"), col("y"), col("z")], 1),
               "boundary": col("boundary") > 0.5}
     return str(garment or src.stem), arrays
