@@ -12,9 +12,13 @@ from gp_data.cli import commands
 def main():
     """gp_data: GarmentCode garments -> garment-particle data sets (u, v, x, y, z, boundary).
 
+    `gpdata COMMAND --help` shows each command's options and an example.
+
     \b
-    Example:
-      gpdata build tests/data/sim out/sample
+    Example (from the repository root):
+      gpdata build tests/data out/sample --overwrite
+      gpdata validate out/sample --html out/report.html
+      gpdata show out/sample --png out/garment.png
       gpdata inspect tests/data/sim/rand_0NZAEEONY5 --json
     """
 

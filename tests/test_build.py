@@ -59,7 +59,7 @@ def test_discover_sorted_recursive():
 def test_dataset_contract(ref):
     info = read_info(ref)
     assert set(os.listdir(ref)) == {"dataset.json", "garments.parquet", "panels.parquet", "particles",
-                                    "patterns.parquet", "stitches.parquet"}
+                                    "patterns.parquet", "stitches.parquet", "README.md"}
     assert info["config"] == DEFAULT.to_dict()
     assert info["input_root"] == str(RAW.resolve())
     g = pq.read_table(ref / "garments.parquet").to_pylist()

@@ -112,15 +112,15 @@ def test_tiers_count_the_base_skirt_plus_levels():
         pytest.skip("no tiered skirt among the available garments")
 
 
-def test_phrase_frequencies_over_shared_specs(capsys):
+def test_phrase_frequencies_over_shared_specs():
     folders = [p for p in _shared_folders() if p.parent.name == "gcd-specs"]
     if len(folders) < 300:
         pytest.skip("../shared/data/gcd-specs not present")
     freq = C.phrase_frequencies(folders)
-    with capsys.disabled():
-        print(f"\nphrase frequencies over {len(folders)} GarmentCodeData specs:")
-        for phrase, n in freq.items():
-            print(f"  {n:4d}  {phrase}")
+    # captured: shown with a failure only (`python -m gp_data.stages.captions DIR` prints the table)
+    print(f"phrase frequencies over {len(folders)} GarmentCodeData specs:")
+    for phrase, n in freq.items():
+        print(f"  {n:4d}  {phrase}")
     assert sum(freq.get(t, 0) for t in TYPES) == len(folders)
     vocab = C.vocabulary()
     for phrase in freq:  # every phrase is documented vocabulary

@@ -3,10 +3,12 @@
 The report carries a tiny inline script that, after the page's load event, writes the number
 of ``<img>`` elements with ``naturalWidth > 0`` into ``#img-status``; ``--dump-dom`` prints the
 DOM after load, so the count says whether each embedded PNG decoded. Skipped when Chromium is
-not installed (.ci/run installs the Debian package when it can).
+not installed, except under ``CI=true`` (.ci/run sets it and installs Debian's package): there
+a missing or non-starting browser fails the tests, so the report is always checked in CI.
 """
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -18,7 +20,24 @@ import pytest
 DATA = Path(__file__).resolve().parent / "data"
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def browser():
+    """Chromium, started once headless; skip without it, but fail under CI=true."""
+    if CHROMIUM is None:
+        if IN_CI:
+            pytest.fail("CI=true but no chromium / chromium-browser / google-chrome on PATH "
+                        "(.ci/run installs Debian's chromium)")
+        pytest.skip("chromium is not installed")
+    res = _chromium("--dump-dom", "about:blank", timeout=60)
+    if res.returncode != 0:
+        msg = f"{CHROMIUM} does not start headless (exit {res.returncode}): {res.stderr[-1000:]}"
+        if IN_CI:
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return CHROMIUM
 
 
 def _chromium(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

@@ -158,9 +158,9 @@ def pairwise_chamfer(A: list, B: list | None = None, squared: bool = True, progr
         iu, ju = np.divmod(np.arange(len(A) * len(B)), len(B)) if len(B) else (np.zeros(0, int),) * 2
     pairs = zip(iu.tolist(), ju.tolist())
     if progress:
-        from tqdm import tqdm
+        from gp_data.progress import bar
 
-        pairs = tqdm(pairs, total=len(iu), desc="chamfer", unit="pair")
+        pairs = bar(pairs, total=len(iu), desc="chamfer", unit="pair")
     for i, j in pairs:
         out[i, j] = _chamfer_trees(A[i], ta[i], B[j], tb[j], squared, workers)
     if same:

@@ -154,6 +154,7 @@ class BuildSummary:
     particles_per_s: float = 0.0
     worker_peak_rss_mb: dict = field(default_factory=dict)
     failed: list = field(default_factory=list)
+    filtered: list = field(default_factory=list)  # (garment, category, message) of filtered garments
     already_built: bool = False
 
     def problems(self) -> list[str]:
@@ -495,7 +496,8 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
     for k in range(n_chunks):
         m = _chunk_meta(staging, k, plan_hash, check_sha=False)
         if m is None:
-            raise GPDataError(f"staged chunk {k} is missing or invalid in {staging}; rerun with resume=True")
+            raise GPDataError(f"staged chunk {k} is missing or invalid in {staging}; rerun with "
+                              "resume=True (--resume)")
         metas.append(m)
     rows = [r for m in metas for r in m["garments"]]
     groups = assign_duplicates_and_splits(rows, config)
@@ -535,7 +537,7 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
 # ----------------------------------------------------------------------------- entry point
 def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1, backend: str = "loky",
                   scheduler=None, resume: bool = False, overwrite: bool = False, limit: int | None = None,
-                  progress: bool = True, chunk_size: int | None = None) -> BuildSummary:
+                  progress: bool = True, chunk_size: int | None = None, allow_empty: bool = False) -> BuildSummary:
     """Build a gp_data data set from every garment folder under ``raw_dir``.
 
     Parameters
@@ -553,6 +555,8 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     progress : tqdm bar on stderr (done, failed, rate, ETA)
     chunk_size : garments per work unit (default ``$GPDATA_CHUNK_GARMENTS`` or 64); does not
         change the output; a resumed build keeps the chunking of the interrupted one
+    allow_empty : write a data set of 0 garments when ``raw_dir`` holds none (else an error,
+        raised before anything is written)
 
     Returns
     -------
@@ -560,8 +564,9 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
 
     Raises
     ------
-    GPDataError : missing input root, non-empty ``out_dir`` without resume/overwrite, resume
-        against a different plan (config, inputs, limit), unknown backend.
+    GPDataError : missing input root, no garment folders (without ``allow_empty``), non-empty
+        ``out_dir`` without resume/overwrite, resume against a different plan (config, inputs,
+        limit), unknown backend.
     """
     t_start = time.perf_counter()
     check_backend(backend)
@@ -569,7 +574,7 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
         raise GPDataError("jobs must be >= 1")
     if storage.is_url(str(out_dir)):
         return _build_to_url(raw_dir, str(out_dir), config, jobs, backend, scheduler, resume, overwrite, limit,
-                             progress, chunk_size)
+                             progress, chunk_size, allow_empty)
     if storage.is_url(str(raw_dir)):
         raw = str(raw_dir).rstrip("/")
     else:
@@ -580,26 +585,30 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise GPDataError(f"output path {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    with OutputLock(out):  # a second build into OUT refuses here, naming this one
-        summary = _build_locked(raw, out, config, jobs, backend, scheduler, resume, overwrite, limit, progress,
-                                chunk_size, t_start)
-    return summary
-
-
-def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend: str, scheduler, resume: bool,
-                  overwrite: bool, limit, progress: bool, chunk_size, t_start: float) -> BuildSummary:
-    check_out_dir(out, resume, overwrite)
-    if overwrite:
-        clear_dataset(out)
-    staging = out / STAGING
-
     if isinstance(raw, str):  # a store: one listing
         folders = [(storage.folder_name(raw, src), src) for src in storage.find_garments(raw)]
     else:
         folders = [(f.name, _rel(f, raw)) for f in discover(raw)]
     if limit is not None:
         folders = folders[: max(0, int(limit))]
+    if not folders and not allow_empty:  # before anything is written
+        raise GPDataError(f"no garment folders found under {raw} (a garment folder holds "
+                          "NAME_specification.json); pass allow_empty=True (--allow-empty) to write an empty data set")
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):  # a second build into OUT refuses here, naming this one
+        summary = _build_locked(raw, out, folders, config, jobs, backend, scheduler, resume, overwrite, limit,
+                                progress, chunk_size, t_start)
+    return summary
+
+
+def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs: int, backend: str, scheduler,
+                  resume: bool, overwrite: bool, limit, progress: bool, chunk_size, t_start: float) -> BuildSummary:
+    """The build in a locked ``out``; ``folders`` [(name, source relative to raw)] in build order."""
+    check_out_dir(out, resume, overwrite)
+    if overwrite:
+        clear_dataset(out)
+    staging = out / STAGING
+
     items, dup_names = named_ids(folders)
     if chunk_size is None:
         chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
@@ -613,11 +622,12 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
         info = read_info(out)
         if not _same_build(out, info, plan):
             raise GPDataError(f"{out} holds a finished data set built with another config or input; "
-                              "use overwrite=True to rebuild it")
+                              "use overwrite=True (--overwrite) to rebuild it")
         changed = _changed_inputs(out, raw, config)
         if changed:
             raise GPDataError(f"{out} is a finished data set but the inputs of {len(changed)} garment(s) changed "
-                              f"since it was built (first: {changed[0]}); use overwrite=True to rebuild it")
+                              f"since it was built (first: {changed[0]}); use overwrite=True (--overwrite) to "
+                              "rebuild it")
         shutil.rmtree(staging, ignore_errors=True)  # leftovers of a kill while staging was being removed
         return _summary_from_info(summary, info, t_start, already=True)
 
@@ -627,7 +637,7 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
         plan["chunk_size"] = chunk_size
         if old != plan:
             raise GPDataError(f"{out} holds an interrupted build of another plan (config, input, limit or "
-                              "pyarrow/gp_data version differ); use overwrite=True to start again")
+                              "pyarrow/gp_data version differ); use overwrite=True (--overwrite) to start again")
     else:
         staging.mkdir(parents=True, exist_ok=True)
         write_json(plan_path, plan)
@@ -636,16 +646,22 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
 
     chunk_size = max(1, int(chunk_size))
     chunks = [items[i:i + chunk_size] for i in range(0, len(items), chunk_size)]
-    done = {k for k in range(len(chunks)) if _chunk_current(_chunk_meta(staging, k, plan_hash), chunks[k], raw)}
+    done, done_status = set(), Counter()  # the statuses of finished chunks start the progress bar's counts
+    for k in range(len(chunks)):
+        m = _chunk_meta(staging, k, plan_hash)
+        if _chunk_current(m, chunks[k], raw):
+            done.add(k)
+            done_status.update(r["status"] for r in m["garments"])
     tasks = [(k, chunks[k], str(raw), config, str(staging), plan_hash) for k in range(len(chunks)) if k not in done]
     summary.chunks = len(chunks)
     summary.chunks_done_before = len(done)
 
     from tqdm import tqdm
 
-    counts = Counter()
+    counts = done_status
     bar = tqdm(total=len(items), initial=sum(len(chunks[k]) for k in done), unit="garment",
                disable=not progress, dynamic_ncols=True, desc="build")
+    bar.set_postfix(ok=counts["ok"], failed=counts["failed"], filtered=counts["filtered"], refresh=False)
     t0 = time.perf_counter()
     done_rows = 0
 
@@ -679,7 +695,7 @@ def _build_locked(raw: Path, out: Path, config: BuildConfig, jobs: int, backend:
 
 
 def _build_to_url(raw_dir, url: str, config, jobs, backend, scheduler, resume, overwrite, limit, progress,
-                  chunk_size) -> BuildSummary:
+                  chunk_size, allow_empty=False) -> BuildSummary:
     """Build into the driver's work folder for ``url`` (:func:`storage.work_dir`), then publish it.
 
     The work folder keeps staging across runs, so ``resume`` after a crash redoes only the
@@ -700,7 +716,7 @@ def _build_to_url(raw_dir, url: str, config, jobs, backend, scheduler, resume, o
     # an empty output with neither flag is a fresh build: what the work folder holds is only a cache
     s = build_dataset(raw_dir, work, config, jobs=jobs, backend=backend, scheduler=scheduler, resume=resume,
                       overwrite=overwrite or not (entries or resume), limit=limit, progress=progress,
-                      chunk_size=chunk_size)
+                      chunk_size=chunk_size, allow_empty=allow_empty)
     storage.publish(work, url)
     s.out_dir = url
     return s
@@ -748,6 +764,8 @@ def _summary_from_info(summary: BuildSummary, info: dict, t_start: float, alread
     out = Path(summary.out_dir)
     if (out / TABLES["garments"].path).is_file():
         g = read_garments(out, ["garment", "status", "category", "message"])
-        summary.failed = [(r["garment"], r["category"], r["message"]) for r in g.to_pylist() if r["status"] == "failed"]
+        rows = g.to_pylist()
+        summary.failed = [(r["garment"], r["category"], r["message"]) for r in rows if r["status"] == "failed"]
+        summary.filtered = [(r["garment"], r["category"], r["message"]) for r in rows if r["status"] == "filtered"]
     summary.seconds = time.perf_counter() - t_start
     return summary

@@ -105,7 +105,7 @@ def select(g: pa.Table, bbox=None, xyz_bbox=None, min_particles=None, max_partic
 
 
 def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles=None, max_particles=None,
-                   split=None, status=None, overwrite: bool = False) -> FilterSummary:
+                   split=None, status=None, overwrite: bool = False, progress: bool = False) -> FilterSummary:
     """Write the garments of ``dataset_dir`` that pass the criteria as a new data set in ``out_dir``.
 
     Parameters
@@ -117,6 +117,8 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     min_particles, max_particles : inclusive bounds on a garment's particle count, or None
     split : "train" / "val" / list, or None
     status : "ok" / "filtered" / "failed" / list, or None (all)
+    overwrite : replace an earlier data set in ``out_dir``
+    progress : a bar over the kept garments as their rows are copied (stderr)
 
     Returns
     -------
@@ -137,7 +139,7 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     info = read_info(src)
     if out.resolve() == src.resolve():
         raise GPDataError("filter output folder must differ from the input data set")
-    check_out_dir(out, resume=False, overwrite=overwrite)
+    check_out_dir(out, resume=False, overwrite=overwrite, can_resume=False)
     if overwrite:
         clear_dataset(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,8 +161,10 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
              for i, r in enumerate(rows) if r["shard"] is not None]
 
     def tables():
+        from gp_data.progress import bar
+
         key, rows_of_group, start = None, None, 0
-        for i, gid, shard, group, offset, n in where:
+        for i, gid, shard, group, offset, n in bar(where, desc="filter", unit="garment", enabled=progress):
             if shard not in opened:
                 pf = pq.ParquetFile(src / shard)
                 opened[shard] = (pf, row_group_starts(pf))

@@ -82,8 +82,10 @@ TABLES = {
     "stitches": Table("stitches", "stitches.parquet", TABLE_LAYOUT),
 }
 
+CARD = "README.md"  # the Hugging Face dataset card (gp_data.dataset.card), written just before dataset.json
+
 # The entries of a data-set folder that the format owns (anything else is not ours to delete).
-ENTRIES = frozenset({DATASET_JSON, PARTICLES_DIR, STAGING} | {t.path for t in TABLES.values() if t.path})
+ENTRIES = frozenset({DATASET_JSON, PARTICLES_DIR, STAGING, CARD} | {t.path for t in TABLES.values() if t.path})
 
 
 def shard_path(k: int) -> str:

@@ -151,7 +151,8 @@ def read_garment(dataset: str | Path, garment: str, columns: list[str] | None = 
     g = read_garments(dataset, ["garment", "status", "shard", "row_offset", "n_particles"])
     hits = np.flatnonzero(g.column("garment").to_numpy(zero_copy_only=False).astype(str) == garment)
     if len(hits) == 0:
-        raise GarmentError("schema_violation", f"no garment {garment!r} in the data set",
+        raise GarmentError("schema_violation", f"no garment {garment!r} in the data set; it holds "
+                           f"{ids_hint(g.column('garment').to_pylist())}",
                            file=str(Path(dataset) / TABLES["garments"].path), field="garment")
     row = g.slice(int(hits[0]), 1).to_pylist()[0]
     if row["shard"] is None:
@@ -209,10 +210,18 @@ def select_garment(t: pa.Table, garment: str, source: str | Path = "") -> pa.Tab
     if "garment" not in t.column_names:
         raise GarmentError("schema_violation", "file has no garment column to select from", file=str(source),
                            field="garment")
-    t = t.filter(pc.equal(t.column("garment"), garment))
-    if t.num_rows == 0:
-        raise GarmentError("schema_violation", f"no rows of garment {garment!r}", file=str(source), field="garment")
-    return t
+    rows = t.filter(pc.equal(t.column("garment"), garment))
+    if rows.num_rows == 0:
+        raise GarmentError("schema_violation", f"no rows of garment {garment!r}; the file holds "
+                           f"{ids_hint(pc.unique(t.column('garment')).to_pylist())}", file=str(source), field="garment")
+    return rows
+
+
+def ids_hint(ids: list, k: int = 5) -> str:
+    """The first ``k`` garment ids and their count, for an error that names what there is."""
+    if not ids:
+        return "no garment"
+    return ", ".join(map(str, ids[:k])) + (f", ... ({len(ids)} in all)" if len(ids) > k else "")
 
 
 def garment_runs(names) -> list[tuple[str, np.ndarray]]:

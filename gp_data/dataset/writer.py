@@ -20,7 +20,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from gp_data import __version__
+from gp_data.dataset.card import write_card
 from gp_data.dataset.format import (
+    CARD,
     DATASET_JSON,
     ENTRIES,
     LAYOUT,
@@ -227,8 +229,12 @@ class ColumnStats:
 
 
 # ----------------------------------------------------------------------------- data-set folder
-def check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
-    """Refuse an output folder that holds anything but a data set (:data:`ENTRIES`, temporary files)."""
+def check_out_dir(out: Path, resume: bool, overwrite: bool, can_resume: bool = True) -> None:
+    """Refuse an output folder that holds anything but a data set (:data:`ENTRIES`, temporary files).
+
+    can_resume : the caller has a ``resume`` option (build does, filter does not); the error
+        names only the options that exist.
+    """
     if not out.exists():
         return
     if not out.is_dir():
@@ -238,8 +244,8 @@ def check_out_dir(out: Path, resume: bool, overwrite: bool) -> None:
         return
     foreign = [e for e in entries if e not in ENTRIES and not is_temp(e)]
     if not (resume or overwrite):
-        raise GPDataError(f"output folder {out} is not empty; pass resume=True (--resume) to finish an "
-                          "interrupted build there, or overwrite=True (--overwrite) to replace it")
+        how = ("pass resume=True (--resume) to finish an interrupted build there, or " if can_resume else "pass ")
+        raise GPDataError(f"output folder {out} is not empty; {how}overwrite=True (--overwrite) to replace it")
     if foreign:
         raise GPDataError(f"refusing to {'overwrite' if overwrite else 'resume in'} {out}: it holds files that "
                           f"are not part of a gp_data data set: {', '.join(foreign[:5])}")
@@ -252,6 +258,7 @@ def clear_dataset(out: Path) -> None:
     for t in TABLES.values():
         if t.path:
             (out / t.path).unlink(missing_ok=True)
+    (out / CARD).unlink(missing_ok=True)
     parts = out / PARTICLES_DIR
     if parts.is_dir():
         for p in parts.iterdir():
@@ -372,6 +379,7 @@ class DatasetWriter:
             doc["patterns"] = write_pattern_tables(self.out, [e for e in patterns if e["garment"] in ok], train,
                                                    write_parquet, TABLES["patterns"].layout)
         validate_info(doc)
+        write_card(self.out, doc)  # README.md, the Hugging Face dataset card (before the manifest, which is last)
         write_json(self.out / DATASET_JSON, doc)
         self.doc = doc
 

@@ -261,7 +261,14 @@ class GarmentDataset(torch.utils.data.Dataset):
         self.manifest, self.fingerprint = read_info_fingerprint(self.root)
         if verify:
             verify_dataset(self.root, self.fingerprint)
-        self.normalizer = Normalizer.from_manifest(self.manifest)
+        if any(v is None for v in self.manifest["stats"]["std"]):  # the statistics are over train garments
+            if normalize:
+                raise ConfigError(f"no train-split garments in {self.root}: its normalisation statistics come "
+                                  "from the train split (a `gpdata filter --split val` result has none); train on "
+                                  "a data set that holds train garments")
+            self.normalizer = Normalizer((0.0,) * len(COLUMNS), (1.0,) * len(COLUMNS))  # raw reads only
+        else:
+            self.normalizer = Normalizer.from_manifest(self.manifest)
         self.normalize_output = bool(normalize)
         self.noise = noise
         self.memory_map = bool(memory_map)

@@ -182,8 +182,9 @@ def read_silhouette(path: str | Path, n_points: int, bounds=None, seed: int = 0)
         raise GarmentError("schema_violation", f"not a readable PNG: {e}", file=str(path)) from None
     if bounds is None:
         if "gp_data:bounds" not in text:
-            raise GarmentError("schema_violation", "the PNG has no gp_data:bounds text chunk; pass bounds="
-                               "(left, right, bottom, top) in cm", file=str(path), field="gp_data:bounds")
+            raise GarmentError("schema_violation", "the PNG has no gp_data:bounds text chunk; pass its extent "
+                               "in cm: bounds=(left, right, bottom, top) (gpdata edit --bounds L,R,B,T)", file=str(path),
+                               field="gp_data:bounds")
         bounds = _parse_bounds(text["gp_data:bounds"], path)
     else:
         bounds = _parse_bounds(" ".join(str(float(x)) for x in bounds), path)
@@ -496,7 +497,8 @@ def guided_sample(run, objective: Objective, config: EditConfig | None = None, p
 def edit(run, observation: np.ndarray, config: EditConfig | None = None, progress: bool = False, **settings) -> dict:
     """Guided sampling for ``config.task`` on an in-memory observation, plus the unguided baseline.
 
-    ``settings``: EditConfig / SampleConfig fields overriding ``config``.
+    ``settings``: EditConfig / SampleConfig fields overriding ``config``. A non-empty ``out_dir``
+    is refused unless ``overwrite`` (:func:`~gp_data.train.sample.prepare_out_dir`).
 
     Returns
     -------
@@ -525,7 +527,8 @@ def _write_points_ply(path: Path, pts: np.ndarray) -> Path:
 
 
 def edit_from_files(run_dir: str | Path, observation_path: str | Path, out_dir: str | Path,
-                    config: EditConfig | None = None, progress: bool = False, **settings) -> dict:
+                    config: EditConfig | None = None, progress: bool = False, overwrite: bool = False,
+                    **settings) -> dict:
     """Load an observation file, run :func:`edit`, write the results; the library side of ``gpdata edit``.
 
     Writes into ``out_dir``: ``edit.parquet`` (particle schema, one row group per sample) and
@@ -550,6 +553,9 @@ def edit_from_files(run_dir: str | Path, observation_path: str | Path, out_dir: 
     run_dir = Path(run_dir)
     out = Path(out_dir)
     get_task(task)
+    from gp_data.train.sample import prepare_out_dir
+
+    prepare_out_dir(out, overwrite)
     run = as_run(run_dir, cfg.sampler)
     view = cfg.view
     if task == "silhouette" and view is None and Path(observation_path).suffix.lower() == ".png":

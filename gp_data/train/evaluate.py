@@ -41,7 +41,7 @@ import numpy as np
 
 from gp_data.dataset.format import VALUE_COLUMNS
 from gp_data.dataset.reader import garment_runs, read_table
-from gp_data.errors import GarmentError
+from gp_data.errors import ConfigError, GarmentError
 
 log = logging.getLogger(__name__)
 
@@ -120,14 +120,17 @@ def load_sets(source: str | Path, split: str = "all", max_sets: int | None = Non
         from gp_data.train.data import GarmentDataset
 
         ds = GarmentDataset(p, split=split, normalize=False)
+        if len(ds) == 0:
+            raise ConfigError(f"no {split}-split garments in {p}" + ("" if split == "all" else
+                              "; choose another split (--split train / all)"))
         idx = np.arange(len(ds))
         if max_sets is not None and len(idx) > max_sets:
             idx = np.sort(np.random.default_rng(seed).choice(len(idx), size=max_sets, replace=False))
         it = idx.tolist()
         if progress:
-            from tqdm import tqdm
+            from gp_data.progress import bar
 
-            it = tqdm(it, desc="read", unit="garment")
+            it = bar(it, desc="read", unit="garment")
         return [(ds.names[i], ds.read(i).astype(np.float64)) for i in it]
     if p.is_dir():
         files = [f for f in sorted(p.rglob("*.parquet")) if not f.name.startswith(".") and _is_particle_parquet(f)]
@@ -180,9 +183,9 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
     skipped = 0
     it = sets
     if progress:
-        from tqdm import tqdm
+        from gp_data.progress import bar
 
-        it = tqdm(sets, desc="recover", unit="garment")
+        it = bar(sets, desc="recover", unit="garment")
     for _, p in it:  # loop over garments
         uv, b = p[:, 0:2], p[:, 5]
         if not (np.isfinite(uv).all() and np.isfinite(b).all()):

@@ -310,7 +310,7 @@ def guided_velocity(model, x: torch.Tensor, t, mask: torch.Tensor, context=None,
 @torch.no_grad()
 def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, context_mask=None,
                  steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0, record: tuple[int, ...] = (),
-                 autocast: bool = False, keep: torch.Tensor | None = None, uncond: tuple | None = None):
+                 autocast: bool = False, keep: torch.Tensor | None = None, uncond: tuple | None = None, on_step=None):
     """Integrate dX/dt = v(X, t) from t = 0 (x0, noise) to t = 1 with Euler steps.
 
     Generic over the state's shape: (B, L, C) with a (B, L) mask, any conditioning the model takes.
@@ -321,6 +321,7 @@ def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, cont
     x0 : (B, L, C) noise; mask : (B, L) bool
     context, context_mask, keep, cfg_scale, autocast, uncond : as :func:`guided_velocity`
     record : step indices (0..steps) whose states are also returned (for particle assignment)
+    on_step : called with no argument after each Euler step (progress bars), or None
 
     Returns
     -------
@@ -336,4 +337,6 @@ def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, cont
         x = x + float(ts[i + 1] - ts[i]) * v
         if i + 1 in record:
             states[i + 1] = x.clone()
+        if on_step is not None:
+            on_step()
     return x, [states[r] for r in record]

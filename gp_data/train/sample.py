@@ -110,14 +110,46 @@ def condition(run: Run, captions: list[str | None]) -> tuple:
     return ctx, uncond
 
 
-def integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, config: SampleConfig, record=()):
+def integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, config: SampleConfig, record=(),
+              on_step=None):
     """Euler-integrate noise ``x0`` (B, L, 6) to model-space samples with ``config``'s steps, shift and guidance."""
     (tokens, tmask, keep), uncond = condition(run, captions)
     return euler_sample(run.model, x0, mask, tokens, tmask, steps=config.steps, shift=config.shift,
-                        cfg_scale=config.cfg_scale, record=record, autocast=run.autocast, keep=keep, uncond=uncond)
+                        cfg_scale=config.cfg_scale, record=record, autocast=run.autocast, keep=keep, uncond=uncond,
+                        on_step=on_step)
 
 
 # ----------------------------------------------------------------------------- writers
+OUTPUT_SUFFIXES = (".parquet", ".ply", ".json")  # what sample / interpolate / edit write into a folder
+
+
+def prepare_out_dir(out: Path, overwrite: bool) -> None:
+    """Make ``out`` ready for a sample / edit output: missing or empty, or emptied with ``overwrite``.
+
+    A non-empty folder is refused (stale ``sample_00003.ply`` files beside a new one-sample
+    ``sample.parquet`` would mislead); ``overwrite`` removes the earlier outputs (top-level
+    .parquet / .ply / .json files) and refuses a folder that holds anything else.
+    """
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ConfigError(f"output path {out} exists and is not a folder")
+    entries = sorted(out.iterdir())
+    if not entries:
+        return
+    if not overwrite:
+        raise ConfigError(f"output folder {out} is not empty ({', '.join(p.name for p in entries[:3])}"
+                          f"{', ...' if len(entries) > 3 else ''}); pass overwrite=True (--overwrite) to replace "
+                          "its outputs, or choose another folder")
+    foreign = [p.name for p in entries if not (p.is_file() and p.suffix in OUTPUT_SUFFIXES)]
+    if foreign:
+        raise ConfigError(f"refusing to overwrite {out}: it holds files that are not sample / edit outputs: "
+                          f"{', '.join(foreign[:5])}")
+    for p in entries:
+        p.unlink()
+
+
 def _write_parquet(path: Path, names: list[str], particles: list[np.ndarray]) -> Path:
     """Samples in the particle schema (panel -1: unknown), one row group per sample."""
     import pyarrow.parquet as pq
@@ -167,7 +199,7 @@ def split_sample(p: np.ndarray) -> dict:
 # ----------------------------------------------------------------------------- sample
 def sample(run_dir: str | Path, n_points: int, config: SampleConfig | None = None, *,
            out_dir: str | Path | None = None, write: bool = True, name: str = "sample",
-           run: Run | None = None, **settings) -> dict:
+           run: Run | None = None, overwrite: bool = False, progress: bool = False, **settings) -> dict:
     """Generate ``config.n_samples`` garments of ``n_points`` particles each.
 
     Parameters
@@ -176,6 +208,9 @@ def sample(run_dir: str | Path, n_points: int, config: SampleConfig | None = Non
         None = unconditional), seed, sample count, checkpoint (:class:`~gp_data.train.config.SampleConfig`)
     out_dir : where to write ``{name}.parquet`` and ``{name}_{k:05d}.ply`` (default ``run_dir/samples``)
     run : an already loaded :class:`Run` (skips reading the checkpoint)
+    overwrite : replace earlier outputs in a non-empty ``out_dir`` (otherwise refused,
+        :func:`prepare_out_dir`)
+    progress : a bar over the Euler steps (stderr)
     settings : SampleConfig fields overriding ``config`` (``sample(run, 512, steps=50, seed=3)``)
 
     Returns
@@ -193,10 +228,15 @@ def sample(run_dir: str | Path, n_points: int, config: SampleConfig | None = Non
     captions = cfg.caption if isinstance(cfg.caption, list) else [cfg.caption] * cfg.n_samples
     if len(captions) != cfg.n_samples:
         raise ConfigError(f"{len(captions)} captions for {cfg.n_samples} samples")
+    if write:
+        prepare_out_dir(Path(out_dir) if out_dir is not None else run_dir / "samples", overwrite)
     g = torch.Generator().manual_seed(int(cfg.seed))
     x0 = torch.randn(cfg.n_samples, n_points, 6, generator=g).to(run.device)
     mask = torch.ones(cfg.n_samples, n_points, dtype=torch.bool, device=run.device)
-    x1, _ = integrate(run, x0, mask, captions, cfg)
+    from gp_data.progress import bar
+
+    with bar(total=cfg.steps, desc="sample", unit="step", enabled=progress) as b:
+        x1, _ = integrate(run, x0, mask, captions, cfg, on_step=b.update)
     p = run.normalizer.denormalize(x1.float().cpu().numpy())
     out = split_sample(p)
     if write:

@@ -377,7 +377,8 @@ def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = F
         ckdir.mkdir(parents=True, exist_ok=True)
         _remove_partial_writes(out, ckdir)
     if not resume and (last.exists() or any(ckdir.glob("step-*.pt"))):
-        raise ConfigError(f"{out} already holds a run (checkpoints/); pass resume=True or a new out_dir")
+        raise ConfigError(f"{out} already holds a run (checkpoints/); pass resume=True (--resume) "
+                          "to continue it, or a new out_dir (--out)")
     ds, sampler, loader = _data(dataset_dir, cfg, rank, world, dev)
     encoder = get_encoder(cfg.text_encoder, cfg)
     text_dim = 0 if cfg.text_encoder == "none" else encoder.dim
@@ -482,6 +483,13 @@ def _optimiser_step(st: _State, net, batch: dict, encoder, cfg: TrainConfig, dev
     return per, gn, lr
 
 
+def summary_line(result: dict) -> str:
+    """The one-line summary of a :func:`train` result (``gpdata train`` and torchrun print it)."""
+    return (f"step {result['step']}, loss {result['loss']:.4f}, {result['n_garments']} garments "
+            f"({result['n_skipped']} skipped above max_points), {result.get('world_size', 1)} process(es) "
+            f"-> {result['checkpoint']}")
+
+
 # ----------------------------------------------------------------------------- CLI (torchrun)
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m gp_data.train.train",
@@ -508,7 +516,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {os_error_line(exc, [a.out])}", file=sys.stderr)
         return 1
     if int(os.environ.get("RANK", "0")) == 0:
-        print(json.dumps(res))
+        print(summary_line(res))
     return 0
 
 

@@ -237,7 +237,8 @@ def _check_surface(out: dict, uv, xyz, panel, places, pattern, folder: Path | No
 
 def _sample_indices(m: Manifest, sample: int, seed: int) -> np.ndarray:
     """Seeded sample of ok garments with rows (sorted by manifest order); sample=0: all."""
-    cand = np.flatnonzero((m.status == "ok") & (m.n_particles > 0) & np.array([s is not None for s in m.shard]))
+    has_shard = np.array([s is not None for s in m.shard], dtype=bool)  # dtype: an empty list is float64
+    cand = np.flatnonzero((m.status == "ok") & (m.n_particles > 0) & has_shard)
     if sample and sample < len(cand):
         rng = np.random.default_rng(seed)
         cand = np.sort(rng.choice(cand, size=int(sample), replace=False))
