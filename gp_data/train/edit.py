@@ -465,9 +465,9 @@ def guided_sample(run, objective: Objective, config: EditConfig | None = None, p
     trace, guided = [], 0
     rng_steps = range(sc.steps)
     if progress:
-        from tqdm import tqdm
+        from gp_data.progress import bar
 
-        rng_steps = tqdm(rng_steps, desc=f"edit {objective.loss}", unit="step", dynamic_ncols=True)
+        rng_steps = bar(rng_steps, desc=f"edit {objective.loss}", unit="step")
     for i in rng_steps:
         t, t_next = float(ts[i]), float(ts[i + 1])
         v = guided_velocity(run.model, x, t, mask, tokens, tmask, keep, sc.cfg_scale, run.autocast, uncond)
