@@ -127,3 +127,27 @@ def test_panel_side():
     assert spec.panel_side("pant_f_r") == "front"
     assert spec.panel_side("skirt_panel_4", tz=-3.0) == "back"
     assert spec.panel_side("skirt_panel_4", tz=12.0) == "front"
+
+
+def test_fast_schema_validator_is_the_compiled_one(tmp_path, monkeypatch):
+    """The cached fastjsonschema code accepts a real spec and rejects a broken one, like fastjsonschema.compile."""
+    import fastjsonschema
+
+    from gp_data.pattern import spec as spec_mod
+    from gp_data.resources import load_schema
+
+    monkeypatch.setenv("GPDATA_CACHE", str(tmp_path))
+    spec_mod._validator.cache_clear()
+    try:
+        for _ in range(2):  # written to the cache, then imported from it
+            fast = spec_mod._validator()
+            doc = json.loads(spec_file(SPEC_FIXTURES[0]).read_text())
+            fast(doc)
+            fastjsonschema.compile(load_schema("specification.schema.json"))(doc)
+            bad = dict(doc, pattern=5)
+            with pytest.raises(fastjsonschema.JsonSchemaException):
+                fast(bad)
+            spec_mod._validator.cache_clear()
+        assert list((tmp_path / "schemas").glob("spec2_*.py"))
+    finally:
+        spec_mod._validator.cache_clear()

@@ -40,15 +40,19 @@ def _validator():
     schema = load_schema("specification.schema.json")
     key = hashlib.sha256(json.dumps(schema, sort_keys=True).encode()).hexdigest()[:16]
     cache = Path(os.environ.get("GPDATA_CACHE") or Path.home() / ".cache" / "gp_data") / "schemas"
-    path = cache / f"spec_{key}.py"
+    path = cache / f"spec2_{key}.py"
     if not path.is_file():
+        import re
+
         import fastjsonschema
 
+        code = fastjsonschema.compile_to_code(schema)
+        root = re.search(r"^def (\w+)\(", code, re.MULTILINE).group(1)  # the schema's own function comes first
         try:
             from gp_data.dataset.io import write_text
 
             cache.mkdir(parents=True, exist_ok=True)
-            write_text(path, fastjsonschema.compile_to_code(schema))
+            write_text(path, f"{code}\n\nvalidate = {root}\n")
         except OSError:  # no writable cache: compile in memory
             return fastjsonschema.compile(schema)
     spec = importlib.util.spec_from_file_location(f"gp_data_spec_schema_{key}", path)
@@ -189,8 +193,9 @@ def load_pattern(path: str | Path, check_geometry: bool = True, config: BuildCon
 
 def validate_schema(doc: dict, source: str = "") -> None:
     """Raise ``schema_violation`` listing every schema error with its JSON path."""
+    fast = _validator()  # outside the try: a broken fast validator must not pass silently to the slow one
     try:
-        _validator()(doc)
+        fast(doc)
         return
     except Exception:  # fastjsonschema.JsonSchemaException; report with jsonschema below
         pass
