@@ -86,7 +86,7 @@ def test_initial_placement_is_the_rigid_part_of_the_front_or_back_view(folder):
         local = curves.panel_outline(panel, 1.0)[0]
         c = pack.polygon_centroid(local)
         angle, mirror, t = pack.view_placement(panel, side, c)
-        view = pack.view_matrix(side)
+        view = pack.side_flip_matrix(side)
         proj = panel.place(local)[:, :2] @ view.T  # the drape seen from the front (or from behind)
         pl = Placement(side, angle, t[0], t[1], mirror, "")
         uv = pl.apply(local)

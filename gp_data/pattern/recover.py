@@ -13,10 +13,8 @@ Implementation (all vectorised; Python loops only over the few clusters):
 2. clustering = connected components of the radius graph ``|p_i - p_j| <= cluster_factor·s``
    (``cKDTree.query_pairs`` + ``scipy.sparse.csgraph.connected_components``): DBSCAN with
    ``min_samples = 1`` (every particle is a core point), clusters under ``min_points`` dropped.
-   Measured on the 312 real garments through :func:`gp_data.stages.particles.garment_particles`: the
-   largest gap inside a panel (its minimum-spanning-tree bottleneck) is at most 2.14 s and the
-   closest particles of two packed panels are at least 4.14 s apart; the default 3 s sits in
-   the middle of that window;
+   The default 3 s sits between the largest gap inside a panel and the smallest gap between
+   panels measured on the real garments (docs/measurements.md);
 3. one Delaunay triangulation of all particles; a triangle is kept when its three vertices
    share a cluster (inside a cluster's hull this is that cluster's own Delaunay triangulation;
    it only differs where another panel sits inside a cluster's hull, where the per-cluster
@@ -34,19 +32,7 @@ Implementation (all vectorised; Python loops only over the few clusters):
      concave corners and concave hems open up, corners and strips stay;
 4. a panel's region = union of its kept triangles (``shapely.coverage_union_all``).
 
-Measured (clean particles from :func:`gp_data.stages.particles.garment_particles`, truth = packed exact
-outlines; Panel Acc / Panel IoU):
-
-=====================================  ===============  ===============  ===============
-rule                                   "outline"        "long"           "paper"
-=====================================  ===============  ===============  ===============
-300 GarmentCodeData specs (rigid 3D)   1.000 / 0.9928   1.000 / 0.9455   1.000 / 0.8532
-12 draped garmentcode-sim garments     1.000 / 0.9896   1.000 / 0.8977   1.000 / 0.7099
-=====================================  ===============  ===============  ===============
-
-The remaining loss is discretisation: outline chords at ~2.3 cm spacing cut curved edges and
-acute tips of small panels (worst garment: 7-panel skirt rand_2FPTWA78B3, 17 x 7 cm panels,
-IoU 0.905) and dart tips narrower than the spacing stay filled (rand_07SXFM3OXA 0.953).
+Panel Acc / IoU of each boundary rule on the real garments: docs/measurements.md.
 
 Scores (:func:`score_recovery`) follow the "Sewing Pattern Metrics" of the paper: Panel Acc is
 whether the recovered panel count equals the ground truth's (averaged over garments); Panel

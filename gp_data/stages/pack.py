@@ -102,7 +102,7 @@ def _candidates(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- initial placement
-def view_matrix(side: str) -> np.ndarray:
+def side_flip_matrix(side: str) -> np.ndarray:
     """(2, 2): the 2D view of a side. Front: identity; back: seen from behind, u = −x."""
     return np.eye(2) if side == "front" else np.diag([-1.0, 1.0])
 
@@ -156,7 +156,7 @@ def view_placement(panel, side: str, center_local: np.ndarray) -> tuple[float, b
     -------
     angle : radians, mirror : bool, t : (2,) cm, such that (u, v) = R(angle)·S·p + t.
     """
-    v = view_matrix(side)
+    v = side_flip_matrix(side)
     a = v @ panel.rotation_matrix[:2, :2]
     angle, mirror = rigid_fit(a)
     q = rigid_matrix(angle, mirror)

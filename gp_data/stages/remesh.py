@@ -25,14 +25,7 @@ Method
   panel's shape and size. A panel whose count misses A/d by more than :data:`COUNT_TOL`
   is re-meshed (at most :data:`MAX_PANEL_ITER` times; secant steps on log count vs log
   area bound, safeguarded by bisection); the closest result wins.
-  Measured on all real data (3,455 panels of the 300 GarmentCodeData patterns, the 12
-  draped and the 7 meshable box garments): every panel with B <= 0.75 A/d (72% of the
-  panels, 96% of the area) is within 10% of A/d (0.91-1.04 x A/d); 99.6% of those with
-  B <= 0.8 A/d. Panels whose outline alone holds about A/d particles or more
-  (waistbands, cuffs, narrow strips) cannot meet A/d with outline spacing h: they get
-  their outline plus the few interior points the angle bound needs (at most 0.75 A/d),
-  so more than A/d. Per garment the count is 0.96-1.10 x sum(A)/d for 98% of garments
-  (median 1.007; worst 1.98, a garment of many small panels).
+  How close the counts come to A/d on the real panels: docs/measurements.md.
 * **Cap / exact count.** The per-garment cap ``max_particles`` is met by coarsening the
   whole garment's density (never by dropping particles), to a count in
   [(1 - :data:`CAP_BAND`) cap, cap]; ``target_particles`` solves for a density whose count
