@@ -33,6 +33,21 @@ def _panel(doc: dict, name: str = "left_ftorso") -> dict:
     return doc["pattern"]["panels"][name]
 
 
+def _replace(g: Path, suffix: str, how: str, tmp_path: Path) -> Path:
+    """Put a dangling link, a folder, a link to /dev/zero or a FIFO where ``<name><suffix>`` was."""
+    p = bi.path_of(g, suffix)
+    p.unlink()
+    if how == "dangling":
+        p.symlink_to(tmp_path / "gone.ply")
+    elif how == "directory":
+        p.mkdir()
+    elif how == "dev_zero":
+        p.symlink_to("/dev/zero")
+    elif how == "fifo":
+        os.mkfifo(p)
+    return g
+
+
 # ----------------------------------------------------------------------------- the specification
 def duplicate_units_key(tmp_path):
     """Issue item 4: last-one-wins would build the garment at half its size, silently."""
@@ -154,37 +169,21 @@ def huge_bezier(tmp_path):
 
 
 def spec_is_directory(tmp_path):
-    g = _sim(tmp_path)
-    p = bi.path_of(g, SPEC)
-    p.unlink()
-    p.mkdir()
-    return g
+    return _replace(_sim(tmp_path), SPEC, "directory", tmp_path)
 
 
 def spec_dangling_link(tmp_path):
-    g = _sim(tmp_path)
-    p = bi.path_of(g, SPEC)
-    p.unlink()
-    p.symlink_to(tmp_path / "nowhere.json")
-    return g
+    return _replace(_sim(tmp_path), SPEC, "dangling", tmp_path)
 
 
 def spec_is_dev_zero(tmp_path):
     """An endless file: must be refused unread, never read."""
-    g = _sim(tmp_path)
-    p = bi.path_of(g, SPEC)
-    p.unlink()
-    p.symlink_to("/dev/zero")
-    return g
+    return _replace(_sim(tmp_path), SPEC, "dev_zero", tmp_path)
 
 
 def spec_is_fifo(tmp_path):
     """Opening a FIFO for reading blocks forever: must be refused unopened."""
-    g = _sim(tmp_path)
-    p = bi.path_of(g, SPEC)
-    p.unlink()
-    os.mkfifo(p)
-    return g
+    return _replace(_sim(tmp_path), SPEC, "fifo", tmp_path)
 
 
 def thousand_panels(tmp_path):
@@ -193,7 +192,7 @@ def thousand_panels(tmp_path):
 
     def fn(d):
         pat = d["pattern"]
-        name, panel = sorted(pat["panels"].items())[0]
+        name, panel = min(pat["panels"].items())
         for k in range(1000):
             pat["panels"][f"{name}_copy{k}"] = json.loads(json.dumps(panel))
         pat.pop("panel_order", None)
@@ -218,20 +217,6 @@ def polygon_of_5000_edges(tmp_path):
 
 
 # ----------------------------------------------------------------------------- meshes and segmentation
-def _replace(g: Path, suffix: str, how: str, tmp_path: Path) -> Path:
-    p = bi.path_of(g, suffix)
-    p.unlink()
-    if how == "dangling":
-        p.symlink_to(tmp_path / "gone.ply")
-    elif how == "directory":
-        p.mkdir()
-    elif how == "dev_zero":
-        p.symlink_to("/dev/zero")
-    elif how == "fifo":
-        os.mkfifo(p)
-    return g
-
-
 def sim_ply_dangling(tmp_path):
     """Issue item 3: the drape silently vanished (ok, draped=False) before."""
     return _replace(_sim(tmp_path), "_sim.ply", "dangling", tmp_path)
