@@ -186,14 +186,14 @@ def spec_is_fifo(tmp_path):
     return _replace(_sim(tmp_path), SPEC, "fifo", tmp_path)
 
 
-def thousand_panels(tmp_path):
-    """1,000 copies of a panel: packing is quadratic in the panel count."""
+def too_many_panels(tmp_path):
+    """250 copies of a panel (GarmentCodeData: at most 34): packing is quadratic in the panel count."""
     g = bi.copy_garment(tmp_path, SPEC_ONLY, "specs")
 
     def fn(d):
         pat = d["pattern"]
         name, panel = min(pat["panels"].items())
-        for k in range(1000):
+        for k in range(250):
             pat["panels"][f"{name}_copy{k}"] = json.loads(json.dumps(panel))
         pat.pop("panel_order", None)
 
@@ -274,7 +274,7 @@ CASES = [
     (deep_nesting, "nesting_too_deep", SPEC, None, "ply"),
     (huge_circle, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
     (huge_bezier, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
-    (thousand_panels, "too_large", SPEC, "$.pattern.panels", "ply"),
+    (too_many_panels, "too_large", SPEC, "$.pattern.panels", "ply"),
     (polygon_of_5000_edges, "too_large", SPEC, "$.pattern.panels.left_ftorso", "ply"),
     (spec_is_directory, "unreadable", SPEC, None, "ply"),
     (spec_dangling_link, "unreadable", SPEC, None, "ply"),
