@@ -240,6 +240,19 @@ class EMA:
                 sd[k].copy_(v.to(sd[k].dtype))
 
 
+def restore_model(model: torch.nn.Module, ck: dict, use_ema: bool, device) -> torch.device:
+    """Load a checkpoint's weights into ``model`` (the EMA weights if ``use_ema``), move it to
+    ``device`` in eval mode; returns the torch device. Shared by GPF and PPF sampling."""
+    model.load_state_dict(ck["model"])
+    if use_ema:
+        ema = EMA(model)
+        ema.load_state_dict(ck["ema"])
+        ema.copy_to(model)
+    dev = torch.device(device)
+    model.to(dev).eval()
+    return dev
+
+
 # ----------------------------------------------------------------------------- sampling
 DEFAULT_STEPS = SampleConfig.steps
 """Euler steps of the official sampler: 250 (``gpdata sample`` / ``edit`` defaults)."""

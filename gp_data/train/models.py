@@ -157,6 +157,25 @@ class FinalLayer(nn.Module):
         return self.linear(modulate(self.norm(x), shift, scale))
 
 
+def init_dit_weights(model: nn.Module) -> None:
+    """DiT initialisation shared by GPF and PPF: Xavier linears with zero bias, N(0, 0.02) time
+    embedding, and adaLN-Zero (every block's modulation and the final layer start at zero, so each
+    residual branch starts closed). ``model`` has ``t_embed``, ``blocks`` and ``final``."""
+    for m in model.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+    for lin in (model.t_embed.mlp[0], model.t_embed.mlp[2]):
+        nn.init.normal_(lin.weight, std=0.02)
+    for b in model.blocks:
+        nn.init.zeros_(b.ada[-1].weight)
+        nn.init.zeros_(b.ada[-1].bias)
+    for p in (model.final.ada[-1].weight, model.final.ada[-1].bias, model.final.linear.weight,
+              model.final.linear.bias):
+        nn.init.zeros_(p)
+
+
 class GPF(nn.Module):
     """Velocity field v_θ(X_t, t; caption) over padded particle sets.
 
@@ -188,20 +207,7 @@ class GPF(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self):
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
-        for lin in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
-            nn.init.normal_(lin.weight, std=0.02)
-        for b in self.blocks:  # adaLN-Zero: every residual branch starts closed
-            nn.init.zeros_(b.ada[-1].weight)
-            nn.init.zeros_(b.ada[-1].bias)
-        nn.init.zeros_(self.final.ada[-1].weight)
-        nn.init.zeros_(self.final.ada[-1].bias)
-        nn.init.zeros_(self.final.linear.weight)
-        nn.init.zeros_(self.final.linear.bias)
+        init_dit_weights(self)
         if self.cross and self.null_token:
             nn.init.normal_(self.null_context, std=0.02)
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from gp_data.train.models import Block, FinalLayer, TimestepEmbedder
+from gp_data.train.models import Block, FinalLayer, TimestepEmbedder, init_dit_weights
 from gp_data.train.ppf_config import PPFConfig
 
 
@@ -64,23 +64,12 @@ class PPF(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self):
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
-        for lin in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
-            nn.init.normal_(lin.weight, std=0.02)
+        # GPF's DiT init (adaLN-Zero on the decoder blocks; encoder blocks keep a small random
+        # modulation). The zero fills draw no random numbers, so the order matches the original.
+        init_dit_weights(self)
         nn.init.normal_(self.panel_embed, std=0.02)
         nn.init.normal_(self.edge_embed, std=0.02)
         nn.init.normal_(self.enc_c, std=0.02)
-        for b in self.blocks:  # adaLN-Zero as GPF; encoder blocks keep a small random modulation
-            nn.init.zeros_(b.ada[-1].weight)
-            nn.init.zeros_(b.ada[-1].bias)
-        nn.init.zeros_(self.final.ada[-1].weight)
-        nn.init.zeros_(self.final.ada[-1].bias)
-        nn.init.zeros_(self.final.linear.weight)
-        nn.init.zeros_(self.final.linear.bias)
 
     def encode(self, particles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(B, N, 6) model-space particles, (B, N) bool -> (B, N, W) context tokens (permutation equivariant)."""

@@ -41,7 +41,7 @@ from gp_data.pattern.tensor import (
     write_specification,
 )
 from gp_data.train.data import Normalizer
-from gp_data.train.flow import EMA, euler_sample
+from gp_data.train.flow import euler_sample, restore_model
 from gp_data.train.ppf import build_ppf
 from gp_data.train.ppf_config import PPFConfig
 from gp_data.train.ppf_data import PatternNormalizer, condition
@@ -78,13 +78,7 @@ def load_ppf_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bo
         raise ConfigError(f"{run_dir} is not a PPF run (train one with a config holding a 'ppf' section)")
     cfg = PPFConfig.from_dict(ck["config"])
     model = build_ppf(cfg, tuple(ck["shape"]))
-    model.load_state_dict(ck["model"])
-    if use_ema:
-        ema = EMA(model)
-        ema.load_state_dict(ck["ema"])
-        ema.copy_to(model)
-    dev = torch.device(device)
-    model.to(dev).eval()
+    dev = restore_model(model, ck, use_ema, device)
     return PPFRun(model, cfg, PatternNormalizer.from_dict(ck["pattern_normalizer"]),
                   Normalizer.from_dict(ck["normalizer"]), int(ck["step"]), dev)
 

@@ -41,7 +41,7 @@ from gp_data.dataset.io import atomic_write, write_bytes
 from gp_data.errors import ConfigError
 from gp_data.train.config import SampleConfig, TrainConfig
 from gp_data.train.data import Normalizer
-from gp_data.train.flow import EMA, euler_sample, use_autocast
+from gp_data.train.flow import euler_sample, restore_model, use_autocast
 from gp_data.train.models import build_model
 from gp_data.train.text import condition as text_condition
 from gp_data.train.text import get_encoder
@@ -77,13 +77,7 @@ def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool =
     ck = load_checkpoint(checkpoint_path(run_dir, checkpoint))
     cfg = TrainConfig.from_dict(ck["config"])
     model = build_model(cfg, text_dim=int(ck["text_dim"]))
-    model.load_state_dict(ck["model"])
-    if use_ema:
-        ema = EMA(model)
-        ema.load_state_dict(ck["ema"])
-        ema.copy_to(model)
-    dev = torch.device(device)
-    model.to(dev).eval()
+    dev = restore_model(model, ck, use_ema, device)
     encoder = get_encoder(cfg.text_encoder, cfg)
     return Run(model, cfg, Normalizer.from_dict(ck["normalizer"]), encoder, int(ck["step"]), dev)
 
