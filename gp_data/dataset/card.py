@@ -56,12 +56,15 @@ def render_card(doc: dict) -> str:
     cfg = doc.get("config", {})
     flt = doc.get("filter")
     cats = ", ".join(f"{k} {v}" for k, v in c.get("category", {}).items()) or "none"
-    made = (f"Filtered from the data set `{flt['source']}` with `gpdata filter` (criteria: "
-            + ", ".join(f"{k}={v}" for k, v in flt["criteria"].items() if v is not None) + ")."
+    # no paths: the card is the same wherever the inputs or the data set live (dataset.json has them)
+    made = ("Filtered from another gp_data data set with `gpdata filter` (criteria: "
+            + ", ".join(f"{k}={v}" for k, v in flt["criteria"].items() if v is not None)
+            + "; the source and its sha256 are in `dataset.json`)."
             if flt else
             f"Built with `gpdata build` (gp_data {doc['writer']['gp_data']}, pyarrow {doc['writer']['pyarrow']}) "
-            f"from the GarmentCode garment folders under `{doc['input_root']}`"
-            + (f" (first {doc['limit']} garments)" if doc.get("limit") is not None else "") + ".")
+            "from GarmentCode garment folders (each garment's `source` folder is in `garments.parquet`, the input "
+            "root in `dataset.json`)" + (f", the first {doc['limit']} garments" if doc.get("limit") is not None
+                                          else "") + ".")
     body = f"""
 # gp_data garment particles
 
