@@ -103,6 +103,8 @@ def test_filter_equals_build_of_kept_garments(src, tmp_path):
     fi, bi = read_info(tmp_path / "f"), read_info(tmp_path / "b")
     assert fi["shards"] == bi["shards"]
     assert fi["stats"] == bi["stats"]
+    # the pattern tables travel too: same bytes (sha256) and tensor statistics as the build's
+    assert "patterns" in fi and fi["patterns"] == bi["patterns"]
 
 
 def passes(r, min_particles=None, max_particles=None, split=None, status=None) -> bool:

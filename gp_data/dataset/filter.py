@@ -42,6 +42,7 @@ from gp_data.dataset.writer import (
     writer_versions,
 )
 from gp_data.errors import GPDataError
+from gp_data.pattern.table import pattern_entries
 
 
 @dataclass
@@ -207,7 +208,8 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
                    "criteria": criteria},
     }
     config = BuildConfig.from_dict(info["config"])
-    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": dups})
+    patterns = pattern_entries(src, {r["garment"] for r in rows})
+    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": dups}, patterns)
 
     summary.garments = len(rows)
     summary.particles = doc["counts"]["particles"]

@@ -197,6 +197,27 @@ def read_stitches(dataset: str | Path, garment: str | None = None) -> pa.Table:
 
 
 
+def pattern_entries(dataset: str | Path, garments: set[str]) -> list[dict] | None:
+    """The :func:`pattern_entry` records of ``garments`` read back from a data set's pattern tables
+    (hash-verified), in the data set's order; None when it was built without patterns. Lets
+    ``gpdata filter`` carry patterns.parquet and stitches.parquet into the filtered data set."""
+    dataset = Path(dataset)
+    if "patterns" not in read_info(dataset):
+        return None
+    d = read_patterns(dataset)
+    st = read_stitches(dataset).to_pydict()
+    by_garment: dict[str, list] = {}
+    order = np.lexsort((np.asarray(st["stitch"]), np.asarray(st["garment"], dtype=object).astype(str)))
+    for k in order:
+        by_garment.setdefault(st["garment"][k], []).append(
+            [int(st["panel_a"][k]), int(st["edge_a"][k]), int(st["panel_b"][k]), int(st["edge_b"][k]),
+             bool(st["right_wrong"][k])])
+    return [{"garment": g, "panel_names": list(names),
+             "tensor": base64.b64encode(zlib.compress(np.ascontiguousarray(t).tobytes(), 6)).decode(),
+             "stitches": by_garment.get(g, [])}
+            for g, names, t in zip(d["garment"], d["panel_names"], d["tensor"]) if g in garments]
+
+
 def export_garment(dataset: str | Path, garment: str, out: str | Path) -> Path:
     """Decode garment ``garment``'s stored pattern tensor and write it as a GarmentCode spec (``gpdata export``)."""
     from gp_data.pattern.tensor import decode_pattern, write_specification
