@@ -107,7 +107,9 @@ def test_resource_budget_fails_the_garment_not_the_chunk(tmp_path):
     raw = tmp_path / "raw"
     bi.copy_garment(raw, hi.SHIRT)
     shutil.copytree(bi.DATA / "specs" / "rand_023FMIGQK0", raw / "zz" / "rand_023FMIGQK0")
-    s = build_dataset(raw, tmp_path / "ds", config=DEFAULT.replace(garment_seconds=0.05), progress=False,
+    # 2 ms: far below what meshing and lifting the shirt takes on any machine (a fast, idle CI box
+    # builds it in well under 50 ms, so a larger budget made this test depend on the load)
+    s = build_dataset(raw, tmp_path / "ds", config=DEFAULT.replace(garment_seconds=0.002), progress=False,
                       chunk_size=8)
     g = {r["garment"]: r for r in pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()}
     assert g[hi.SHIRT]["category"] == "resource_limit" and "garment_seconds" in g[hi.SHIRT]["message"]
@@ -241,9 +243,13 @@ def test_permission_cases_get_rows(tmp_path):
 def test_second_build_refuses_naming_the_holder(tmp_path):
     """Issue item 7: two builds into one OUT; the second refuses at once, naming the first."""
     raw = _good_raw(tmp_path / "raw")
+    # enough work that the first build still holds the lock while the second starts, on an idle
+    # machine too (copies under their own parents: ids name~2, name~3, ... marked duplicate_of)
+    for k in range(60):
+        shutil.copytree(bi.DATA / "specs" / "rand_033UAN6C0K", raw / "pad" / f"p{k:02d}" / "rand_033UAN6C0K")
     out = tmp_path / "ds"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "gp_data.cli.main", "build", str(raw), str(out), "--quiet"]
+    cmd = [sys.executable, "-m", "gp_data.cli.main", "build", str(raw), str(out), "--quiet", "--jobs", "1"]
     first = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lock = out / ".gpdata.lock"
