@@ -145,7 +145,7 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
 
 def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_caption: bool = True) -> GarmentResult:
     """:func:`garment_particles` + filtering, with every failure turned into a result row."""
-    from gp_data.errors import classify
+    from gp_data.errors import BudgetExceeded, classify
     from gp_data.stages import layout_check as gfilter
     from gp_data.stages.ingest import drape_warnings
 
@@ -164,6 +164,8 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
             from gp_data.stages.captions import caption_from_file
 
             caption = caption_from_file(folder / f"{name}_design_params.yaml")
+        except (BudgetExceeded, MemoryError):
+            raise  # the garment's time or memory budget ran out here: the garment fails, not the caption
         except Exception as exc:  # noqa: BLE001 -- a caption is a nicety: keep the particles, say why it is missing
             caption = None
             warnings.append(f"no caption: {type(exc).__name__}: {exc} [{folder / f'{name}_design_params.yaml'}]")
