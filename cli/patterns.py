@@ -29,13 +29,17 @@ def export(dataset, garment_id, out, as_json):
     from gp_data.pattern.table import export_garment
 
     path = export_garment(dataset, garment_id, out)
-    p = load_pattern(path)
-    summary = {"garment": garment_id, "spec": str(path), "panels": len(p.panels),
-               "edges": sum(len(x.edges) for x in p.panels), "stitches": len(p.stitches)}
+    _echo_spec_summary(garment_id, load_pattern(path), path, as_json)
+
+
+def _echo_spec_summary(garment: str, pattern, path: Path, as_json: bool) -> None:
+    """One line (or JSON) naming a written spec's panel, edge and stitch counts."""
+    summary = {"garment": garment, "spec": str(path), "panels": len(pattern.panels),
+               "edges": sum(len(x.edges) for x in pattern.panels), "stitches": len(pattern.stitches)}
     if as_json:
         echo_json(summary)
     else:
-        click.echo(f"{garment_id}: {summary['panels']} panels, {summary['edges']} edges, "
+        click.echo(f"{garment}: {summary['panels']} panels, {summary['edges']} edges, "
                    f"{summary['stitches']} stitches -> {path}")
 
 
@@ -47,14 +51,7 @@ def recover_full(particles: Path, spec: Path, garment: str | None, as_json: bool
     from gp_data.pattern.vectorize import recover_spec
 
     rp = recover_spec(particles, spec, garment)
-    p = rp.pattern
-    summary = {"garment": p.name, "spec": str(spec), "panels": len(p.panels),
-               "edges": sum(len(x.edges) for x in p.panels), "stitches": len(p.stitches)}
-    if as_json:
-        echo_json(summary)
-    else:
-        click.echo(f"{p.name}: {summary['panels']} panels, {summary['edges']} edges, {summary['stitches']} stitches "
-                   f"-> {spec}")
+    _echo_spec_summary(rp.pattern.name, rp.pattern, spec, as_json)
 
 
 def eval_patterns(generated: Path, reference: Path, as_json: bool, quiet: bool) -> None:
