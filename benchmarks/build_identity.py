@@ -40,8 +40,18 @@ def build_hashes(out_root: Path, jobs: int = 2) -> dict[str, str]:
         build_dataset(SHARED / name, out, overwrite=True, jobs=jobs, progress=False)
         for p in sorted(out.rglob("*")):
             if p.is_file():
-                hashes[f"{name}/{p.relative_to(out).as_posix()}"] = hashlib.sha256(p.read_bytes()).hexdigest()
+                hashes[f"{name}/{p.relative_to(out).as_posix()}"] = hashlib.sha256(_portable(p, name)).hexdigest()
     return hashes
+
+
+def _portable(path: Path, name: str) -> bytes:
+    """The file's bytes, with ``dataset.json``'s ``input_root`` (an absolute path, so it differs
+    between checkouts) replaced by the set's name; every other byte is compared as written."""
+    data = path.read_bytes()
+    if path.name == "dataset.json":
+        root = json.loads(data)["input_root"]
+        data = data.replace(json.dumps(root).encode(), json.dumps(f"<shared>/data/{name}").encode())
+    return data
 
 
 def compare(got: dict[str, str], want: dict[str, str]) -> list[str]:
