@@ -234,7 +234,7 @@ def _arc_from_points(s: np.ndarray, e: np.ndarray, p1: np.ndarray, p2: np.ndarra
     return best
 
 
-def _pair_stitches(cands: list[tuple[int, int, np.ndarray, float]]):
+def pair_stitches(cands: list[tuple[int, int, np.ndarray, float]]):
     """Pair stitched edges by their tags: greedy closest pairs first (deterministic)."""
     if len(cands) < 2:
         return []
@@ -324,7 +324,7 @@ def decode_pattern(tensor_or_record, name: str = "pattern", panel_names=None) ->
         freeze(vv, rot, trans, *(e.controls for e in edges))
         panels.append(Panel(pname, vv, tuple(edges), rot, trans, plabel))
     stitches = []
-    for a, b in _pair_stitches(cands):
+    for a, b in pair_stitches(cands):
         (pa_, ea, _, fa), (pb, eb, _, fb) = cands[a], cands[b]
         stitches.append(Stitch(panels[pa_].name, ea, panels[pb].name, eb, bool(fa < 0 and fb < 0)))
     return Pattern(name, tuple(panels), tuple(stitches), "", 100.0)

@@ -36,7 +36,7 @@ from gp_data.pattern.tensor import (
     STITCH,
     TAG,
     VALID,
-    _pair_stitches,
+    pair_stitches,
     decode_pattern,
     write_specification,
 )
@@ -174,7 +174,7 @@ def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0) -> tuple[np.nd
     # The two edges of a seam have about the same length: |dx| joins the tag in the pairing distance.
     key = np.concatenate([x[ei, ej, TAG], length_weight * np.hypot(x[ei, ej, DX.start], x[ei, ej, DX.start + 1])[:, None]],
                          axis=1)
-    pairs = _pair_stitches([(int(i), int(j), key[k], x[i, j, STITCH]) for k, (i, j) in enumerate(zip(ei, ej))])
+    pairs = pair_stitches([(int(i), int(j), key[k], x[i, j, STITCH]) for k, (i, j) in enumerate(zip(ei, ej))])
     paired = np.zeros(len(ei), bool)
     for a, b in pairs:  # a loop over seams
         paired[[a, b]] = True
