@@ -33,33 +33,137 @@ PAIRINGS = ("independent", "ot")
 T_SAMPLERS = ("random", "stratified")
 """Time samplers of gp_data.train.flow.FlowNoise."""
 
-# Fields that may change between a run and its resumption: they steer the process, not the maths
-# (except ``steps`` under lr_schedule="cosine", where a new total re-shapes the remaining decay).
-RESUMABLE_FIELDS = frozenset(
-    {"steps", "num_workers", "cache_dir", "rowgroup_cache_mb", "quiet", "log_every", "ckpt_every", "keep_checkpoints",
-     "val_every", "val_garments", "tensorboard"})
 NORMS = ("rms", "layer")
 NULL_CAPTIONS = ("auto", "learned", "empty")
 PAD_TOKENS = ("auto", "batch", "max")
 
 
 @dataclass(frozen=True)
-class TrainConfig(ConfigFile):
-    # --- model -------------------------------------------------------------------------
+class RunConfig(ConfigFile):
+    """What every training run of gp_data (GPF and PPF) has: the transformer's size, the
+    rectified-flow time law, the optimiser, its schedule and EMA, and the loop's bookkeeping
+    (gp_data.train.loop reads exactly these). :class:`TrainConfig` and
+    :class:`gp_data.train.ppf_config.PPFConfig` add their model's own fields."""
+
+    # --- transformer size --------------------------------------------------------------
     model: str = "tiny"
     """Size preset (``tiny``, ``small``, ``base``, ``large``, ``xl``); depth/width/heads override it."""
     depth: int | None = None
     width: int | None = None
     heads: int | None = None
     mlp_ratio: float = 4.0
+    qk_norm: bool = True
+    """RMS-normalise queries and keys per head (stabilises attention logits at large width)."""
+
+    # --- rectified flow ----------------------------------------------------------------
+    t_mean: float = 0.0
+    t_std: float = 1.0
+    """t = sigmoid(t_mean + t_std · N(0, 1)) (logit-normal)."""
+
+    # --- optimisation ------------------------------------------------------------------
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0
+    warmup_steps: int = 1000
+    lr_schedule: str = "constant"
+    """``constant`` after warm-up, or ``cosine`` decay to 0 at ``steps``."""
+    grad_clip: float = 1.0
+    ema_decay: float = 0.9999
+    steps: int = 1000
+    split: str = "train"
+    """Split to train on: ``train``, ``val`` or ``all``."""
+    repeat: int = 1
+    """Draws of every garment per epoch, each with its own noise and time: more signal per optimiser
+    step on a small data set (an epoch is then ``repeat`` passes)."""
+    seed: int = 0
+    num_workers: int = 0
+    mixed_precision: str = "auto"
+    """``auto`` (bf16 autocast on CUDA, fp32 on CPU), ``bf16`` (CUDA only) or ``no``."""
+    cpu_threads: int | None = None
+    """torch threads when training on CPU (None keeps torch's default). On a shared, loaded box one
+    thread was ~10x faster per step than two (oversubscription), hence 1 in configs/ppf-tiny.json."""
+
+    # --- bookkeeping -------------------------------------------------------------------
+    log_every: int = 1
+    ckpt_every: int = 500
+    keep_checkpoints: int = 3
+    """Step checkpoints kept besides ``last.pt`` (0 keeps only ``last.pt``)."""
+    quiet: bool = False
+
+    _tuples = ("betas",)
+    _resumable = frozenset({"steps", "num_workers", "cpu_threads", "quiet", "log_every", "ckpt_every",
+                            "keep_checkpoints"})
+    """Fields that may change between a run and its resumption: they steer the process, not the maths
+    (except ``steps`` under lr_schedule="cosine", where a new total re-shapes the remaining decay)."""
+
+    def __post_init__(self):
+        if self.model not in MODEL_PRESETS:
+            raise ConfigError(f"model must be one of {sorted(MODEL_PRESETS)}, got {self.model!r}")
+        depth, width, heads = self.dims
+        if depth < 1 or width < 8 or heads < 1:
+            raise ConfigError("depth, width and heads must be positive (width >= 8)")
+        if width % heads:
+            raise ConfigError(f"width {width} must be divisible by heads {heads}")
+        if self.mlp_ratio <= 0:
+            raise ConfigError("mlp_ratio must be > 0")
+        if self.t_std <= 0:
+            raise ConfigError("t_std must be > 0")
+        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
+            raise ConfigError("lr and grad_clip must be > 0, weight_decay >= 0")
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ConfigError("betas must be two numbers in [0, 1)")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError("lr_schedule must be 'constant' or 'cosine'")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError("ema_decay must lie in [0, 1)")
+        if self.steps < 0 or self.warmup_steps < 0:
+            raise ConfigError("steps and warmup_steps must be >= 0")
+        if self.split not in ("train", "val", "all"):
+            raise ConfigError("split must be 'train', 'val' or 'all'")
+        if self.repeat < 1:
+            raise ConfigError("repeat must be >= 1")
+        if self.num_workers < 0 or (self.cpu_threads is not None and self.cpu_threads < 1):
+            raise ConfigError("num_workers must be >= 0 and cpu_threads >= 1")
+        if self.mixed_precision not in ("auto", "bf16", "no"):
+            raise ConfigError("mixed_precision must be 'auto', 'bf16' or 'no'")
+        if self.log_every < 1 or self.ckpt_every < 1 or self.keep_checkpoints < 0:
+            raise ConfigError("log_every and ckpt_every must be >= 1, keep_checkpoints >= 0")
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        """(depth, width, heads) after applying the explicit overrides to the preset."""
+        d, w, h = MODEL_PRESETS.get(self.model, (0, 0, 0))
+        return (
+            d if self.depth is None else int(self.depth),
+            w if self.width is None else int(self.width),
+            h if self.heads is None else int(self.heads),
+        )
+
+    def replace(self, **kw):
+        return dataclasses.replace(self, **kw)
+
+    def diff(self, other) -> dict[str, tuple]:
+        """Fields whose values differ: name -> (self value, other value)."""
+        a, b = self.to_dict(), other.to_dict()
+        return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+
+    def resume_conflicts(self, saved: dict) -> dict[str, tuple]:
+        """The non-resumable fields in which this config differs from a checkpoint's ``saved`` dict."""
+        return {k: v for k, v in type(self).from_dict(saved).diff(self).items() if k not in self._resumable}
+
+
+@dataclass(frozen=True)
+class TrainConfig(RunConfig):
+    """Everything a GPF run depends on (besides :class:`RunConfig`); stored in every checkpoint."""
+
+    # --- model -------------------------------------------------------------------------
     swiglu: bool = True
     """SwiGLU MLP of hidden ⌊2/3 · mlp_ratio · width⌋ (the paper's LightningDiT); False: GELU (DiT)."""
     norm: str = "rms"
     """Block normalisation: ``rms`` (RMSNorm, the paper's LightningDiT) or ``layer`` (LayerNorm, DiT)."""
     time_scale: float = 1.0
     """The time embedding sees ``time_scale · t``: 1 (t in [0, 1], the official code) or 1000 (DiT)."""
-    qk_norm: bool = True
-    """RMS-normalise queries and keys per head (stabilises attention logits at large width)."""
     max_points: int = 8192
     """Largest garment the model is trained on; bigger garments are skipped (counted), never truncated."""
 
@@ -85,9 +189,6 @@ class TrainConfig(ConfigFile):
     (padded to the batch's longest, padding masked) or ``auto`` (``max`` with CLIP, else ``batch``)."""
 
     # --- rectified flow ----------------------------------------------------------------
-    t_mean: float = 0.0
-    t_std: float = 1.0
-    """t = sigmoid(t_mean + t_std · N(0, 1)) (logit-normal)."""
     t_sampler: str = "random"
     """``random`` (i.i.d. per garment and epoch) or ``stratified`` (low-discrepancy over garment
     index and epoch, same logit-normal marginal; gp_data.train.flow.FlowNoise)."""
@@ -99,27 +200,11 @@ class TrainConfig(ConfigFile):
     which keeps X_0 ~ N(0, I) and trains on points off the straight paths (FlowNoise; no gain
     measured on benchmarks/overfit.py)."""
 
-    # --- optimisation ------------------------------------------------------------------
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 0.0
-    warmup_steps: int = 1000
-    lr_schedule: str = "constant"
-    """``constant`` after warm-up, or ``cosine`` decay to 0 at ``steps``."""
-    grad_clip: float = 1.0
-    ema_decay: float = 0.9999
-    steps: int = 1000
+    # --- batches and data ----------------------------------------------------------------
     batch_particles: int = 65536
     """Global budget of padded particles (garments × longest garment) per optimiser step."""
     sort_window: int = 32
     """Garments are sorted by length within windows of this many batches' worth (less padding)."""
-    split: str = "train"
-    """Split to train on: ``train``, ``val`` or ``all``."""
-    repeat: int = 1
-    """Draws of every garment per epoch, each with its own noise and time: more signal per optimiser
-    step on a small data set (an epoch is then ``repeat`` passes)."""
-    seed: int = 0
-    num_workers: int = 0
     cache_dir: str | None = None
     """Folder for the decoded flat particle cache (see GarmentDataset); None reads the shards directly."""
     shuffle_block: int = 32
@@ -128,8 +213,6 @@ class TrainConfig(ConfigFile):
     whole epoch at once (then direct Parquet reads decode about one row group per garment)."""
     rowgroup_cache_mb: float = 128.0
     """Per-process budget of decoded row groups kept (LRU) when reading the shards directly."""
-    mixed_precision: str = "auto"
-    """``auto`` (bf16 autocast on CUDA, fp32 on CPU), ``bf16`` (CUDA only) or ``no``."""
     val_every: int = 500
     """Every this many steps (and at the end) log the flow loss on the ``val`` split (fixed noise and
     times, so the numbers are comparable across steps) as ``val_loss`` in log.jsonl; 0 disables."""
@@ -138,23 +221,12 @@ class TrainConfig(ConfigFile):
     tensorboard: bool = True
     """Also write the loss curves to ``RUN/tensorboard`` when the ``tensorboard`` package is importable."""
 
-    # --- bookkeeping -------------------------------------------------------------------
-    log_every: int = 1
-    ckpt_every: int = 500
-    keep_checkpoints: int = 3
-    """Step checkpoints kept besides ``last.pt`` (0 keeps only ``last.pt``)."""
-    quiet: bool = False
+    _section = "train"
+    _resumable = RunConfig._resumable | {"cache_dir", "rowgroup_cache_mb", "val_every", "val_garments",
+                                         "tensorboard"}
 
     def __post_init__(self):
-        if self.model not in MODEL_PRESETS:
-            raise ConfigError(f"model must be one of {sorted(MODEL_PRESETS)}, got {self.model!r}")
-        depth, width, heads = self.dims
-        if depth < 1 or width < 8 or heads < 1:
-            raise ConfigError("depth, width and heads must be positive (width >= 8)")
-        if width % heads:
-            raise ConfigError(f"width {width} must be divisible by heads {heads}")
-        if self.mlp_ratio <= 0:
-            raise ConfigError("mlp_ratio must be > 0")
+        super().__post_init__()
         if self.max_points < 1:
             raise ConfigError("max_points must be >= 1")
         if self.norm not in NORMS:
@@ -171,8 +243,6 @@ class TrainConfig(ConfigFile):
             raise ConfigError("text_max_tokens and hash_dim must be >= 1")
         if not 0.0 <= self.caption_dropout <= 1.0:
             raise ConfigError("caption_dropout must lie in [0, 1]")
-        if self.t_std <= 0:
-            raise ConfigError("t_std must be > 0")
         if self.pairing not in PAIRINGS:
             raise ConfigError(f"pairing must be one of {PAIRINGS}, got {self.pairing!r}")
         if self.t_sampler not in T_SAMPLERS:
@@ -181,17 +251,6 @@ class TrainConfig(ConfigFile):
             raise ConfigError("ot_jitter must be >= 0")
         if self.pairing == "ot" and self.max_points > 2048:
             raise ConfigError("pairing='ot' needs max_points <= 2048 (an exact assignment per garment and step)")
-        if self.lr <= 0 or self.weight_decay < 0 or self.grad_clip <= 0:
-            raise ConfigError("lr and grad_clip must be > 0, weight_decay >= 0")
-        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
-            raise ConfigError("betas must be two numbers in [0, 1)")
-        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ConfigError("lr_schedule must be 'constant' or 'cosine'")
-        if not 0.0 <= self.ema_decay < 1.0:
-            raise ConfigError("ema_decay must lie in [0, 1)")
-        if self.steps < 0 or self.warmup_steps < 0:
-            raise ConfigError("steps and warmup_steps must be >= 0")
         if self.batch_particles < self.max_points:
             raise ConfigError(
                 f"batch_particles ({self.batch_particles}) must be >= max_points ({self.max_points}): "
@@ -199,28 +258,8 @@ class TrainConfig(ConfigFile):
             )
         if self.sort_window < 1:
             raise ConfigError("sort_window must be >= 1")
-        if self.split not in ("train", "val", "all"):
-            raise ConfigError("split must be 'train', 'val' or 'all'")
-        if self.repeat < 1:
-            raise ConfigError("repeat must be >= 1")
-        if self.num_workers < 0:
-            raise ConfigError("num_workers must be >= 0")
         if self.shuffle_block < 0 or self.rowgroup_cache_mb < 0:
             raise ConfigError("shuffle_block and rowgroup_cache_mb must be >= 0")
-        if self.mixed_precision not in ("auto", "bf16", "no"):
-            raise ConfigError("mixed_precision must be 'auto', 'bf16' or 'no'")
-        if self.log_every < 1 or self.ckpt_every < 1 or self.keep_checkpoints < 0:
-            raise ConfigError("log_every and ckpt_every must be >= 1, keep_checkpoints >= 0")
-
-    @property
-    def dims(self) -> tuple[int, int, int]:
-        """(depth, width, heads) after applying the explicit overrides to the preset."""
-        d, w, h = MODEL_PRESETS.get(self.model, (0, 0, 0))
-        return (
-            d if self.depth is None else int(self.depth),
-            w if self.width is None else int(self.width),
-            h if self.heads is None else int(self.heads),
-        )
 
     @property
     def null_mode(self) -> str:
@@ -235,18 +274,6 @@ class TrainConfig(ConfigFile):
         if self.pad_tokens != "auto":
             return self.pad_tokens
         return "max" if self.text_encoder == "clip" else "batch"
-
-    # --- (de)serialisation: gp_data.config.ConfigFile (to_dict / from_dict / load) ---------
-    _section = "train"
-    _tuples = ("betas",)
-
-    def replace(self, **kw) -> TrainConfig:
-        return dataclasses.replace(self, **kw)
-
-    def diff(self, other: TrainConfig) -> dict[str, tuple]:
-        """Fields whose values differ: name -> (self value, other value)."""
-        a, b = self.to_dict(), other.to_dict()
-        return {k: (a[k], b[k]) for k in a if a[k] != b[k]}
 
 
 @dataclass(frozen=True)
@@ -342,3 +369,7 @@ class EditConfig:
 
 
 SAMPLE_FIELDS = frozenset(f.name for f in dataclasses.fields(SampleConfig))
+
+
+RESUMABLE_FIELDS = TrainConfig._resumable
+"""GPF fields that may change on resume (RunConfig._resumable and the data-loading ones)."""

@@ -265,6 +265,11 @@ def use_autocast(device, mixed_precision: str = "auto") -> bool:
     return torch.device(device).type == "cuda" and mixed_precision in ("auto", "bf16")
 
 
+def bf16_autocast(device, enabled: bool):
+    """The bf16 autocast context on ``device``, active when ``enabled`` (:func:`use_autocast`)."""
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16, enabled=enabled)
+
+
 def time_grid(steps: int, shift: float = 1.0) -> np.ndarray:
     """(steps + 1,) float64 times from 0 (noise) to 1 (data).
 
@@ -303,7 +308,7 @@ def guided_velocity(model, x: torch.Tensor, t, mask: torch.Tensor, context=None,
     tt = t if isinstance(t, torch.Tensor) else torch.full((B,), float(t), device=x.device, dtype=torch.float32)
     keep_c = torch.ones(B, dtype=torch.bool, device=x.device) if keep is None else keep.to(x.device)
     use_cfg = cfg_scale != 1.0 and context is not None and bool(keep_c.any())
-    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
+    with bf16_autocast(x.device, autocast):
         if not use_cfg:
             return model(x, tt, mask, context, context_mask, keep_c).float()
         if uncond is None:

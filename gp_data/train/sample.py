@@ -39,6 +39,7 @@ import torch
 from gp_data.dataset.format import arrow_schema, particle_table
 from gp_data.dataset.io import atomic_write, write_bytes
 from gp_data.errors import ConfigError
+from gp_data.train.checkpoint import load_checkpoint
 from gp_data.train.config import SampleConfig, TrainConfig
 from gp_data.train.data import Normalizer
 from gp_data.train.flow import euler_sample, restore_model, use_autocast
@@ -71,8 +72,6 @@ def checkpoint_path(run_dir: Path, checkpoint: str | None) -> Path:
 
 def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True, device: str = "cpu") -> Run:
     """The model of a run folder (EMA weights by default), in eval mode on ``device``."""
-    from gp_data.train.train import load_checkpoint
-
     run_dir = Path(run_dir)
     ck = load_checkpoint(checkpoint_path(run_dir, checkpoint))
     cfg = TrainConfig.from_dict(ck["config"])
