@@ -303,7 +303,7 @@ def test_bad_garment_and_duplicates(tmp_path):
         assert g[n]["status"] == "ok", g[n]["message"]
     a, b = g[good.name], g[f"{good.name}~2"]
     assert (a["source"], b["source"]) == (f"a/{good.name}", f"b/{good.name}")
-    assert a["input_hash"] == b["input_hash"] and b["duplicate_of"] == good.name and a["duplicate_of"] is None
+    assert a["input_hash"] == b["input_hash"] and "duplicate_of" not in a  # the group is dataset.json's record
     assert a["split"] == b["split"] == split_of(a["input_hash"], DEFAULT.split_seed, DEFAULT.val_fraction)
     info = read_info(out)
     assert info["duplicates"]["names"]["list"] == [
@@ -329,7 +329,7 @@ def test_identical_inputs_never_straddle_splits(tmp_path):
     g = pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()
     assert [r["garment"] for r in g] == ids
     assert {r["split"] for r in g} == {split_of(g[0]["input_hash"], seed, 0.5)}
-    assert all(r["duplicate_of"] == good.name for r in g[1:])
+    assert read_info(tmp_path / "ds")["duplicates"]["identical_inputs"]["list"] == [ids]
 
 
 def test_stats_chan_merge_is_exact_enough():

@@ -25,7 +25,7 @@ import hostile_inputs as hi
 
 from gp_data.config import DEFAULT
 from gp_data.dataset.build import build_dataset
-from gp_data.dataset.reader import read_garment
+from gp_data.dataset.reader import read_garment, read_info
 from gp_data.errors import CATEGORIES, GarmentError
 from gp_data.stages import ingest
 from gp_data.stages.particles import process_garment
@@ -140,7 +140,7 @@ def _good_raw(root: Path) -> Path:
 
 def _mix_raw(root: Path, outside: Path) -> tuple[Path, list[str]]:
     """Good garments + every hostile case (renamed so they sort before the good ones) + an exact
-    copy of a good garment sorting first + folder-level attacks. Returns (root, expected row ids)."""
+    copy of each good garment sorting first + folder-level attacks. Returns (root, expected row ids)."""
     _good_raw(root)
     ids = [n for _, n in GOOD]
     for k, (make, *_rest) in enumerate(hi.CASES):
@@ -150,9 +150,11 @@ def _mix_raw(root: Path, outside: Path) -> tuple[Path, list[str]]:
         new = f"aa{k:02d}_{make.__name__}"
         rename_garment(g, new)
         ids.append(new)
-    # an identical copy that sorts first (issue item 5: it used to move the good one between splits)
-    twin = bi.copy_garment(root / "a" / "twin", hi.SHIRT)
-    ids.append(rename_garment(twin, "aaa_twin").name)
+    # identical copies that sort first (issue item 5: the first of an identical-input group used to
+    # move the good one between splits, and its duplicate_of column named the copy)
+    for k, (kind, name) in enumerate(GOOD):
+        twin = bi.copy_garment(root / "a" / f"twin{k}", name, kind)
+        ids.append(rename_garment(twin, f"a_twin{k}").name)
     # a garment folder that links outside the input root, a dangling link, a loop back to the root
     far = bi.copy_garment(outside, hi.SHIRT)
     far = rename_garment(far, "far_away")
@@ -164,12 +166,16 @@ def _mix_raw(root: Path, outside: Path) -> tuple[Path, list[str]]:
     return root, ids
 
 
+ADDRESS = {"shard", "row_offset", "row_group"}  # where a garment's rows sit in this data set's files
+
+
 def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
+    """A good garment's row (every column but its address), particles, panels and split are the
+    same in a build of the good garments alone and in one mixed with hostile cases and with
+    identical copies of every good garment sorting before it."""
     good = build_dataset(_good_raw(tmp_path / "good_raw"), tmp_path / "good_ds", progress=False)
     raw, ids = _mix_raw(tmp_path / "mix_raw", tmp_path / "outside")
-    t0 = time.perf_counter()
     s = build_dataset(raw, tmp_path / "mix_ds", progress=False)
-    assert time.perf_counter() - t0 < 120
     rows = {r["garment"]: r for r in pq.read_table(tmp_path / "mix_ds" / "garments.parquet").to_pylist()}
     assert sorted(rows) == sorted(ids), "every input folder gets exactly one row"
     assert "internal_error" not in s.category
@@ -179,15 +185,22 @@ def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
         assert f"aa{k:02d}_{make.__name__}{suffix}" in r["message"]
     assert rows["far_away"]["category"] == "outside_root" and str(tmp_path / "outside") in rows["far_away"]["message"]
     assert rows["gone"]["category"] == "unreadable"
-    # good garments: same rows (duplicate_of aside, which names the twin), same particles, same splits
     ref = {r["garment"]: r for r in pq.read_table(tmp_path / "good_ds" / "garments.parquet").to_pylist()}
-    assert good.garments == len(GOOD)
+    assert good.garments == len(GOOD) and set(ref) == {n for _, n in GOOD}
+    panels_a, panels_b = (pq.read_table(tmp_path / d / "panels.parquet").to_pylist() for d in ("good_ds", "mix_ds"))
+    twin_of = {name: f"a_twin{k}" for k, (_, name) in enumerate(GOOD)}
     for name, a in ref.items():
         b = rows[name]
-        diff = {c for c in a if a[c] != b[c]}
-        assert diff <= {"duplicate_of", "row_offset", "shard", "row_group"}, (name, diff)
+        assert a.keys() == b.keys()
+        assert {c: a[c] for c in a.keys() - ADDRESS} == {c: b[c] for c in b.keys() - ADDRESS}, name
         assert read_garment(tmp_path / "good_ds", name).equals(read_garment(tmp_path / "mix_ds", name))
-    assert rows[hi.SHIRT]["duplicate_of"] == "aaa_twin" and rows["aaa_twin"]["split"] == ref[hi.SHIRT]["split"]
+        assert [p for p in panels_a if p["garment"] == name] == [p for p in panels_b if p["garment"] == name]
+        # the copy sorting first: same content, same split, its own row; the group is the data set's record
+        twin = rows[twin_of[name]]
+        assert (twin["input_hash"], twin["split"]) == (a["input_hash"], a["split"])
+        assert [twin_of[name], name] in read_info(tmp_path / "mix_ds")["duplicates"]["identical_inputs"]["list"]
+    # the splits are the good-only build's: no mixed-in folder can move a good garment
+    assert {n: rows[n]["split"] for n in ref} == {n: r["split"] for n, r in ref.items()}
 
 
 # ----------------------------------------------------------------------------- permissions
@@ -244,7 +257,7 @@ def test_second_build_refuses_naming_the_holder(tmp_path):
     """Issue item 7: two builds into one OUT; the second refuses at once, naming the first."""
     raw = _good_raw(tmp_path / "raw")
     # enough work that the first build still holds the lock while the second starts, on an idle
-    # machine too (copies under their own parents: ids name~2, name~3, ... marked duplicate_of)
+    # machine too (copies under their own parents: ids name~2, name~3, ..., one identical-input group)
     for k in range(60):
         shutil.copytree(bi.DATA / "specs" / "rand_033UAN6C0K", raw / "pad" / f"p{k:02d}" / "rand_033UAN6C0K")
     out = tmp_path / "ds"

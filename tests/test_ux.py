@@ -118,11 +118,13 @@ def test_symlinked_garment_folders_are_followed_or_reported(tmp_path):
     (raw / "sim").symlink_to(DATA / "sim", target_is_directory=True)  # outside the root: reported
     r = run("build", raw, tmp_path / "out", "--quiet", ok=True)
     g = pq.read_table(tmp_path / "out" / "garments.parquet",
-                      columns=["garment", "source", "status", "category", "duplicate_of"]).to_pylist()
+                      columns=["garment", "source", "status", "category"]).to_pylist()
     name = SPEC_FIXTURES[0].name
-    # the real folder and the link to it, once each (not once more through the loop), the link's a duplicate
-    assert sorted((x["source"], x["garment"], x["duplicate_of"]) for x in g if x["status"] == "ok") == [
-        (f"alias/{name}", name, None), (f"real/{name}", f"{name}~2", name)]
+    # the real folder and the link to it, once each (not once more through the loop), one identical-input group
+    assert sorted((x["source"], x["garment"]) for x in g if x["status"] == "ok") == [
+        (f"alias/{name}", name), (f"real/{name}", f"{name}~2")]
+    info = json.loads((tmp_path / "out" / "dataset.json").read_text())
+    assert info["duplicates"]["identical_inputs"]["list"] == [[name, f"{name}~2"]]
     assert [(x["garment"], x["category"]) for x in g if x["status"] != "ok"] == [("sim", "outside_root")]
     assert "failed (outside_root): sim" in r.stderr and "list them all: duckdb" in r.stderr
 

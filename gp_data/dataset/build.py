@@ -61,6 +61,7 @@ from gp_data.dataset.staging import (
 from gp_data.dataset.writer import (
     check_out_dir,
     clear_dataset,
+    duplicates_entry,
     write_dataset,
     writer_versions,
 )
@@ -215,28 +216,15 @@ def _run_chunks(tasks: list[tuple], jobs: int, backend: str, scheduler, on_done)
 
 
 # ----------------------------------------------------------------------------- assembly
-def assign_duplicates_and_splits(rows: list[dict], config: BuildConfig) -> list[list[str]]:
-    """Fill ``duplicate_of`` and ``split`` of every row (in place); returns identical-input groups.
+def assign_splits(rows: list[dict], config: BuildConfig) -> None:
+    """Fill ``split`` of every row (in place) from the garment's own content alone.
 
-    Garments with the same non-empty ``input_hash`` form a group (``duplicate_of`` names its
-    first garment in build order). A garment's split is a function of its own content alone:
-    of its ``input_hash`` when it has one, else of its id. So identical inputs never straddle
-    train and val, and no other folder of the input (a copy sorting first, junk) can move a
-    garment between splits.
+    The key is the row's ``input_hash`` when it has one, else its id: identical inputs never
+    straddle train and val, and no other folder of the input (a copy sorting first, junk) can
+    move a garment between splits.
     """
-    first: dict[str, str] = {}
-    groups: dict[str, list[str]] = {}
     for r in rows:
-        h = r["input_hash"]
-        r["duplicate_of"] = None
-        if h:
-            if h in first:
-                r["duplicate_of"] = first[h]
-            else:
-                first[h] = r["garment"]
-            groups.setdefault(h, []).append(r["garment"])
-        r["split"] = split_of(h or r["garment"], config.split_seed, config.val_fraction)
-    return [g for g in groups.values() if len(g) > 1]
+        r["split"] = split_of(r["input_hash"] or r["garment"], config.split_seed, config.val_fraction)
 
 
 def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: int) -> dict:
@@ -249,7 +237,7 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
                               "resume=True (--resume)")
         metas.append(m)
     rows = [r for m in metas for r in m["garments"]]
-    groups = assign_duplicates_and_splits(rows, config)
+    assign_splits(rows, config)
     panel_cols = {c: [v for m in metas for v in m["panels"][c]] for c in columns("panels")}
     panels = columns_table(panel_cols, "panels")
 
@@ -275,12 +263,9 @@ def _assemble(out: Path, staging: Path, plan: dict, plan_hash: str, n_chunks: in
         "limit": plan["limit"],
         "filter": None,
     }
-    dups = {
-        "names": {"count": len(plan["duplicate_names"]), "list": plan["duplicate_names"]},
-        "identical_inputs": {"groups": len(groups), "garments": sum(len(g) for g in groups), "list": groups},
-    }
     patterns = [e for m in metas for e in m.get("patterns", [])]
-    return write_dataset(out, rows, panels, tables(), info, config.shard_rows, {"duplicates": dups}, patterns)
+    return write_dataset(out, rows, panels, tables(), info, config.shard_rows,
+                         {"duplicates": duplicates_entry(plan["duplicate_names"], rows)}, patterns)
 
 
 # ----------------------------------------------------------------------------- entry point

@@ -12,7 +12,7 @@ Criteria apply to whole garments, from the manifest (garments.parquet) alone:
 
 The kept garments' rows are copied into new shards (the output never points into the
 source), in the source order; only the shards and row groups holding a kept garment are
-read. garments.parquet keeps every source column (split and duplicate_of included) with
+read. garments.parquet keeps every source column (split included) with
 new shard / row_offset / row_group; statistics are recomputed over the kept ok train rows.
 """
 from __future__ import annotations
@@ -38,6 +38,7 @@ from gp_data.dataset.reader import (
 from gp_data.dataset.writer import (
     check_out_dir,
     clear_dataset,
+    duplicates_entry,
     write_dataset,
     writer_versions,
 )
@@ -179,20 +180,13 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
                 raise GPDataError(f"{src}: the manifest row of {gid!r} does not match {shard}")
             yield i, t
 
-    # the source's identical-input groups, restricted to the kept garments
-    groups: dict[str, list[str]] = {}
-    for r in rows:
-        if r["input_hash"]:
-            groups.setdefault(r["input_hash"], []).append(r["garment"])
-    ident = [v for v in groups.values() if len(v) > 1]
+    # the source's folder-name groups, restricted to the kept garments
     names = []
     for d in info.get("duplicates", {}).get("names", {}).get("list", []):
         idx = [k for k, gid in enumerate(d["ids"]) if gid in kept_ids]
         if len(idx) > 1:
             names.append({"name": d["name"], "ids": [d["ids"][k] for k in idx],
                           "sources": [d["sources"][k] for k in idx]})
-    dups = {"names": {"count": len(names), "list": names},
-            "identical_inputs": {"groups": len(ident), "garments": sum(map(len, ident)), "list": ident}}
     criteria = {"bbox": None if bbox is None else [float(b) for b in bbox],
                 "xyz_bbox": None if xyz_bbox is None else [float(b) for b in xyz_bbox],
                 "min_particles": None if min_particles is None else int(min_particles),
@@ -209,7 +203,7 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     }
     config = BuildConfig.from_dict(info["config"])
     patterns = pattern_entries(src, {r["garment"] for r in rows})
-    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": dups}, patterns)
+    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": duplicates_entry(names, rows)}, patterns)
 
     summary.garments = len(rows)
     summary.particles = doc["counts"]["particles"]

@@ -282,6 +282,28 @@ def counts_of(rows: list[dict], n_particles: int) -> dict:
             "split": {k: sp.get(k, 0) for k in ("train", "val")}}
 
 
+def identical_input_groups(rows: list[dict]) -> list[list[str]]:
+    """Garment ids sharing a non-empty ``input_hash``, each group in row order (groups of 2+).
+
+    A data-set-level record (dataset.json ``duplicates.identical_inputs``): no garment row
+    names another garment, so a copy sorting before a garment leaves that garment's row as is.
+    """
+    groups: dict[str, list[str]] = {}
+    for r in rows:
+        if r["input_hash"]:
+            groups.setdefault(r["input_hash"], []).append(r["garment"])
+    return [g for g in groups.values() if len(g) > 1]
+
+
+def duplicates_entry(names: list[dict], rows: list[dict]) -> dict:
+    """dataset.json ``duplicates``: folder names held by several folders (``names``: the
+    ``{"name", "ids", "sources"}`` records of :func:`gp_data.dataset.build.named_ids`) and the
+    identical-input groups of ``rows``."""
+    groups = identical_input_groups(rows)
+    return {"names": {"count": len(names), "list": names},
+            "identical_inputs": {"groups": len(groups), "garments": sum(map(len, groups)), "list": groups}}
+
+
 def validate_info(doc: dict) -> None:
     """Check a dataset.json document against schemas/dataset.schema.json."""
     import jsonschema  # here, not at the top: workers never validate a manifest (~0.2 s of imports)

@@ -7,9 +7,9 @@ manifest's ``(name, row_offset, n_particles)`` list for that shard, which proves
 every garment's rows exist, are contiguous and in range, and that no row is unaccounted for.
 From the same column-wise read: no NaN/inf, no nulls, ``boundary`` only 0/1, ``panel`` in
 ``[0, n_panels)`` with a ``panels.parquet`` row for every panel, the manifest's counts and
-bounding boxes equal the rows', splits are disjoint and no ``input_hash`` is in both train and
-val. numpy over whole columns; Python loops run over shards and, on a mismatch only, over the
-garments of a shard.
+bounding boxes equal the rows', splits are disjoint, no ``input_hash`` is in both train and
+val, and dataset.json's identical-input groups are those of the input hashes. numpy over whole
+columns; Python loops run over shards and, on a mismatch only, over the garments of a shard.
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ from gp_data.dataset.format import (
 )
 from gp_data.dataset.io import sha256_file
 from gp_data.dataset.reader import row_group_starts
-from gp_data.dataset.writer import validate_info
+from gp_data.dataset.writer import identical_input_groups, validate_info
 from gp_data.errors import GPDataError
 
 CHECKS = ("dataset_json", "files", "shard_schema", "shard_rows", "manifest_schema", "manifest_rows", "counts",
@@ -421,16 +421,11 @@ def _splits(run: _Run) -> None:
             for x in sorted(ht & hv):
                 gs = m.garment[h == x].tolist()
                 chk.fail("splits", f"identical inputs (input_hash {x[:12]}...) in train and val: {gs[:4]}", gs[0])
-        if "duplicate_of" in gt.column_names and "input_hash" in gt.column_names:
-            dup_of = gt.column("duplicate_of").to_pylist()
-            for i, d in enumerate(dup_of):
-                if d is None:
-                    continue
-                j = m.index.get(d)
-                if j is None or j >= i or h[j] != h[i] or split[j] != split[i]:
-                    why = "not an earlier garment" if j is None or j >= i else \
-                        "a different input_hash" if h[j] != h[i] else f"split {split[j]} vs {split[i]}"
-                    chk.fail("splits", f"garment {m.garment[i]!r}: duplicate_of {d!r} is {why}", m.garment[i])
+            listed = ((run.info.get("duplicates") or {}).get("identical_inputs") or {}).get("list")
+            groups = identical_input_groups([{"garment": g, "input_hash": x} for g, x in zip(m.garment.tolist(), h)])
+            if listed is not None and listed != groups:
+                chk.fail("splits", f"dataset.json duplicates.identical_inputs lists {len(listed)} group(s), the "
+                         f"input hashes of garments.parquet make {len(groups)}: {groups[:2]}")
         n_ok = Counter(split[m.status == "ok"].tolist())
         want = (counts.get("split") or {})
         for k, v in want.items():
