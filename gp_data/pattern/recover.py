@@ -51,7 +51,7 @@ from gp_data.dataset.io import atomic_write
 from gp_data.dataset.reader import read_table
 from gp_data.errors import GarmentError
 
-BOUNDARY_RULES = ("outline", "long", "paper")
+BOUNDARY_RULES = ("outline", "long", "paper", "material")
 
 
 @dataclass(frozen=True)
@@ -188,6 +188,8 @@ def recover_triangles(uv, boundary, spacing: float | None = None, config: Recove
         keep &= ~allb
     elif config.boundary_rule == "long":
         keep &= ~(allb & (longest > config.boundary_edge_factor * s))
+    elif config.boundary_rule == "material":
+        keep &= ~_outside_material(uv, b, tri, keep & ~allb, keep & allb)
     else:
         keep &= ~_outside_outline(uv, b, tri, dt.neighbors, keep & ~allb, keep & allb, config.mutual_outline)
     return tri[keep], lab[keep, 0], labels, s
@@ -216,6 +218,34 @@ def _outline_edges(uv: np.ndarray, b: np.ndarray, mutual: bool = False) -> np.nd
         return np.unique(codes)
     u, cnt = np.unique(codes, return_counts=True)
     return u[cnt >= 2]
+
+
+def _outside_material(uv, b, tri, material, candidate) -> np.ndarray:
+    """(t,) bool: candidate (all-boundary) triangles on the outer side of their vertices' material.
+
+    A boundary particle's material direction is the mean direction from it to the centroids of its
+    incident ``material`` triangles (those holding an interior particle). A candidate lies outside when
+    its centroid is on the outer side of most of its vertices that have a material direction: the fill
+    of a dart or slit narrower than the spacing, whose two sides face away from each other (the
+    outline rule misses it: across such a slit a particle's nearest boundary particles are on the other
+    side). Convex corners (the candidate's centroid is on every vertex's material side) and strips
+    without interior particles (no material direction) stay.
+    """
+    n = len(uv)
+    out = np.zeros(len(tri), dtype=bool)
+    mt = tri[material]
+    if len(mt) == 0 or not candidate.any():
+        return out
+    cen = uv[mt].mean(axis=1)  # (m, 2)
+    direction = np.zeros((n, 2))
+    for k in range(3):
+        np.add.at(direction, mt[:, k], cen - uv[mt[:, k]])
+    t = tri[candidate]
+    side = ((uv[t].mean(axis=1)[:, None] - uv[t]) * direction[t]).sum(axis=2)  # (c, 3), > 0: material side
+    known = np.abs(side) > 1e-12
+    vote = (np.sign(side) * known).sum(axis=1)
+    out[np.flatnonzero(candidate)[vote < 0]] = True
+    return out
 
 
 def _outside_outline(uv, b, tri, neighbors, material, candidate, mutual: bool = False) -> np.ndarray:

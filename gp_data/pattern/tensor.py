@@ -205,7 +205,7 @@ def encode_pattern(pattern: Pattern) -> PatternTensor:
 
 
 # ----------------------------------------------------------------------------- decode
-def _arc_from_points(s: np.ndarray, e: np.ndarray, p1: np.ndarray, p2: np.ndarray):
+def arc_from_points(s: np.ndarray, e: np.ndarray, p1: np.ndarray, p2: np.ndarray):
     """(radius, large_arc, right) of the circular arc s -> e through (about) p1 and p2."""
     from gp_data.pattern.curves import arc_geometry
 
@@ -305,7 +305,7 @@ def decode_pattern(tensor_or_record, name: str = "pattern", panel_names=None) ->
             label = _label_of(row[ATTACH], x_mid)
             if row[ARC] > 0.5:
                 p1, p2 = _from_rel(s, t, c)
-                edges.append(Edge(k, (k + 1) % n, "circle", np.zeros((0, 2)), _arc_from_points(s, t, p1, p2), label))
+                edges.append(Edge(k, (k + 1) % n, "circle", np.zeros((0, 2)), arc_from_points(s, t, p1, p2), label))
             elif np.abs(c - [[1 / 3, 0], [2 / 3, 0]]).max() < _KIND_TOL:
                 edges.append(Edge(k, (k + 1) % n, "straight", np.zeros((0, 2)), None, label))
             elif np.abs(c[1] - c[0] - [1 / 3, 0]).max() < _KIND_TOL:
@@ -331,7 +331,7 @@ def decode_pattern(tensor_or_record, name: str = "pattern", panel_names=None) ->
 
 
 # ----------------------------------------------------------------------------- export
-def _faces_outward(panel: Panel) -> bool:
+def faces_outward(panel: Panel) -> bool:
     """Whether the panel's CCW normal R·z points away from the body's vertical axis (x = z = 0).
 
     GarmentCode winds a panel counter-clockwise exactly when this holds (all 3,373 panels of
@@ -364,7 +364,7 @@ def _spec_edge(panel: Panel, e: Edge, start: int, end: int, reverse: bool) -> di
 def pattern_to_spec(pattern: Pattern) -> dict:
     """A GarmentCode specification document (cm, relative curvature) of ``pattern``.
 
-    Each loop is written with GarmentCode's winding (see :func:`_faces_outward`), vertices in
+    Each loop is written with GarmentCode's winding (see :func:`faces_outward`), vertices in
     loop order, edge k from vertex k to k+1; stitch edge indices follow.
     """
     from gp_data.pattern.curves import edge_order
@@ -373,7 +373,7 @@ def pattern_to_spec(pattern: Pattern) -> dict:
     for p in pattern.panels:
         order = list(edge_order(p))
         n = len(order)
-        reverse = not _faces_outward(p)
+        reverse = not faces_outward(p)
         # output edge q: the loop read forwards, or backwards (edge q = loop position -q)
         seq = [order[(-q) % n] for q in range(n)] if reverse else order
         verts = [p.vertices[p.edges[k].end if reverse else p.edges[k].start] for k in seq]

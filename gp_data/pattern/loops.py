@@ -1,0 +1,245 @@
+"""Outline loops of recovered panels and where they split into edges (training-free recovery, step 2).
+
+All panels' loops are handled at once as one concatenated array of loop positions (:class:`Loops`);
+every step is vectorised over positions (Python loops run over panels or connected pieces only).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Loops:
+    """Every panel's outline loop, counter-clockwise, concatenated.
+
+    idx : (L,) int64, particle index at each loop position
+    loop : (L,) int64, the loop (recovered panel) of each position
+    start : (k + 1,) int64, loop k holds positions ``start[k]:start[k + 1]``
+    """
+
+    idx: np.ndarray
+    loop: np.ndarray
+    start: np.ndarray
+
+    @property
+    def nxt(self) -> np.ndarray:
+        """(L,) int64, the next position on the same loop (wrapping)."""
+        nx = np.arange(len(self.idx)) + 1
+        ends = self.start[1:][self.loop] == nx
+        nx[ends] = self.start[:-1][self.loop[ends]]
+        return nx
+
+    @property
+    def prv(self) -> np.ndarray:
+        """(L,) int64, the previous position on the same loop (wrapping)."""
+        pv = np.arange(len(self.idx)) - 1
+        first = self.start[:-1][self.loop] == pv + 1
+        pv[first] = self.start[1:][self.loop[first]] - 1
+        return pv
+
+
+def ring_loop(region, uv: np.ndarray, tree: cKDTree) -> np.ndarray:
+    """Particle indices along the region's largest exterior ring, counter-clockwise (int64)."""
+    geoms = [g for g in getattr(region, "geoms", [region]) if g.geom_type == "Polygon" and not g.is_empty]
+    if not geoms:
+        return np.zeros(0, dtype=np.int64)
+    ring = shapely.orient_polygons(max(geoms, key=lambda g: g.area)).exterior
+    _, idx = tree.query(np.asarray(ring.coords)[:-1])
+    idx = idx[np.r_[True, idx[1:] != idx[:-1]]]  # a ring may touch itself at a pinch point
+    if len(idx) > 1 and idx[0] == idx[-1]:
+        idx = idx[:-1]
+    return idx.astype(np.int64)
+
+
+def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
+    """Where a connected piece of off-ring outline particles enters the ring and in which order.
+
+    The piece hangs from the ring segment (a, b) nearest to it (cheapest insertion of its nearest
+    particle); inside it, particles are ordered by their angle around the segment's midpoint, from
+    a's direction to b's: the order around a cut-off corner, and down one side of a dart or slit and
+    up the other (a piece star-shaped from the midpoint).
+
+    Returns (ring position after which it is inserted, (m,) order of ``pts``).
+    """
+    m = len(ring_xy)
+    d, r = cKDTree(ring_xy).query(pts)
+    j = int(np.argmin(d))
+    q = pts[j]
+    cost = []
+    for i in ((r[j] - 1) % m, r[j]):
+        a, b = ring_xy[i], ring_xy[(i + 1) % m]
+        cost.append(np.linalg.norm(a - q) + np.linalg.norm(q - b) - np.linalg.norm(a - b))
+    at = int((r[j] - 1) % m) if cost[0] < cost[1] else int(r[j])
+    a, b = ring_xy[at], ring_xy[(at + 1) % m]
+    c = 0.5 * (a + b)
+    ua, w = a - c, pts - c
+    cross = ua[0] * w[:, 1] - ua[1] * w[:, 0]
+    theta = np.arctan2(cross, w @ ua)
+    if np.median(cross) < 0:  # measure the angle through the piece's side of the segment
+        theta = -theta
+    return at, np.argsort(np.mod(theta, 2 * np.pi), kind="stable")
+
+
+def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:
+    """Insert the panel's boundary particles that its region's ring missed (dart and slit sides, acute
+    corner tips the region cut off) into the ring, keeping its orientation.
+
+    ring : (m,) int64 particle indices; missing : (q,) int64 particle indices
+    Returns (m + q,) int64 particle indices.
+    """
+    if len(missing) == 0 or len(ring) < 3:
+        return ring
+    pts = uv[missing]
+    pairs = cKDTree(pts).query_pairs(1.6 * spacing, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+    _, comp = connected_components(graph, directed=False)
+    ring_xy = uv[ring]
+    key_pos = [np.arange(len(ring), dtype=np.float64)]
+    key_rank, members = [np.zeros(len(ring))], [ring]
+    for c in np.unique(comp):  # one connected piece (a dart, a corner) at a time
+        sel = np.flatnonzero(comp == c)
+        at, order = _insertion(ring_xy, pts[sel], spacing)
+        members.append(missing[sel[order]])
+        key_pos.append(np.full(len(sel), float(at)))
+        key_rank.append(1.0 + np.arange(len(sel)))
+    order = np.lexsort((np.concatenate(key_rank), np.concatenate(key_pos)))
+    return np.concatenate(members)[order]
+
+
+def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
+    """The outline loop of every recovered panel: its region's exterior ring completed with the
+    panel's boundary particles the ring missed (:func:`complete_loop`)."""
+    tree = cKDTree(uv)
+    loops = []
+    for k, r in enumerate(regions):
+        ring = ring_loop(r, uv, tree)
+        missing = np.setdiff1d(np.flatnonzero(b & (labels == k)), ring)
+        loops.append(complete_loop(ring, missing, uv, spacing))
+    sizes = np.array([len(x) for x in loops], dtype=np.int64)
+    return Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
+                 np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
+
+
+def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """(L,) turning angle (degrees) at each loop position."""
+    a, c = p - p[prv], p[nxt] - p
+    return np.degrees(np.abs(np.arctan2(a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0], (a * c).sum(axis=1))))
+
+
+def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = True) -> np.ndarray:
+    """(L,) bool: loop positions that are pattern vertices by geometry alone.
+
+    * a corner: the turning angle is a spike above its neighbours' mean by ``spike_deg``, or above
+      ``corner_deg`` and a local maximum;
+    * a spacing step (``spacing_steps``, clean particles): gp_data samples every edge at equal arc
+      length, ``round(L / h)`` segments, so the chord to the next particle changes at a vertex:
+      a relative change above ``step_sure``, or above ``step_tol`` and ``step_ratio`` x the changes
+      at both neighbours (curved edges change their chords slowly).
+    """
+    prv, nxt = lp.prv, lp.nxt
+    p = uv[lp.idx]
+    ang = turning(p, prv, nxt)
+    corner = (ang > config.corner_deg) & (ang >= ang[prv]) & (ang >= ang[nxt])
+    corner |= ang - 0.5 * (ang[prv] + ang[nxt]) > config.spike_deg
+    if not spacing_steps:
+        return corner
+    ch = np.linalg.norm(p[nxt] - p, axis=1)
+    before = ch[prv]
+    jump = np.abs(before - ch) / np.maximum(np.maximum(before, ch), 1e-12)
+    step = (jump > config.step_sure) | (
+        (jump > config.step_tol) & (jump > config.step_ratio * np.maximum(jump[prv], jump[nxt])))
+    return corner | step
+
+
+def seam_pairs(lp: Loops, uv: np.ndarray, xyz: np.ndarray, tol: float, spacing: float):
+    """Loop positions of different panels (or far apart on one loop) coinciding in 3D (both directions).
+
+    Returns (pa, pb) : (q,) int64 loop positions; pa[i] lies on a seam with pb[i].
+    """
+    pairs = cKDTree(xyz[lp.idx]).query_pairs(tol, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    a, c = pairs[:, 0], pairs[:, 1]
+    far = np.linalg.norm(uv[lp.idx[a]] - uv[lp.idx[c]], axis=1) > 3 * spacing
+    keep = (lp.loop[a] != lp.loop[c]) | far
+    a, c = a[keep], c[keep]
+    return np.r_[a, c].astype(np.int64), np.r_[c, a].astype(np.int64)
+
+
+def seam_vertices(lp: Loops, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """(L,) bool: where a loop's seam partner (the other panel) changes: a stitch starts or ends there."""
+    n, k = len(lp.idx), len(lp.start) - 1
+    prv, nxt = lp.prv, lp.nxt
+    lab = np.full(n, k, dtype=np.int64)
+    np.minimum.at(lab, pa, lp.loop[pb])
+    lab[lab == k] = -1
+    lone = (lab != lab[prv]) & (lab[prv] == lab[nxt])  # one unmatched particle inside a seam
+    lab[lone] = lab[prv][lone]
+    codes = np.unique(pa * (k + 1) + lp.loop[pb])
+    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)  # noqa: E731 (position meets that loop)
+    a, c = lab[prv], lab
+    change = np.flatnonzero(a != c)
+    out = np.zeros(n, dtype=bool)
+    ac, cc, pos = a[change], c[change], change
+    out[prv[pos[(ac >= 0) & (cc < 0)]]] = True  # a seam ends: its last particle
+    out[pos[(ac < 0) & (cc >= 0)]] = True  # a seam starts
+    both = (ac >= 0) & (cc >= 0)  # seam to seam: the particle that meets both partner panels
+    here = both & has(pos, ac) & has(pos, cc)
+    out[pos[here]] = True
+    out[prv[pos[both & ~here]]] = True
+    return out
+
+
+def transfer(v: np.ndarray, pa: np.ndarray, pb: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """A vertex on one side of a seam is a vertex on the other side too (GarmentCode stitches whole edges)."""
+    v = v.copy()
+    for _ in range(rounds):
+        new = v.copy()
+        new[pb[v[pa]]] = True
+        if (new == v).all():
+            break
+        v = new
+    return v
+
+
+def loop_vertices(lp: Loops, uv: np.ndarray, xyz: np.ndarray, spacing: float, config, clean: bool):
+    """(L,) bool vertices of every loop (geometry, seam partner changes, transferred across seams) and the
+    seam pairs ``(pa, pb)`` (:func:`seam_pairs`)."""
+    geo = geometric_vertices(lp, uv, config, spacing_steps=clean)
+    pa, pb = seam_pairs(lp, uv, xyz, config.coincide * spacing, spacing)
+    geo = transfer(geo, pa, pb)
+    seam = transfer(seam_vertices(lp, pa, pb), pa, pb) & ~geo
+    prv, nxt = lp.prv, lp.nxt
+    seam &= ~(geo[prv] | geo[nxt])  # one vertex seen twice (off by one particle): geometry wins
+    seam &= ~seam[prv]
+    v = geo | seam
+    for k in range(len(lp.start) - 1):  # a smooth closed loop: split at its start and its farthest point
+        a, c = lp.start[k], lp.start[k + 1]
+        if c - a >= 3 and v[a:c].sum() < 2:
+            p = uv[lp.idx[a:c]]
+            first = a + (int(np.argmax(v[a:c])) if v[a:c].any() else 0)
+            v[first] = True
+            v[a + int(np.argmax(np.linalg.norm(p - uv[lp.idx[first]], axis=1)))] = True
+    return v, pa, pb
+
+
+def edge_ids(lp: Loops, v: np.ndarray):
+    """Edges between consecutive vertices of each loop.
+
+    Returns
+    -------
+    edge_of : (L,) int64, the edge a position starts or lies inside (-1 on loops without edges)
+    first : (e,) int64, each edge's start vertex position; the loop's edges are consecutive, in loop order
+    """
+    per = np.bincount(lp.loop[v], minlength=len(lp.start) - 1)
+    off = np.r_[0, np.cumsum(per)]
+    local = np.cumsum(v) - off[lp.loop] - 1  # -1 before the loop's first vertex: the loop's last edge
+    local = np.where(local < 0, per[lp.loop] - 1, local)
+    edge_of = np.where(per[lp.loop] > 0, off[lp.loop] + local, -1)
+    return edge_of, np.flatnonzero(v)
