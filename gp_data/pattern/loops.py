@@ -182,7 +182,7 @@ def seam_vertices(lp: Loops, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     lone = (lab != lab[prv]) & (lab[prv] == lab[nxt])  # one unmatched particle inside a seam
     lab[lone] = lab[prv][lone]
     codes = np.unique(pa * (k + 1) + lp.loop[pb])
-    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)  # noqa: E731 (position meets that loop)
+    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)
     a, c = lab[prv], lab
     change = np.flatnonzero(a != c)
     out = np.zeros(n, dtype=bool)

@@ -21,9 +21,21 @@ are pooled (matched panel pairs / true stitches of all garments), as the paper's
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
+import shapely
+from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
 
+from gp_data.errors import GarmentError, GPDataError
+from gp_data.pattern.curves import edge_points, panel_outline
+from gp_data.pattern.recover import iou_matrix
+from gp_data.pattern.spec import load_pattern
+from gp_data.pattern.table import read_patterns
+from gp_data.pattern.tensor import decode_pattern
+from gp_data.pattern.vectorize import read_source, recover_pattern
 from gp_data.records import Pattern
 
 
@@ -36,7 +48,6 @@ class PanelFrames:
     stitches : set of frozenset({(panel, edge), (panel, edge)})
     centers : (k, 3) float64 cm, each panel's placed 3D outline centroid (tells congruent panels apart)
     """
-
     polygons: list
     midpoints: list
     stitches: set
@@ -49,10 +60,6 @@ def frames_of(pattern: Pattern, to_common, max_segment_cm: float = 0.25) -> Pane
 
     to_common : list (one per panel) of functions (k, 2) panel-local cm -> (k, 2) common-frame cm
     """
-    import shapely
-
-    from gp_data.pattern.curves import edge_points, panel_outline
-
     polys, mids, centers, mids3 = [], [], [], []
     for panel, f in zip(pattern.panels, to_common):
         pts, _ = panel_outline(panel, max_segment_cm)
@@ -75,11 +82,6 @@ def score_pattern(pred: PanelFrames, true: PanelFrames, flips: bool = False) -> 
     flips : also try each predicted panel mirrored in x and/or y about the frame origin, keeping
         the best (for canonical frames, whose axis signs are ambiguous for symmetric panels)
     """
-    import shapely
-    from scipy.optimize import linear_sum_assignment
-
-    from gp_data.pattern.recover import iou_matrix
-
     flip_set = _FLIPS if flips else _FLIPS[:1]
     ious = [iou_matrix([shapely.transform(g, lambda x, f=f: x * np.asarray(f)) for g in pred.polygons],
                        true.polygons) for f in flip_set]
@@ -163,8 +165,6 @@ def canonical_frame(panel, max_segment_cm: float = 0.5):
     """A function panel-local (k, 2) cm -> a pose-free frame: the outline's centroid at the origin, its
     principal axes along x and y, each axis pointing to the side of positive third moment (so congruent
     panels, mirrored or not, land on each other). For patterns without a shared layout."""
-    from gp_data.pattern.curves import panel_outline
-
     pts, _ = panel_outline(panel, max_segment_cm)
     seg = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1)
     w = seg / seg.sum()
@@ -189,30 +189,18 @@ def score_patterns(pred: Pattern, true: Pattern) -> dict:
 def _patterns_of(source, recover: bool, progress: bool = False) -> dict:
     """garment id -> Pattern: spec files (a folder of ``*_specification.json`` or one file), a data set's
     stored pattern tensors, or (``recover``) patterns recovered from a particle source."""
-    from pathlib import Path
-
-    from gp_data.errors import GarmentError, GPDataError
-
     src = Path(source)
     specs = sorted(src.rglob("*_specification.json")) if src.is_dir() else ([src] if src.suffix == ".json" else [])
     if specs:
-        from gp_data.pattern.spec import load_pattern
-
         out = {}
         for f in specs:
             p = load_pattern(f)
             out[p.name] = p
         return out
     if not recover:
-        from gp_data.pattern.table import read_patterns
-        from gp_data.pattern.tensor import decode_pattern
-
         d = read_patterns(src)
         return {g: decode_pattern(t, name=g, panel_names=n) for g, t, n in zip(d["garment"], d["tensor"],
                                                                             d["panel_names"])}
-    import pyarrow.parquet as pq
-
-    from gp_data.pattern.vectorize import read_source, recover_pattern
 
     if src.is_dir() and (src / "dataset.json").is_file():
         t = pq.read_table(src / "garments.parquet", columns=["garment", "status"])
@@ -225,7 +213,6 @@ def _patterns_of(source, recover: bool, progress: bool = False) -> dict:
             raise GPDataError(f"{path}: not a particle file with a garment column ({exc})") from None
         names = list(dict.fromkeys(col))
     out = {}
-    from tqdm import tqdm
 
     for g in tqdm(names, desc="recover", disable=not progress):
         _, a = read_source(src, g)

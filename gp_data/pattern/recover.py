@@ -46,10 +46,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import shapely
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
+from gp_data.config import DEFAULT
 from gp_data.dataset.io import atomic_write
 from gp_data.dataset.reader import read_table
 from gp_data.errors import GarmentError
+from gp_data.pattern.curves import panel_outline
+from gp_data.stages.particles import garment_particles
 
 BOUNDARY_RULES = ("outline", "long", "paper", "material")
 
@@ -68,7 +76,6 @@ class RecoverConfig:
     mutual_outline : with ``"outline"``, a segment needs each end among the other's two
         nearest boundary particles (stricter; measured slightly worse on real data).
     """
-
     cluster_factor: float = 3.0
     max_edge_factor: float = 3.0
     boundary_rule: str = "outline"
@@ -88,8 +95,6 @@ DEFAULT_RECOVER = RecoverConfig()
 
 def estimate_spacing(uv: np.ndarray) -> float:
     """Median nearest-neighbour distance of the particles (same unit as ``uv``, cm)."""
-    from scipy.spatial import cKDTree
-
     # coincident particles (e.g. a seam sampled twice) say nothing about the spacing
     uv = np.unique(np.asarray(uv, dtype=np.float64).reshape(-1, 2), axis=0)
     if len(uv) < 2:
@@ -111,10 +116,6 @@ def cluster_particles(uv: np.ndarray, radius: float, min_points: int = 1) -> np.
     -------
     (n,) int64 labels 0..k-1 numbered in order of each component's first particle; -1 = noise.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     uv = np.asarray(uv, dtype=np.float64)
     n = len(uv)
     if n == 0:
@@ -158,8 +159,6 @@ def recover_triangles(uv, boundary, spacing: float | None = None, config: Recove
     labels : (n,) int64, cluster of each particle (-1 = noise)
     spacing : float, the spacing used (cm)
     """
-    from scipy.spatial import Delaunay, QhullError
-
     uv, b = _check_inputs(uv, boundary)
     s = estimate_spacing(uv) if spacing is None else float(spacing)
     empty = np.zeros((0, 3), dtype=np.int64)
@@ -204,8 +203,6 @@ def _outline_edges(uv: np.ndarray, b: np.ndarray, mutual: bool = False) -> np.nd
     narrower than the spacing). ``mutual``: keep a pair only when each is among the other's
     two nearest.
     """
-    from scipy.spatial import cKDTree
-
     n = len(uv)
     bi = np.flatnonzero(b)
     if len(bi) < 3:
@@ -295,8 +292,6 @@ def recover_panels(uv, boundary, spacing: float | None = None, config: RecoverCo
     triangles were all removed gives an empty Polygon: it still counts as a panel (the
     paper's Panel Acc counts clusters) and scores IoU 0.
     """
-    import shapely
-
     uv = np.asarray(uv, dtype=np.float64)
     tris, tcl, labels, _ = recover_triangles(uv, boundary, spacing, config)
     n_clusters = int(labels.max()) + 1 if len(labels) else 0
@@ -321,8 +316,6 @@ def recover_panels(uv, boundary, spacing: float | None = None, config: RecoverCo
 # ----------------------------------------------------------------------------- scoring
 def iou_matrix(recovered: list, truth: list) -> np.ndarray:
     """(k, m) float64 IoU of every recovered / true panel pair (0 where bboxes miss)."""
-    import shapely
-
     # an invalid input (e.g. a real outline that self-intersects at fine sampling) makes GEOS
     # throw; make_valid keeps the area of a valid polygon unchanged
     a = shapely.make_valid(np.asarray(recovered, dtype=object))
@@ -360,8 +353,6 @@ def score_recovery(recovered: list, truth: list) -> dict:
         ious : (n_truth,) float64, IoU of each true panel with its match (0 when unmatched)
         match : (n_truth,) int64, index of the matched recovered panel or -1
     """
-    from scipy.optimize import linear_sum_assignment
-
     k, m = len(recovered), len(truth)
     ious = np.zeros(m, dtype=np.float64)
     match = np.full(m, -1, dtype=np.int64)
@@ -413,10 +404,6 @@ def truth_polygons(pattern, layout, max_segment_cm: float = 0.25) -> list:
     -------
     list of shapely Polygon, aligned with ``pattern.panels``.
     """
-    import shapely
-
-    from gp_data.pattern.curves import panel_outline
-
     out = []
     for panel, pl in zip(pattern.panels, layout.placements):
         pts, _ = panel_outline(panel, max_segment_cm)
@@ -430,9 +417,6 @@ def evaluate_garment(folder, config=None, recover_config: RecoverConfig = DEFAUL
     Returns the :func:`score_recovery` dict plus ``garment``, ``n_particles`` and ``spacing``.
     Raises what :func:`gp_data.stages.particles.garment_particles` raises.
     """
-    from gp_data.config import DEFAULT
-    from gp_data.stages.particles import garment_particles
-
     garment, _, layout, parts = garment_particles(folder, config or DEFAULT)
     uv = parts.uv.astype(np.float64)
     rec = recover_panels(uv, parts.boundary, config=recover_config)
@@ -522,11 +506,10 @@ def recover_from_table(path_or_table, png: str | Path | None = None,
 
 def plot_recovery(uv, boundary, panels: list, path: str | Path, title: str = "", truth: list | None = None):
     """Write a PNG: recovered panel regions (coloured), particles (boundary black), truth outlines."""
-    import matplotlib
+    import matplotlib  # optional (the plot extra), imported only to draw
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import shapely
 
     uv = np.asarray(uv, dtype=np.float64)
     b = np.asarray(boundary, bool)

@@ -8,17 +8,26 @@ Relative control coordinates are converted to absolute panel-local cm.
 """
 from __future__ import annotations
 
+import hashlib
+import importlib.util
 import json
 import math
+import os
+import re
+import stat
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.dataset.io import write_text
 from gp_data.errors import GarmentError
 from gp_data.geometry import polygon_area
+from gp_data.pattern import curves
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
+from gp_data.resources import load_schema
 
 CURVE_KINDS = ("quadratic", "cubic", "circle")
 
@@ -31,26 +40,17 @@ def _validator():
     jsonschema). The generated code is kept in gp_data's cache folder under the schema's
     sha256, so a fresh worker imports it (with its .pyc) instead of compiling it (~90 ms).
     """
-    import hashlib
-    import importlib.util
-    import os
-
-    from gp_data.resources import load_schema
-
     schema = load_schema("specification.schema.json")
     key = hashlib.sha256(json.dumps(schema, sort_keys=True).encode()).hexdigest()[:16]
     cache = Path(os.environ.get("GPDATA_CACHE") or Path.home() / ".cache" / "gp_data") / "schemas"
     path = cache / f"spec2_{key}.py"
     if not path.is_file():
-        import re
-
+        # imported only on the first run of a schema version (the generated module is cached on disk)
         import fastjsonschema
 
         code = fastjsonschema.compile_to_code(schema)
         root = re.search(r"^def (\w+)\(", code, re.MULTILINE).group(1)  # the schema's own function comes first
         try:
-            from gp_data.dataset.io import write_text
-
             cache.mkdir(parents=True, exist_ok=True)
             write_text(path, f"{code}\n\nvalidate = {root}\n")
         except OSError:  # no writable cache: compile in memory
@@ -64,9 +64,7 @@ def _validator():
 @lru_cache(maxsize=1)
 def _full_validator():
     """jsonschema's validator: runs only on failure, to list every violation with its path."""
-    import jsonschema
-
-    from gp_data.resources import load_schema
+    import jsonschema  # lazily: only a failing spec needs it, and it costs ~0.1 s to import
 
     return jsonschema.Draft7Validator(load_schema("specification.schema.json"))
 
@@ -89,7 +87,6 @@ UNITS_RANGE = (1e-3, 1e6)
 
 class _Duplicated(dict):
     """A JSON object that named a key twice (``key`` is the first repeated one)."""
-
     key: str = ""
 
 
@@ -128,9 +125,6 @@ def read_json(path: Path, max_bytes: float = DEFAULT.max_file_mb * 2**20) -> dic
         json's last-one-wins would silently change the garment); ``nesting_too_deep``;
         ``number_out_of_range`` (an integer literal too long to convert).
     """
-    import os
-    import stat
-
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -333,8 +327,6 @@ def _reverse_loop(panel: Panel) -> Panel:
 def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True,
                   config: BuildConfig = DEFAULT) -> Pattern:
     """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
-    from gp_data.pattern import curves
-
     validate_schema(doc, source)
     _check_numbers(doc, source)
     props = doc.get("properties", {})
@@ -433,8 +425,6 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
 
 
 def _check_simple(outline: np.ndarray, source: str, where: list) -> None:
-    import shapely
-
     ring = shapely.LinearRing(outline)
     if not ring.is_simple:
         raise GarmentError("self_intersecting_panel", "panel outline intersects itself", source, _json_path(where))

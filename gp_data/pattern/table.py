@@ -19,7 +19,17 @@ from gp_data.dataset.format import TABLES
 from gp_data.dataset.io import sha256_file
 from gp_data.dataset.reader import read_info
 from gp_data.errors import GPDataError
-from gp_data.pattern.tensor import E_MAX, M_MAX, VALID, D, PatternTensor, encode_pattern
+from gp_data.pattern.curves import edge_order
+from gp_data.pattern.tensor import (
+    E_MAX,
+    M_MAX,
+    VALID,
+    D,
+    PatternTensor,
+    decode_pattern,
+    encode_pattern,
+    write_specification,
+)
 from gp_data.records import Pattern
 
 PATTERNS_PATH = TABLES["patterns"].path
@@ -53,8 +63,6 @@ def pattern_entry(garment: str, pattern: Pattern) -> dict:
     ([panel_a, edge_a, panel_b, edge_b, right_wrong] with loop positions)}``. Raises what
     :func:`~gp_data.pattern.tensor.encode_pattern` raises.
     """
-    from gp_data.pattern.curves import edge_order
-
     pt = encode_pattern(pattern)
     pos = {}
     for i, p in enumerate(pattern.panels):
@@ -189,7 +197,7 @@ def read_stitches(dataset: str | Path, garment: str | None = None) -> pa.Table:
         raise GPDataError(f"{dataset} has no pattern tables (built before patterns were stored); rebuild it")
     t = pq.read_table(_verified(dataset, info["patterns"]["stitches"]))
     if garment is not None:
-        import pyarrow.compute as pc
+        import pyarrow.compute as pc  # lazily: it doubles pyarrow's import time, and only this filter needs it
 
         t = t.filter(pc.equal(t.column("garment"), garment))
     return t
@@ -220,6 +228,4 @@ def pattern_entries(dataset: str | Path, garments: set[str]) -> list[dict] | Non
 
 def export_garment(dataset: str | Path, garment: str, out: str | Path) -> Path:
     """Decode garment ``garment``'s stored pattern tensor and write it as a GarmentCode spec (``gpdata export``)."""
-    from gp_data.pattern.tensor import decode_pattern, write_specification
-
     return write_specification(decode_pattern(read_pattern(dataset, garment), name=garment), out)

@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data.dataset.io import write_bytes
 from gp_data.errors import GarmentError
+from gp_data.pattern.curves import arc_geometry, edge_order, edge_points, panel_outline
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
 M_MAX = 37
@@ -71,7 +73,6 @@ class PatternTensor:
     panel_names : tuple of str, one per valid panel (decoding without them names panels
         ``panel_<i>``)
     """
-
     tensor: np.ndarray
     panel_names: tuple[str, ...] = ()
 
@@ -104,14 +105,10 @@ def rotation_matrix(euler_deg) -> np.ndarray:
 
 def _loop(panel: Panel):
     """Edges in counter-clockwise loop order from edge 0, each oriented along the loop."""
-    from gp_data.pattern.curves import edge_order
-
     return [panel.edges[k] for k in edge_order(panel)]
 
 
 def _edge_midpoint(panel: Panel, k: int) -> np.ndarray:
-    from gp_data.pattern.curves import edge_points
-
     return panel.place(edge_points(panel, k, [0.5]))[0]
 
 
@@ -150,8 +147,6 @@ def encode_pattern(pattern: Pattern) -> PatternTensor:
     ------
     GarmentError ``pattern_too_large`` with more than M_MAX panels or E_MAX edges in a panel.
     """
-    from gp_data.pattern.curves import edge_order, edge_points
-
     src = pattern.source or pattern.name
     if len(pattern.panels) > M_MAX:
         raise GarmentError("pattern_too_large", f"{len(pattern.panels)} panels > M_MAX = {M_MAX}", src,
@@ -207,8 +202,6 @@ def encode_pattern(pattern: Pattern) -> PatternTensor:
 # ----------------------------------------------------------------------------- decode
 def arc_from_points(s: np.ndarray, e: np.ndarray, p1: np.ndarray, p2: np.ndarray):
     """(radius, large_arc, right) of the circular arc s -> e through (about) p1 and p2."""
-    from gp_data.pattern.curves import arc_geometry
-
     d = e - s
     chord = float(np.hypot(*d))
     left = np.array([-d[1], d[0]]) / chord
@@ -337,8 +330,6 @@ def faces_outward(panel: Panel) -> bool:
     GarmentCode winds a panel counter-clockwise exactly when this holds (all 3,373 panels of
     the 312 real specs), so the export restores each loop's original winding from it.
     """
-    from gp_data.pattern.curves import panel_outline
-
     pts, _ = panel_outline(panel, 2.0)
     c = panel.place(pts).mean(axis=0)
     return float(panel.rotation_matrix[:, 2] @ np.array([c[0], 0.0, c[2]])) >= 0.0
@@ -367,8 +358,6 @@ def pattern_to_spec(pattern: Pattern) -> dict:
     Each loop is written with GarmentCode's winding (see :func:`faces_outward`), vertices in
     loop order, edge k from vertex k to k+1; stitch edge indices follow.
     """
-    from gp_data.pattern.curves import edge_order
-
     panels, index = {}, {}
     for p in pattern.panels:
         order = list(edge_order(p))
@@ -411,8 +400,6 @@ def write_specification(pattern: Pattern, path: str | Path) -> Path:
     ``gp_data.pattern.spec.load_pattern`` reads it back to the same outlines, stitches and
     placement; GarmentCode's box mesher takes it as simulation input.
     """
-    from gp_data.dataset.io import write_bytes
-
     path = Path(path)
     write_bytes(path, (json.dumps(pattern_to_spec(pattern), indent=1) + "\n").encode())
     return path
@@ -420,8 +407,6 @@ def write_specification(pattern: Pattern, path: str | Path) -> Path:
 
 # ----------------------------------------------------------------------------- comparison
 def _loop_samples(panel: Panel, n_per_edge: int) -> np.ndarray:
-    from gp_data.pattern.curves import edge_order, edge_points
-
     t = np.linspace(0.0, 1.0, n_per_edge + 1)[:-1]
     return np.concatenate([edge_points(panel, k, t) for k in edge_order(panel)])
 
@@ -429,8 +414,6 @@ def _loop_samples(panel: Panel, n_per_edge: int) -> np.ndarray:
 def _stitch_set(pattern: Pattern, shifts: dict | None = None) -> set:
     """Stitches as unordered pairs of (panel, loop position, from the CCW loop's edge 0, less the
     panel's ``shifts``) + right_wrong."""
-    from gp_data.pattern.curves import edge_order
-
     pos = {}
     for p in pattern.panels:
         sh = (shifts or {}).get(p.name, 0)
@@ -452,8 +435,6 @@ def pattern_difference(a: Pattern, b: Pattern, n_per_edge: int = 16) -> dict:
     missing or its edge count differs), ``kinds`` / ``labels`` / ``panel_labels`` (all equal,
     bool), ``stitches`` (same set, bool), ``panels`` (same names in the same order, bool).
     """
-    from gp_data.pattern.curves import edge_order
-
     out = {"outline_cm": 0.0, "kinds": True, "labels": True, "panel_labels": True,
            "panels": [p.name for p in a.panels] == [p.name for p in b.panels]}
     bb = {p.name: p for p in b.panels}

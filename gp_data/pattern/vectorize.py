@@ -29,13 +29,26 @@ from gp_data.dataset.reader import is_dataset, read_table, select_garment
 from gp_data.errors import GarmentError, GPDataError
 from gp_data.pattern import loops as L
 from gp_data.pattern.fitting import euler_xyz, fit_edge, kabsch
-from gp_data.pattern.recover import DEFAULT_RECOVER, estimate_spacing, recover_panels, recover_triangles
+from gp_data.pattern.recover import (
+    DEFAULT_RECOVER,
+    estimate_spacing,
+    recover_panels,
+    recover_triangles,
+)
 from gp_data.pattern.seams import coincidence_pairs, right_wrong, rigid_pairs
 from gp_data.pattern.tensor import faces_outward, write_specification
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
-__all__ = ["VectorizeConfig", "DEFAULT_VECTORIZE", "RecoveredPattern", "recover_pattern", "denoise_uv",
-           "fit_edge", "read_source", "recover_spec"]
+__all__ = [
+    "DEFAULT_VECTORIZE",
+    "RecoveredPattern",
+    "VectorizeConfig",
+    "denoise_uv",
+    "fit_edge",
+    "read_source",
+    "recover_pattern",
+    "recover_spec",
+]
 
 
 @dataclass(frozen=True)
@@ -277,7 +290,7 @@ def _stitches(lp, v, ed: _Edges, pa, pb, uv, xyz, panels, panel_of, config: Vect
         pa_, pc_ = panel_of[ed.loop[a]], panel_of[ed.loop[c]]
         if pa_ < 0 or pc_ < 0:
             continue
-        ends = lambda e: xyz[lp.idx[[ed.first[e], ed.last[e]]]]  # noqa: E731
+        ends = lambda e: xyz[lp.idx[[ed.first[e], ed.last[e]]]]
         rw = right_wrong(ends(a), ends(c), faces_outward(panels[pa_]), faces_outward(panels[pc_]))
         out.append(Stitch(panels[pa_].name, int(rank[a]), panels[pc_].name, int(rank[c]), rw))
     out.sort(key=lambda st: ([p.name for p in panels].index(st.panel_a), st.edge_a))
