@@ -324,18 +324,13 @@ def _reverse_loop(panel: Panel) -> Panel:
     return Panel(panel.name, panel.vertices, tuple(rev), panel.rotation, panel.translation, panel.label)
 
 
-def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True,
-                  config: BuildConfig = DEFAULT) -> Pattern:
-    """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
-    validate_schema(doc, source)
-    _check_numbers(doc, source)
+def _units_and_order(doc: dict, source: str, config: BuildConfig):
+    """(units_in_meter, cm per file unit, relative curvature?, panel names in order) of a spec."""
     props = doc.get("properties", {})
     units = float(props.get("units_in_meter", 100))
     if not UNITS_RANGE[0] <= units <= UNITS_RANGE[1]:
         raise GarmentError("number_out_of_range", f"units_in_meter {units:g} is not a length unit (expected "
                            f"{UNITS_RANGE[0]:g}..{UNITS_RANGE[1]:g}, 100 for cm)", source, "$.properties.units_in_meter")
-    scale = 100.0 / units  # to cm
-    rel = props.get("curvature_coords", "relative") == "relative"
     pat = doc["pattern"]
     raw_panels = pat["panels"]
     order = list(pat.get("panel_order") or sorted(raw_panels))
@@ -348,58 +343,71 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
     if len(order) > config.max_panels:
         raise GarmentError("too_large", f"{len(order)} panels (max_panels={config.max_panels})", source,
                            "$.pattern.panels")
+    return units, 100.0 / units, props.get("curvature_coords", "relative") == "relative", order
 
-    panels = []
-    for pname in order:
-        raw = raw_panels[pname]
-        where = ["pattern", "panels", pname]
-        if max(len(raw["edges"]), len(raw["vertices"])) > config.max_panel_edges:
-            raise GarmentError("too_large", f"panel has {len(raw['edges'])} edges and {len(raw['vertices'])} vertices "
-                               f"(max_panel_edges={config.max_panel_edges})", source, _json_path(where))
-        verts = np.asarray(raw["vertices"], dtype=np.float64).reshape(-1, 2) * scale
-        if len(verts) < 3:
-            raise GarmentError("degenerate_panel", f"panel has {len(verts)} vertices", source, _json_path(where))
-        # Curvature params are relative to the edge (scale-free) except a circle's radius.
-        edges = [_parse_edge(e, verts, source, where + ["edges", k], rel) for k, e in enumerate(raw["edges"])]
-        edges = [
-            Edge(e.start, e.end, e.kind, e.controls, (e.circle[0] * scale, e.circle[1], e.circle[2]), e.label)
-            if e.kind == "circle" else e
-            for e in edges
-        ]
-        if len(edges) < 2:
-            raise GarmentError("degenerate_panel", "panel has fewer than 2 edges", source, _json_path(where))
-        _check_loop(edges, len(verts), source, where)
-        _check_extent(verts, edges, config.max_panel_extent_cm, source, where)
-        for k, e in enumerate(edges):
-            if np.hypot(*(verts[e.end] - verts[e.start])) < 1e-9:
-                raise GarmentError("degenerate_panel", f"edge {k} has zero length", source,
-                                   _json_path(where + ["edges", k]))
-        rot = np.asarray(raw.get("rotation", [0, 0, 0]), dtype=np.float64)
-        trans = np.asarray(raw.get("translation", [0, 0, 0]), dtype=np.float64) * scale
-        panel = Panel(pname, verts, tuple(edges), rot, trans, raw.get("label"))
-        # the build's outline resolution, so later stages reuse this cached outline
-        outline, _ = curves.panel_outline(panel, DEFAULT.curve_max_segment_cm)
-        area = polygon_area(outline)
-        if abs(area) < 1e-6:
-            raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
-        perimeter = float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
-        width = 2.0 * abs(area) / perimeter
-        if width < config.min_panel_width_cm:
-            raise GarmentError("degenerate_panel", f"panel is a sliver: area {abs(area):.3g} cm^2, mean width "
-                               f"{width:.3g} cm (min_panel_width_cm={config.min_panel_width_cm:g})", source,
-                               _json_path(where))
-        if area < 0:
-            panel = _reverse_loop(panel)
-            outline = outline[::-1]
-        if check_geometry:
-            _check_simple(outline, source, where)
-        freeze(verts, rot, trans, *(e.controls for e in panel.edges))
-        panels.append(panel)
 
+def _panel_edges(raw: dict, verts: np.ndarray, scale: float, rel: bool, source: str, where: list,
+                 max_extent_cm: float) -> list:
+    """A panel's edges (circle radii in cm), checked: at least two, one closed loop, within the extent
+    bound, no zero-length edge."""
+    # Curvature params are relative to the edge (scale-free) except a circle's radius.
+    edges = [_parse_edge(e, verts, source, where + ["edges", k], rel) for k, e in enumerate(raw["edges"])]
+    edges = [
+        Edge(e.start, e.end, e.kind, e.controls, (e.circle[0] * scale, e.circle[1], e.circle[2]), e.label)
+        if e.kind == "circle" else e
+        for e in edges
+    ]
+    if len(edges) < 2:
+        raise GarmentError("degenerate_panel", "panel has fewer than 2 edges", source, _json_path(where))
+    _check_loop(edges, len(verts), source, where)
+    _check_extent(verts, edges, max_extent_cm, source, where)
+    for k, e in enumerate(edges):
+        if np.hypot(*(verts[e.end] - verts[e.start])) < 1e-9:
+            raise GarmentError("degenerate_panel", f"edge {k} has zero length", source,
+                               _json_path(where + ["edges", k]))
+    return edges
+
+
+def _parse_panel(pname: str, raw: dict, scale: float, rel: bool, source: str, check_geometry: bool,
+                 config: BuildConfig) -> Panel:
+    """One panel of a spec, in cm, its loop counter-clockwise; raises on a degenerate or oversized panel."""
+    where = ["pattern", "panels", pname]
+    if max(len(raw["edges"]), len(raw["vertices"])) > config.max_panel_edges:
+        raise GarmentError("too_large", f"panel has {len(raw['edges'])} edges and {len(raw['vertices'])} vertices "
+                           f"(max_panel_edges={config.max_panel_edges})", source, _json_path(where))
+    verts = np.asarray(raw["vertices"], dtype=np.float64).reshape(-1, 2) * scale
+    if len(verts) < 3:
+        raise GarmentError("degenerate_panel", f"panel has {len(verts)} vertices", source, _json_path(where))
+    edges = _panel_edges(raw, verts, scale, rel, source, where, config.max_panel_extent_cm)
+    rot = np.asarray(raw.get("rotation", [0, 0, 0]), dtype=np.float64)
+    trans = np.asarray(raw.get("translation", [0, 0, 0]), dtype=np.float64) * scale
+    panel = Panel(pname, verts, tuple(edges), rot, trans, raw.get("label"))
+    # the build's outline resolution, so later stages reuse this cached outline
+    outline, _ = curves.panel_outline(panel, DEFAULT.curve_max_segment_cm)
+    area = polygon_area(outline)
+    if abs(area) < 1e-6:
+        raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
+    perimeter = float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
+    width = 2.0 * abs(area) / perimeter
+    if width < config.min_panel_width_cm:
+        raise GarmentError("degenerate_panel", f"panel is a sliver: area {abs(area):.3g} cm^2, mean width "
+                           f"{width:.3g} cm (min_panel_width_cm={config.min_panel_width_cm:g})", source,
+                           _json_path(where))
+    if area < 0:
+        panel = _reverse_loop(panel)
+        outline = outline[::-1]
+    if check_geometry:
+        _check_simple(outline, source, where)
+    freeze(verts, rot, trans, *(e.controls for e in panel.edges))
+    return panel
+
+
+def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:
+    """The spec's stitches, checked: known panels and edges, no edge sewn to itself, no repeats."""
     names = {p.name: p for p in panels}
     stitches = []
     seen: dict[frozenset, int] = {}
-    for k, pair in enumerate(pat.get("stitches", [])):
+    for k, pair in enumerate(raw_stitches):
         ends = []
         for side, s in enumerate(pair[:2]):  # an optional 3rd item is an orientation flag
             where = _json_path(["pattern", "stitches", k, side])
@@ -421,7 +429,19 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
         seen[key] = k
         right_wrong = len(pair) > 2 and pair[2] == "right_wrong"
         stitches.append(Stitch(ends[0][0], ends[0][1], ends[1][0], ends[1][1], right_wrong))
-    return Pattern(name or Path(source).stem, tuple(panels), tuple(stitches), str(source), units)
+    return tuple(stitches)
+
+
+def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True,
+                  config: BuildConfig = DEFAULT) -> Pattern:
+    """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
+    validate_schema(doc, source)
+    _check_numbers(doc, source)
+    units, scale, rel, order = _units_and_order(doc, source, config)
+    raw_panels = doc["pattern"]["panels"]
+    panels = [_parse_panel(p, raw_panels[p], scale, rel, source, check_geometry, config) for p in order]
+    stitches = _parse_stitches(doc["pattern"].get("stitches", []), panels, source)
+    return Pattern(name or Path(source).stem, tuple(panels), stitches, str(source), units)
 
 
 def _check_simple(outline: np.ndarray, source: str, where: list) -> None:
