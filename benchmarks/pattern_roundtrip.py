@@ -12,15 +12,11 @@ GarmentCode's box mesher on each original and each round-tripped file and prints
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from pattern_common import SPEC_ROOTS, mesh_pairs
 
 from gp_data.pattern.spec import load_pattern
 from gp_data.pattern.tensor import (
@@ -33,8 +29,7 @@ from gp_data.pattern.tensor import (
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    shared = ROOT.parent / "shared" / "data"
-    ap.add_argument("roots", nargs="*", default=[str(shared / "gcd-specs"), str(shared / "garmentcode-sim")])
+    ap.add_argument("roots", nargs="*", default=[str(r) for r in SPEC_ROOTS])
     ap.add_argument("--mesher", default=None, help="path of gc-boxmesh (GarmentCode's box mesher)")
     ap.add_argument("--limit", type=int, default=0, help="first N specs only")
     ap.add_argument("--out", default=None, help="folder for the round-tripped specs (default: a temp folder)")
@@ -70,14 +65,7 @@ def main() -> None:
     print(f"per garment: encode {1e3 * t_enc / n:.2f} ms, decode {1e3 * t_dec / n:.2f} ms, "
           f"write {1e3 * t_write / n:.2f} ms (shared 2-core box: upper bounds)")
     if a.mesher:
-        args = [str(x) for pr in pairs for x in pr]
-        res = subprocess.run([a.mesher, *args], check=False, capture_output=True, text=True)
-        status = {r["spec"]: r["status"] for r in map(json.loads, res.stdout.splitlines()) if "spec" in r}
-        orig_ok = [status.get(str(f)) == "ok" for f, _ in pairs]
-        rt_ok = [status.get(str(o)) == "ok" for _, o in pairs]
-        both = sum(x and y for x, y in zip(orig_ok, rt_ok))
-        print(f"GarmentCode box mesher: originals ok {sum(orig_ok)}/{n}, round-tripped ok {sum(rt_ok)}/{n}, "
-              f"round-tripped ok where the original is {both}/{sum(orig_ok)}")
+        print(mesh_pairs(a.mesher, pairs, "round-tripped"))
 
 
 if __name__ == "__main__":

@@ -19,16 +19,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from pattern_common import garment_folders, mesh_pairs
 
 from gp_data.errors import GarmentError
 from gp_data.pattern.metrics import (
@@ -51,7 +47,6 @@ from gp_data.stages.particles import garment_particles
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    shared = ROOT.parent / "shared" / "data"
     ap.add_argument("folders", nargs="*")
     ap.add_argument("--every", type=int, default=1, help="every K-th garment (default all)")
     ap.add_argument("--levels", default="0,0.01,0.02,0.05,0.1")
@@ -59,11 +54,7 @@ def main() -> None:
     ap.add_argument("--mesher", default=None, help="gc-boxmesh path: mesh the specs recovered from clean particles")
     ap.add_argument("--json", default=None, help="write the per-level figures as JSON here")
     a = ap.parse_args()
-    if a.folders:
-        folders = [Path(f) for f in a.folders]
-    else:
-        folders = sorted(p for p in (shared / "gcd-specs").iterdir() if p.is_dir())
-        folders += sorted(p for p in (shared / "garmentcode-sim").iterdir() if p.is_dir())
+    folders = [Path(f) for f in a.folders] if a.folders else garment_folders()
     folders = folders[:: a.every]
     levels = [float(x) for x in a.levels.split(",")]
     rng = np.random.default_rng(a.seed)
@@ -114,19 +105,7 @@ def main() -> None:
         print(f"full recovery {1e3 * t_rec / n_rec:.0f} ms/garment, export {1e3 * t_exp / n_rec:.1f} ms/garment "
               "(clean particles, one core, shared box: upper bounds)")
     if a.mesher and specs:
-        args = [str(x) for pr in specs for x in (pr[0] / f"{pr[0].name}_specification.json", pr[1])]
-        run = subprocess.run([a.mesher, *args], check=False, capture_output=True, text=True)
-        st = {r["spec"]: r for r in map(json.loads, run.stdout.splitlines()) if "spec" in r}
-        orig = [st.get(str(x), {}).get("status") == "ok" for x in args[0::2]]
-        rec = [st.get(str(x), {}).get("status") == "ok" for x in args[1::2]]
-        both = sum(o and r for o, r in zip(orig, rec))
-        errs = {}
-        for x, o in zip(args[1::2], orig):
-            r = st.get(str(x), {})
-            if o and r.get("status") != "ok":
-                errs[r.get("error_type")] = errs.get(r.get("error_type"), 0) + 1
-        print(f"GarmentCode box mesher: originals ok {sum(orig)}/{len(orig)}, recovered ok {sum(rec)}/{len(rec)}, "
-              f"recovered ok where the original is {both}/{sum(orig)}; errors {errs}")
+        print(mesh_pairs(a.mesher, [(f / f"{f.name}_specification.json", o) for f, o in specs], "recovered"))
     if a.json:
         Path(a.json).write_text(json.dumps({str(k): v for k, v in table.items()}, indent=1))
 

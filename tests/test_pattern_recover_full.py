@@ -127,3 +127,35 @@ def test_denoise_uv_uses_the_clean_3d_side():
     assert res > sigma  # the detector sees the noise
     err = np.median(np.linalg.norm(hat - uv, axis=1))
     assert err < 0.3 * np.median(np.linalg.norm(noisy - uv, axis=1))
+
+
+def test_complete_loop_inserts_what_the_ring_missed():
+    """Boundary particles off the region's ring (an acute tip, a slit's two sides) go back in outline order."""
+    from gp_data.pattern.loops import complete_loop
+
+    # a counter-clockwise outline: bottom edge, a right side, a slit 0.4 cm wide cut down from the top, a left side
+    bottom = np.stack([np.arange(0.0, 11.0), np.zeros(11)], 1)
+    right = np.stack([np.full(9, 10.0), np.arange(1.0, 10.0)], 1)
+    top_r = np.stack([np.arange(10.0, 5.0, -1.0), np.full(5, 10.0)], 1)
+    slit_down = np.stack([np.full(5, 5.2), np.arange(9.0, 4.0, -1.0)], 1)
+    slit_up = np.stack([np.full(5, 4.8), np.arange(5.0, 10.0)], 1)
+    top_l = np.stack([np.arange(4.0, -1.0, -1.0), np.full(5, 10.0)], 1)
+    left = np.stack([np.zeros(9), np.arange(9.0, 0.0, -1.0)], 1)
+    uv = np.concatenate([bottom, right, top_r, slit_down, slit_up, top_l, left])
+    truth = np.arange(len(uv))
+    slit = np.arange(len(bottom) + len(right) + len(top_r), len(bottom) + len(right) + len(top_r) + 10)
+    tip = np.array([len(bottom) - 1])  # the bottom-right corner, cut off by the region
+    ring = np.setdiff1d(truth, np.r_[slit, tip])
+    out = complete_loop(ring, np.r_[slit, tip], uv, 1.0)
+    start = int(np.flatnonzero(out == 0)[0])
+    assert np.array_equal(np.roll(out, -start), truth)
+
+
+def test_recovers_a_rigid_placement(tmp_path):
+    """GarmentCode's rigid placement (no seam coincides in 3D): edges from corners and spacing steps, stitches
+    from equal segment counts and placed midpoints."""
+    g, _, layout, parts = garment_particles(DATA / "specs" / "rand_00YONAPXZE")
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    s = _packed_scores(g, layout, rp)
+    assert s["panel_acc"] == 1.0 and s["panel_iou"] > 0.98, s
+    assert s["edge_acc"] >= 0.5 and s["stitch_acc"] >= 0.4 and s["stitches_pred"] > 0, s  # before: 0.44 / 0.04

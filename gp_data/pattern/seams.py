@@ -42,14 +42,13 @@ def coincidence_pairs(lp: Loops, v: np.ndarray, edge_of: np.ndarray, segments: n
     return np.stack([mutual, best[mutual]], axis=1).astype(np.int64)
 
 
-def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, mid3: np.ndarray, loop_of_edge: np.ndarray,
+def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, mid3: np.ndarray,
                 max_length_ratio: float = 0.5) -> np.ndarray:
-    """(s, 2) int64 edge pairs for a rigidly placed garment: equal segment counts, relative length
-    difference under ``max_length_ratio``, no two neighbouring... pairs taken nearest placed midpoints first
-    (each edge in at most one stitch).
+    """(s, 2) int64 edge pairs for a rigidly placed garment: among edges of equal segment counts and a
+    relative length difference under ``max_length_ratio``, pairs are taken by increasing placed-midpoint
+    distance x (1 + length difference), each edge in at most one stitch.
 
-    segments : (e,) int64; lengths : (e,) float64 cm; mid3 : (e, 3) float64 cm, placed edge midpoints;
-    loop_of_edge : (e,) int64
+    segments : (e,) int64; lengths : (e,) float64 cm; mid3 : (e, 3) float64 cm, placed edge midpoints
     """
     a, c = np.triu_indices(len(segments), k=1)
     rel = np.abs(lengths[a] - lengths[c]) / np.maximum(np.maximum(lengths[a], lengths[c]), 1e-9)

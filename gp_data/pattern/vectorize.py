@@ -61,8 +61,9 @@ class VectorizeConfig:
         :func:`gp_data.pattern.loops.geometric_vertices`): a relative chord change above ``step_sure``,
         or above ``step_tol`` and ``step_ratio`` x its neighbours' changes, is a vertex
     coincide : boundary particles closer than this x s in 3D are on the same seam point
-    rigid_share : below this share of loop particles on seams, the 3D side is taken as a rigid
-        placement and stitches are paired by segment counts (:func:`gp_data.pattern.seams.rigid_pairs`)
+    rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
+        the 3D side is taken as a rigid placement and the edges nothing coincides with are paired by
+        segment counts (:func:`gp_data.pattern.seams.rigid_pairs`)
     fit_tol : a curve model is accepted when its worst deviation is under this x s
     denoise : "auto" (denoise (u, v) when it is noisy, see :func:`denoise_uv`), "on" or "off"
     denoise_k : 3D neighbours of the local affine fits
@@ -75,7 +76,7 @@ class VectorizeConfig:
     step_ratio: float = 3.0
     step_sure: float = 1e-2
     coincide: float = 0.05
-    rigid_share: float = 0.05
+    rigid_share: float = 0.22
     fit_tol: float = 0.03
     denoise: str = "auto"
     denoise_k: int = 48
@@ -272,16 +273,17 @@ def _build_panels(lp, ed: _Edges, uv, xyz, labels, s, config: VectorizeConfig):
 
 def _stitches(lp, v, ed: _Edges, pa, pb, uv, xyz, panels, panel_of, config: VectorizeConfig):
     """Stitches between the recovered edges (coincidence, or the rigid rule when nothing coincides)."""
-    seam_share = len(np.unique(pa)) / max(len(lp.idx), 1)
-    if seam_share >= config.rigid_share:
-        pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
-    else:
-        mid = np.array([_positions(lp, a, sg)[sg // 2] for a, sg in zip(ed.first.tolist(), ed.segments.tolist())])
+    pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
+    if len(np.unique(pa)) < config.rigid_share * len(lp.idx):
+        # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by
+        # segment counts, lengths and placed midpoints
+        free = np.setdiff1d(np.arange(len(ed.first)), pairs.reshape(-1))
+        spans = [_positions(lp, a, sg) for a, sg in zip(ed.first[free].tolist(), ed.segments[free].tolist())]
         p = uv[lp.idx]
         ch = np.linalg.norm(p[lp.nxt] - p, axis=1)
-        length = np.array([ch[_positions(lp, a, sg)[:-1]].sum() for a, sg in zip(ed.first.tolist(),
-                                                                                 ed.segments.tolist())])
-        pairs = rigid_pairs(ed.segments, length, xyz[lp.idx[mid]] if len(mid) else np.zeros((0, 3)), ed.loop)
+        length = np.array([ch[x[:-1]].sum() for x in spans])
+        mid3 = xyz[lp.idx[[x[len(x) // 2] for x in spans]]] if spans else np.zeros((0, 3))
+        pairs = np.vstack([pairs, free[rigid_pairs(ed.segments[free], length, mid3)]])
     # edge index inside its panel: rank among the loop's edges
     head = np.r_[True, ed.loop[1:] != ed.loop[:-1]]
     rank = np.arange(len(ed.loop)) - np.flatnonzero(head)[np.cumsum(head) - 1]
