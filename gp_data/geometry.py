@@ -7,7 +7,8 @@ Units are whatever the inputs are in (cm throughout gp_data). Everything is vect
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from gp_data.grid import GroupGrid, first_per_group
 
 
 def cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -38,73 +39,138 @@ def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     return e[cnt[inv] == 1]
 
 
-def densify(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
-    """Points along segments a[i] -> b[i] at spacing <= step, endpoints included: (m, 2)."""
+def connected_components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the undirected graph on ``n`` nodes with edges a[i] -- b[i].
+
+    Hooking and pointer jumping on arrays (a few passes over the edges; no scipy on the build
+    path). Labels are numbered in the order of each component's smallest node, the
+    numbering of ``scipy.sparse.csgraph.connected_components``.
+
+    Returns
+    -------
+    (n,) int64 component label of every node, 0 .. n_components - 1.
+    """
+    a = np.asarray(a, dtype=np.int64).ravel()
+    b = np.asarray(b, dtype=np.int64).ravel()
+    root = np.arange(n, dtype=np.int64)  # root[i] <= i; a root points to itself
+    while True:
+        ra, rb = root[a], root[b]
+        diff = ra != rb
+        if not diff.any():
+            break
+        lo, hi = np.minimum(ra[diff], rb[diff]), np.maximum(ra[diff], rb[diff])
+        np.minimum.at(root, hi, lo)  # hook the larger root under the smaller
+        while True:  # pointer jumping until every node points at its root
+            nxt = root[root]
+            if np.array_equal(nxt, root):
+                break
+            root = nxt
+    return np.unique(root, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
+def densify(a: np.ndarray, b: np.ndarray, step: float, group: np.ndarray | None = None):
+    """Points along segments a[i] -> b[i] at spacing <= step, endpoints included: (m, 2); with
+    ``group`` (one per segment), also each point's group: ``(points, groups)``."""
     length = np.hypot(*(b - a).T)
     n = np.maximum(np.ceil(length / step).astype(np.int64), 1)
     seg = np.repeat(np.arange(a.shape[0]), n)
     # Parameter of every sample: 0, 1/n, ..., (n-1)/n on each segment; the end point of a
     # segment is the start of the next one in a loop, and it is added explicitly anyway.
     t = (np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
-    pts = a[seg] + t[:, None] * (b[seg] - a[seg])
-    return np.concatenate([pts, b])
+    pts = np.concatenate([a[seg] + t[:, None] * (b[seg] - a[seg]), b])
+    return pts if group is None else (pts, np.concatenate([group[seg], group]))
 
 
-def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, k: int = 4) -> np.ndarray:
-    """Exact distance from every point to the nearest of the segments a[j] -> b[j].
+def nearest_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, p_group: np.ndarray | None = None,
+                     s_group: np.ndarray | None = None, n_groups: int = 1):
+    """Exact nearest of the segments a[j] -> b[j] to every point (of the same group).
 
-    Candidates are the segments with the k nearest midpoints (cKDTree); a point whose
-    candidate set provably might miss the nearest segment (k-th midpoint closer than
-    best distance + half the longest segment) is re-queried with twice as many.
+    Each segment is listed on a uniform grid (:class:`gp_data.grid.GroupGrid`, one per group,
+    cells of side 2 h) under its bounding box grown by ``h`` (the median segment length); a point
+    is measured against the segments of its cell. Every segment within ``h`` of the point is
+    among them, so a nearest distance <= h is exact; the few points farther than ``h`` from
+    every candidate are measured against all segments of their group (in blocks of ~1M
+    pairs). Ties go to the smaller segment index.
 
     Parameters
     ----------
     p : (n, 2) float64; a, b : (m, 2) float64
+    p_group, s_group : (n,), (m,) int64 in [0, n_groups): independent problems in one call
+        (the panels of a garment); None: one group
 
     Returns
     -------
-    (n,) float64 distances.
+    seg : (n,) int64, index of the nearest segment (0 when its group has none)
+    t : (n,) float64 in [0, 1], the closest point is a + t (b - a)
+    dist : (n,) float64, its distance (inf when its group has no segment)
     """
-    mid = 0.5 * (a + b)
-    half = 0.5 * float(np.hypot(*(b - a).T).max()) if a.shape[0] else 0.0
-    tree = cKDTree(mid)
-    out = np.empty(p.shape[0])
-    todo = np.arange(p.shape[0])
-    kk = min(k, a.shape[0])
-    while todo.size:
-        dmid, j = tree.query(p[todo], k=kk)
-        j = j.reshape(todo.size, kk)
-        dmid = dmid.reshape(todo.size, kk)
-        q = p[todo][:, None, :]
-        sa, sb = a[j], b[j]
-        d = sb - sa
-        t = np.clip(((q - sa) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
-        dist = np.hypot(*(q - (sa + t[..., None] * d)).transpose(2, 0, 1)).min(axis=1)
-        out[todo] = dist
-        if kk == a.shape[0]:
-            break
-        unsure = dmid[:, -1] < dist + half
-        todo = todo[unsure]
-        kk = min(2 * kk, a.shape[0])
-    return out
+    p, a, b = (np.asarray(x, dtype=np.float64) for x in (p, a, b))
+    n, m = p.shape[0], a.shape[0]
+    pg = np.zeros(n, dtype=np.int64) if p_group is None else np.asarray(p_group, dtype=np.int64)
+    sg = np.zeros(m, dtype=np.int64) if s_group is None else np.asarray(s_group, dtype=np.int64)
+    seg, t, dist = np.zeros(n, dtype=np.int64), np.zeros(n), np.full(n, np.inf)
+    if n == 0 or m == 0:
+        return seg, t, dist
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    d = b - a
+    h = float(np.median(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))) or 1.0
+    g = GroupGrid.cover(lo - h, hi + h, sg, n_groups, 2 * h)
+    h = max(h, g.cell / 2)
+    pi, sj = g.pairs(p, pg, *g.buckets(lo - h, hi + h, sg))  # same group by construction
+    tt, dd = segment_projection(p[pi], a[sj], b[sj])
+    best = first_per_group(pi, dd, sj, n)
+    seg[pi[best]], t[pi[best]], dist[pi[best]] = sj[best], tt[best], dd[best]
+    far = np.flatnonzero(~(dist <= h))
+    for grp in np.unique(pg[far]).tolist():  # not settled by the grid: every segment of the group
+        segs = np.flatnonzero(sg == grp)
+        pts = far[pg[far] == grp]
+        if segs.size == 0:
+            continue
+        block = max(1, 2**20 // segs.size)
+        for s in range(0, pts.size, block):
+            idx = pts[s: s + block]
+            tt, dd = segment_projection(p[idx][:, None, :], a[segs][None], b[segs][None])
+            j = np.argmin(dd, axis=1)  # first minimum: the smaller index
+            r = np.arange(idx.size)
+            seg[idx], t[idx], dist[idx] = segs[j], tt[r, j], dd[r, j]
+    return seg, t, dist
 
 
-def hausdorff_polylines(a0, a1, b0, b1, step: float) -> float:
+def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Exact distance (n,) float64 from every point p (n, 2) to the nearest of the segments
+    a[j] -> b[j] ((m, 2) each; inf when m = 0). See :func:`nearest_segments`."""
+    return nearest_segments(p, a, b)[2]
+
+
+def hausdorff_polylines(a0, a1, b0, b1, step: float, a_group=None, b_group=None, n_groups: int = 1):
     """Symmetric Hausdorff distance (cm) between two sets of segments (a0->a1) and (b0->b1).
 
-    Each set is sampled at ``step`` and measured against the other's exact segments.
+    Each set is sampled at ``step`` and measured against the other's exact segments. With
+    ``a_group`` / ``b_group`` ((n_a,), (n_b,) int64 in [0, n_groups)), one distance per group
+    ((n_groups,) float64: the panels of a garment in one call); otherwise a float.
     """
-    d_ab = points_to_segments(densify(a0, a1, step), b0, b1).max()
-    d_ba = points_to_segments(densify(b0, b1, step), a0, a1).max()
-    return float(max(d_ab, d_ba))
+    if a_group is None:
+        d_ab = points_to_segments(densify(a0, a1, step), b0, b1).max()
+        d_ba = points_to_segments(densify(b0, b1, step), a0, a1).max()
+        return float(max(d_ab, d_ba))
+    a_group, b_group = np.asarray(a_group, dtype=np.int64), np.asarray(b_group, dtype=np.int64)
+    out = np.zeros(n_groups)
+    for (p0, p1, pg), (s0, s1, sg) in (((a0, a1, a_group), (b0, b1, b_group)), ((b0, b1, b_group),
+                                                                              (a0, a1, a_group))):
+        pts, grp = densify(p0, p1, step, pg)
+        np.maximum.at(out, grp, nearest_segments(pts, s0, s1, grp, sg, n_groups)[2])
+    return out
 
 
 def segment_projection(q: np.ndarray, a: np.ndarray, b: np.ndarray):
     """Closest points of segments a -> b to q (broadcast, (..., 2)): parameter t (...), distance (...)."""
     d = b - a
-    t = np.clip(((q - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
+    w = q - a
+    # explicit sums of the two terms: a numpy reduction over an axis of length 2 is slow
+    dot = w[..., 0] * d[..., 0] + w[..., 1] * d[..., 1]
+    t = np.clip(dot / np.maximum(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1], 1e-300), 0.0, 1.0)
     r = q - (a + t[..., None] * d)
-    return t, np.sqrt((r * r).sum(-1))
+    return t, np.sqrt(r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1])
 
 
 def point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -165,6 +231,10 @@ def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]  # (f, 3, 3)
     if len(points) == 0 or len(tri) == 0:
         return np.full(len(points), np.inf)
+    # scipy.spatial imported here, not at the top: it costs a fresh process ~0.4 s and the
+    # build path (everything else in this module) never needs it (docs/scale.md).
+    from scipy.spatial import cKDTree
+
     k = int(min(k, len(tri)))
     _, cand = cKDTree(tri.mean(axis=1)).query(points, k=k)
     cand = cand.reshape(len(points), k)

@@ -221,7 +221,7 @@ def test_hausdorff_against_brute_force():
     d = b1 - b0
     tt = np.clip(((p[:, None] - b0) * d).sum(-1) / (d * d).sum(-1), 0, 1)
     brute = np.linalg.norm(p[:, None] - (b0 + tt[..., None] * d), axis=2).min(1)
-    assert np.allclose(geometry.points_to_segments(p, b0, b1, k=1), brute, atol=1e-12)
+    assert np.allclose(geometry.points_to_segments(p, b0, b1), brute, atol=1e-12)
     import shapely
 
     want = shapely.hausdorff_distance(shapely.LinearRing(a), shapely.LinearRing(b), densify=0.001)

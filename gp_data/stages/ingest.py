@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import stat
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -238,15 +239,8 @@ def _assign_panels(box: meshio.Mesh, seg: meshio.Segmentation, panel_of_label: n
 
     Returns (f,) int64 indices into ``pattern.panels``.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     fu = box.face_uv
-    nt = box.uv.shape[0]
-    rows = fu.ravel()
-    cols = fu[:, [1, 2, 0]].ravel()
-    graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(nt, nt))
-    _, comp = connected_components(graph, directed=False)
+    comp = geometry.connected_components(box.uv.shape[0], fu.ravel(), fu[:, [1, 2, 0]].ravel())
     # Compact component ids over the texture rows that faces use.
     used = np.flatnonzero(box.uv_vertex >= 0)
     comp_ids, comp_used = np.unique(comp[used], return_inverse=True)
@@ -296,7 +290,8 @@ def _assign_panels(box: meshio.Mesh, seg: meshio.Segmentation, panel_of_label: n
 
 def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source: meshio.Mesh,
                 is_stitch: np.ndarray, config: BuildConfig) -> PanelMesh:
-    """The flat mesh of one panel (see the module docstring for the method).
+    """The flat mesh of one panel (see the module docstring for the method), before the
+    outline check (:func:`_check_outlines`, all panels at once; ``outline_hausdorff_cm`` nan).
 
     faces_uv : (f, 3) int64 texture-row corners of the panel's faces (box mesh indexing)
     is_stitch : (nv,) bool per welded vertex
@@ -313,18 +308,31 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
     faces = new_index[np.searchsorted(rows, faces_uv)]
     rows, welded, uv = rows[order], welded[order], uv[order]
     seam = is_stitch[welded]
-    free = ~seam
-    if int(free.sum()) < 3:
-        raise GarmentError("uv_fit_failed", f"panel has only {int(free.sum())} non-seam vertices (need 3)",
-                           **where)
+    local, uv_res, rigid_res = _fit_local(panel, uv, box.vertices[welded[~seam]], ~seam, config, where)
+    faces = _oriented(local, faces, where).astype(np.int32)
+    xyz = xyz_source.vertices[welded]
+    freeze(faces, local, xyz, welded, seam)
+    return PanelMesh(panel.name, faces, local, xyz, welded, seam, uv_res, float("nan"), rigid_res)
 
-    # Panel-local coordinates of non-seam vertices from the box mesh: p = R^T (X - T).
-    r = panel.rotation_matrix
-    x_box = box.vertices[welded[free]]
-    q = (x_box - panel.translation) @ r
+
+def _fit_local(panel: Panel, uv: np.ndarray, x_box: np.ndarray, free: np.ndarray, config: BuildConfig,
+               where: dict) -> tuple[np.ndarray, float, float]:
+    """Panel-local coordinates of a panel's mesh vertices from their texture coordinates.
+
+    uv : (v, 2) float64 texture coordinates; free : (v,) bool, the non-seam vertices, whose
+    box-mesh positions ``x_box`` (n_free, 3) cm give their local coordinates p = R^T (X - T).
+
+    Returns
+    -------
+    local : (v, 2) float64 cm; the fit's residual and the rigid placement's residual (cm).
+    """
+    n_free = int(free.sum())
+    if n_free < 3:
+        raise GarmentError("uv_fit_failed", f"panel has only {n_free} non-seam vertices (need 3)", **where)
+    q = (x_box - panel.translation) @ panel.rotation_matrix
     # Affine fit local = [uv - c, 1] @ coef; centring uv keeps the normal equations well scaled.
     c = uv[free].mean(axis=0)
-    design = np.column_stack([uv[free] - c, np.ones(int(free.sum()))])
+    design = np.column_stack([uv[free] - c, np.ones(n_free)])
     coef, _, rank, _ = np.linalg.lstsq(design, q[:, :2], rcond=None)
     if rank < 3 or not np.isfinite(coef).all():
         raise GarmentError("uv_fit_failed", "texture coordinates of the non-seam vertices are collinear "
@@ -336,7 +344,7 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
             f"uv -> panel-local affine fit residual {uv_res:.3g} cm exceeds uv_fit_tol_cm={config.uv_fit_tol_cm}",
             **where,
         )
-    local = np.column_stack([uv - c, np.ones(rows.size)]) @ coef
+    local = np.column_stack([uv - c, np.ones(uv.shape[0])]) @ coef
     rigid_res = float(np.linalg.norm(panel.place(local[free]) - x_box, axis=1).max())
     if not rigid_res <= config.rigid_tol_cm:
         # The fitted local coordinates do not place onto the box mesh (e.g. the panel is
@@ -347,7 +355,12 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
             f"exceeds rigid_tol_cm={config.rigid_tol_cm}",
             **where,
         )
+    return local, uv_res, rigid_res
 
+
+def _oriented(local: np.ndarray, faces: np.ndarray, where: dict) -> np.ndarray:
+    """``faces`` (f, 3), counter-clockwise in ``local``: refuses zero-area and folded meshes,
+    flips a mesh whose faces are all clockwise."""
     area = geometry.triangle_areas(local, faces)
     tiny = MIN_FACE_AREA_FRACTION * np.abs(area).mean()
     if (np.abs(area) <= tiny).any():
@@ -359,23 +372,39 @@ def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source
             "degenerate_mesh",
             f"flat panel mesh is folded: {int((~pos).sum())} of {pos.size} faces are flipped", **where,
         )
-    if not pos.any():
-        faces = faces[:, [0, 2, 1]]
+    return faces if pos.any() else faces[:, [0, 2, 1]]
 
-    outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
-    bnd = geometry.boundary_edges(faces, rows.size)
-    haus = geometry.hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], outline, np.roll(outline, -1, axis=0),
-                                        step=HAUSDORFF_STEP_CM)
-    if not haus <= config.outline_tol_cm:
+
+def _check_outlines(panels, meshes: list[PanelMesh], path, config: BuildConfig) -> tuple[PanelMesh, ...]:
+    """Each flat mesh's boundary against its spec outline, all panels in one call.
+
+    Returns the meshes with ``outline_hausdorff_cm`` set. Raises ``outline_mismatch`` for the
+    first panel (in pattern order) farther than ``config.outline_tol_cm``.
+    """
+    if not meshes:
+        return ()
+    a0, a1, ag, b0, b1, bg = [], [], [], [], [], []
+    for i, (panel, m) in enumerate(zip(panels, meshes)):
+        outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
+        bnd = geometry.boundary_edges(m.faces, m.local.shape[0])
+        a0.append(m.local[bnd[:, 0]])
+        a1.append(m.local[bnd[:, 1]])
+        ag.append(np.full(bnd.shape[0], i))
+        b0.append(outline)
+        b1.append(np.roll(outline, -1, axis=0))
+        bg.append(np.full(outline.shape[0], i))
+    cat = np.concatenate
+    haus = geometry.hausdorff_polylines(cat(a0), cat(a1), cat(b0), cat(b1), HAUSDORFF_STEP_CM, cat(ag), cat(bg),
+                                        len(meshes))
+    bad = np.flatnonzero(~(haus <= config.outline_tol_cm))
+    if bad.size:
+        i = int(bad[0])
         raise GarmentError(
             "outline_mismatch",
-            f"flat mesh boundary is {haus:.3g} cm from the spec outline (outline_tol_cm={config.outline_tol_cm})",
-            **where,
+            f"flat mesh boundary is {haus[i]:.3g} cm from the spec outline (outline_tol_cm={config.outline_tol_cm})",
+            file=path, field=panels[i].name,
         )
-    xyz = xyz_source.vertices[welded]
-    faces = faces.astype(np.int32)
-    freeze(faces, local, xyz, welded, seam)
-    return PanelMesh(panel.name, faces, local, xyz, welded, seam, uv_res, haus, rigid_res)
+    return tuple(replace(m, outline_hausdorff_cm=float(h)) for m, h in zip(meshes, haus))
 
 
 def _check_segmentation_size(path: Path, size: int, box_size: int) -> None:
@@ -501,11 +530,19 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     is_stitch = panel_of_label[seg.index] < 0
     order = np.argsort(face_panel, kind="stable")
     bounds = np.searchsorted(face_panel[order], np.arange(len(pattern.panels) + 1))
-    meshes = tuple(
-        _panel_mesh(p, box.face_uv[order[bounds[i]: bounds[i + 1]]], box, sim if sim is not None else box,
-                    is_stitch, config)
-        for i, p in enumerate(pattern.panels)
-    )
+    meshes, failed = [], None
+    for i, p in enumerate(pattern.panels):
+        try:
+            meshes.append(_panel_mesh(p, box.face_uv[order[bounds[i]: bounds[i + 1]]], box,
+                                      sim if sim is not None else box, is_stitch, config))
+        except GarmentError as exc:
+            failed = exc
+            break
+    # The outlines of the panels before a failed one are checked first: the error is the one
+    # a panel-by-panel check would meet first.
+    meshes = _check_outlines(pattern.panels, meshes, box.path, config)
+    if failed is not None:
+        raise failed
     kind = "sim" if sim is not None else "box"
     return Garment(pattern.name, pattern, meshes, sim is not None, kind, str(folder), tuple(map(str, used)))
 

@@ -50,6 +50,7 @@ import math
 
 import numpy as np
 
+from gp_data import geometry
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.pattern import curves
@@ -181,17 +182,13 @@ def _seam_groups(pattern: Pattern) -> tuple[np.ndarray, np.ndarray]:
     flat_index : (n_stitched,) int64, edges as offset[panel] + edge over all panels
     group : (n_stitched,) int64, dense group id of each
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     offset = np.cumsum([0] + [len(p.edges) for p in pattern.panels])
     if not pattern.stitches:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     a = np.array([offset[pattern.panel_index(s.panel_a)] + s.edge_a for s in pattern.stitches])
     b = np.array([offset[pattern.panel_index(s.panel_b)] + s.edge_b for s in pattern.stitches])
     n = int(offset[-1])
-    graph = coo_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
+    comp = geometry.connected_components(n, a, b)
     flat = np.unique(np.concatenate([a, b]))
     _, group = np.unique(comp[flat], return_inverse=True)
     return flat, group.reshape(-1)
