@@ -181,3 +181,29 @@ def test_shared_large_box_meshes_with_cap():
         g, _, s, report = lifted(root / name)
         assert g.source_kind == "box" and len(s.panel) <= DEFAULT.max_particles
         check_lifted(g, s, report)
+
+
+def test_locate_points_grouped_equals_one_mesh_at_a_time():
+    """All panels in one call (lift_samples' way) give the same triangles, barycentrics and
+    distances as each panel alone, for points inside, near and far outside."""
+    g = ingest.load_garment(SIM_FIXTURES[2])
+    rng = np.random.default_rng(1)
+    pts, grp, alone = [], [], []
+    for i, m in enumerate(g.meshes):
+        lo, hi = m.local.min(axis=0) - 3.0, m.local.max(axis=0) + 3.0
+        p = rng.uniform(lo, hi, size=(400, 2))
+        pts.append(p)
+        grp.append(np.full(len(p), i))
+        alone.append(lift.locate_points(m.local, m.faces, p))
+    base = np.cumsum([0] + [m.local.shape[0] for m in g.meshes])
+    fbase = np.cumsum([0] + [m.faces.shape[0] for m in g.meshes])
+    faces = np.concatenate([np.asarray(m.faces, np.int64) + base[i] for i, m in enumerate(g.meshes)])
+    fgroup = np.repeat(np.arange(len(g.meshes)), np.diff(fbase))
+    face, bary, dist = lift.locate_points(np.concatenate([m.local for m in g.meshes]), faces, np.concatenate(pts),
+                                          point_group=np.concatenate(grp), face_group=fgroup,
+                                          n_groups=len(g.meshes))
+    off = np.cumsum([0] + [len(p) for p in pts])
+    for i, (f1, b1, d1) in enumerate(alone):
+        s = slice(off[i], off[i + 1])
+        assert np.array_equal(face[s] - fbase[i], f1)
+        assert np.array_equal(bary[s], b1) and np.array_equal(dist[s], d1)
