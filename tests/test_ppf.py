@@ -4,8 +4,10 @@ and GarmentCode's box mesher on the output (when ../shared/tools is present)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,8 @@ from gp_data.pattern.tensor import (
 
 pytest_plugins = ["conftest_train"]
 
-SIM = Path(__file__).resolve().parent / "data" / "sim"
+REPO = Path(__file__).resolve().parents[1]
+SIM = REPO / "tests" / "data" / "sim"
 FOUR_PANEL = ("rand_0NZAEEONY5", "rand_OOBCHDEW8C")  # the two 4-panel draped fixtures
 BOXMESH = Path(__file__).resolve().parents[2] / "shared" / "tools" / "gc-boxmesh"
 TINY = {"model": "tiny", "width": 32, "depth": 2, "heads": 4, "encoder_depth": 1, "n_context": 128,
@@ -131,6 +134,59 @@ def test_repaired_pattern_writes_a_valid_specification(tmp_path):
     assert _boxmesh(spec)["status"] == "ok"  # GarmentCode meshes it (skips without ../shared/tools)
 
 
+def _skewed_dart() -> np.ndarray:
+    """rand_R88D5W5AG0's tensor with its first front dart (slot 7, left_ftorso, legs in rows 2 and 3)
+    as a sampled one often is: mouth narrowed from 2.3 to 0.56 cm, one side 0.7 cm higher, apex kept."""
+    bad = _tensor("rand_R88D5W5AG0")
+    bad[7, 1, DX] += (0.9, 0.7)
+    bad[7, 2, DX] += (-0.9, -0.7)
+    bad[7, 3, DX] += (-0.9, 0.0)
+    bad[7, 4, DX] += (0.9, 0.0)
+    return bad
+
+
+def test_repair_makes_a_skewed_narrow_dart_isosceles(tmp_path):
+    """A sampled dart is often skewed (its apex off the mouth's bisector) with a narrow mouth, which
+    GarmentCode's box mesher rejects (DegenerateTrianglesError); the repair puts the apex on the
+    bisector, legs equally long, loop still closed, and the mesher accepts the pattern."""
+    from gp_data.pattern.tensor import write_specification
+    from gp_data.train.ppf_sample import repair_tensor
+
+    bad = _skewed_dart()
+    fixed, rep = repair_tensor(bad)
+    assert rep["darts"] == 8 and rep["stitch_flags_cleared"] == 0
+    legs = fixed[7, 2:4, DX]
+    assert np.hypot(*legs[0]) == pytest.approx(np.hypot(*legs[1]), abs=1e-4)  # isosceles
+    np.testing.assert_allclose(legs.sum(axis=0), bad[7, 2:4, DX].sum(axis=0), atol=1e-5)  # same mouth
+    np.testing.assert_allclose(fixed[7, 1:, DX].sum(axis=0), 0.0, atol=1e-4)  # closed
+    other = np.ones(bad.shape[:2], bool)
+    other[7, 2:4] = False
+    np.testing.assert_allclose(fixed[other][:, DX], bad[other][:, DX], atol=1e-4)  # nothing else moves
+    before = write_specification(decode_pattern(bad, name="skewed"), tmp_path / "skewed_specification.json")
+    after = write_specification(decode_pattern(fixed, name="repaired"), tmp_path / "repaired_specification.json")
+    assert _boxmesh(before)["error_type"] == "DegenerateTrianglesError"
+    assert _boxmesh(after)["status"] == "ok"
+
+
+def test_repair_merges_zero_length_edges():
+    from gp_data.train.ppf_sample import repair_tensor
+
+    raw = _tensor("rand_0NZAEEONY5")
+    n_edges = int((raw[0, 1:, VALID] > 0.5).sum())
+    bad = raw.copy()
+    bad[0, 3, DX] += bad[0, 2, DX] - (0.004, 0.0)  # edge 2 shrinks to 0.004 cm, edge 3 takes the rest
+    bad[0, 2, DX] = (0.004, 0.0)
+    bad[0, 2, STITCH] = 0.0
+    fixed, rep = repair_tensor(bad)
+    assert rep["edges_merged"] == 1
+    ev = fixed[0, 1:, VALID] > 0.5
+    assert ev.sum() == n_edges - 1 and ev[: n_edges - 1].all()  # valid rows stay contiguous
+    dx = fixed[0, 1:][ev][:, DX]
+    assert np.hypot(dx[:, 0], dx[:, 1]).min() > 0.02
+    np.testing.assert_allclose(dx.sum(axis=0), 0.0, atol=1e-4)
+    assert len(decode_pattern(fixed).panels[0].edges) == n_edges - 1
+
+
 def _boxmesh(spec: Path) -> dict:
     if not BOXMESH.exists():
         pytest.skip(f"{BOXMESH} not present")
@@ -214,6 +270,39 @@ def test_resume_is_exact(small_dataset, tmp_path):
         train_ppf(small_dataset, cfg, tmp_path / "a")
 
 
+def test_torchrun_two_processes_match_one(small_dataset, tmp_path):
+    """Real torchrun, 2 CPU processes (gloo): the global batch is split over the ranks and the gradient
+    scaled to its per-garment mean, so the loss log and the weights are those of one process."""
+    import torch
+
+    from gp_data.train.ppf_config import PPFConfig
+    from gp_data.train.ppf_train import train_ppf
+
+    cfg = {**TINY, "width": 16, "depth": 1, "heads": 2, "n_context": 64, "steps": 4, "batch_size": 4, "repeat": 3,
+           "log_every": 1, "noise_max": 0.1, "ema_decay": 0.9}
+    train_ppf(small_dataset, PPFConfig.from_dict(cfg), tmp_path / "one")
+    (tmp_path / "cfg.json").write_text(json.dumps({"kind": "ppf", "ppf": cfg}))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "gp_data.train.train", str(small_dataset), "--config", str(tmp_path / "cfg.json"),
+           "--out", str(tmp_path / "two"), "--quiet", "--device", "cpu"]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, cwd=REPO, check=False)
+    assert p.returncode == 0, p.stderr[-3000:]
+    one, two = ([json.loads(x) for x in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two"))
+    assert [r["step"] for r in two] == [1, 2, 3, 4]
+    assert [r["garments"] for r in one] == [r["garments"] for r in two] and max(r["garments"] for r in two) >= 2
+    for a, b in zip(one, two):
+        assert b["loss"] == pytest.approx(a["loss"], rel=1e-4)
+        assert b["grad_norm"] == pytest.approx(a["grad_norm"], rel=1e-3)
+    ca, cb = (torch.load(tmp_path / d / "checkpoints" / "last.pt", weights_only=True) for d in ("one", "two"))
+    assert cb["world_size"] == 2 and cb["kind"] == "ppf"
+    for k, v in ca["model"].items():
+        # Adam can turn float-summation noise on near-zero gradients into lr-sized moves of single
+        # weights (as in GPF's test): half an Adam step bounds every weight, the typical one agrees to 1e-6.
+        d = (cb["model"][k] - v).abs()
+        assert d.max() <= cfg["lr"] / 2 and d.mean() <= 1e-6, k
+
+
 def test_eval_reports_the_box_mesher_share(tmp_path):
     """The share of specs GarmentCode's box mesher accepts (what `gpdata eval --patterns` adds)."""
     from gp_data.analysis.simready import find_mesher
@@ -232,3 +321,29 @@ def test_eval_reports_the_box_mesher_share(tmp_path):
 
     r = mesher_share(spec_files(out))
     assert r["boxmesh_n"] == 3 and r["boxmesh_ok"] == pytest.approx(2 / 3), r
+
+
+def test_gpdata_eval_reports_simulation_readiness(tmp_path):
+    """`gpdata eval GENERATED REFERENCE --patterns` adds the share of generated specs GarmentCode's box
+    mesher accepts: two true patterns and one with a skewed dart (DegenerateTrianglesError)."""
+    from gp_data.analysis.simready import find_mesher
+    from gp_data.pattern.tensor import write_specification
+
+    if find_mesher() is None:
+        pytest.skip("gc-boxmesh not present")
+    gen, ref = tmp_path / "gen", tmp_path / "ref"
+    gen.mkdir()
+    ref.mkdir()
+    for g in (*FOUR_PANEL, "rand_R88D5W5AG0"):
+        shutil.copy(SIM / g / f"{g}_specification.json", ref)
+        if g in FOUR_PANEL:
+            shutil.copy(SIM / g / f"{g}_specification.json", gen)
+    write_specification(decode_pattern(_skewed_dart(), name="rand_R88D5W5AG0"), gen / "rand_R88D5W5AG0_specification.json")
+    r = CliRunner().invoke(main, ["eval", str(gen), str(ref), "--patterns", "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["garments"] == 3 and out["missing"] == 0 and out["panel_acc"] == 1.0
+    assert out["boxmesh_n"] == 3 and out["boxmesh_ok"] == pytest.approx(2 / 3)
+    assert out["boxmesh_errors"] == {"DegenerateTrianglesError": 1}
+    r = CliRunner().invoke(main, ["eval", str(gen), str(ref), "--patterns", "--quiet"])
+    assert "box-meshed 66.7% of 3 specs" in r.output, r.output

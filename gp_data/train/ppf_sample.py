@@ -28,23 +28,36 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import shapely
 import torch
+from tqdm import tqdm
 
-from gp_data.errors import ConfigError
+from gp_data.dataset.io import write_bytes
+from gp_data.errors import ConfigError, GarmentError
+from gp_data.pattern.curves import panel_outline, sample_edge
 from gp_data.pattern.tensor import (
+    ARC,
+    C1,
+    C2,
     DX,
+    E_MAX,
+    M_MAX,
     STITCH,
     TAG,
     VALID,
-    pair_stitches,
+    D,
     decode_pattern,
+    pair_stitches,
     write_specification,
 )
-from gp_data.train.data import Normalizer
+from gp_data.train.data import GarmentDataset, Normalizer
+from gp_data.train.evaluate import load_sets
 from gp_data.train.flow import euler_sample, restore_model
 from gp_data.train.ppf import build_ppf
 from gp_data.train.ppf_config import PPFConfig
 from gp_data.train.ppf_data import PatternNormalizer, condition
+from gp_data.train.sample import checkpoint_path
+from gp_data.train.train import load_checkpoint
 
 
 # ----------------------------------------------------------------------------- run
@@ -70,9 +83,6 @@ def is_ppf_run(run_dir: str | Path) -> bool:
 def load_ppf_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool = True,
                  device: str = "cpu") -> PPFRun:
     """The model of a PPF run folder (EMA weights by default), in eval mode on ``device``."""
-    from gp_data.train.sample import checkpoint_path
-    from gp_data.train.train import load_checkpoint
-
     ck = load_checkpoint(checkpoint_path(Path(run_dir), checkpoint))
     if ck.get("kind") != "ppf":
         raise ConfigError(f"{run_dir} is not a PPF run (train one with a config holding a 'ppf' section)")
@@ -110,8 +120,6 @@ def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: in
     -------
     (S, M_MAX, E_MAX + 1, D) float32 raw tensors (cm, degrees, flags 0/1), before repair.
     """
-    from gp_data.pattern.tensor import E_MAX, M_MAX, D
-
     cfg, dev = run.config, run.device
     shape = (run.model.n_panels, run.model.n_rows, run.model.channels)
     full = (M_MAX, E_MAX + 1, D)
@@ -145,15 +153,58 @@ def generate(run: PPFRun, particles: list[np.ndarray], steps: int = 50, seed: in
 
 
 # ----------------------------------------------------------------------------- repair
-def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0) -> tuple[np.ndarray, dict]:
+def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0, min_edge_cm: float = 0.02,
+                  touch_cm: float = 0.05) -> tuple[np.ndarray, dict]:
     """Repair one raw pattern tensor (M_MAX, E_MAX + 1, D) (see the module docstring).
+
+    Parameters
+    ----------
+    length_weight : weight of the edge-length difference (cm) beside the tag distance (cm) in the
+        seam pairing
+    min_edge_cm : edges shorter than this are merged into the next edge (the 300 GarmentCodeData
+        specs' shortest edge is 0.036 cm)
+    touch_cm : non-adjacent edges of an outline closer than this count as touching (not simple)
 
     Returns
     -------
-    repaired copy (float32) and a report: ``panels_dropped``, ``max_closure_cm`` (before repair),
-    ``stitch_pairs``, ``stitch_flags_cleared``.
+    repaired copy (float32) and a report: ``panels_dropped``, ``edges_merged``, ``max_closure_cm``
+    (before repair), ``stitch_pairs``, ``stitch_flags_cleared``, ``darts``, ``panels_straightened``.
     """
     x = np.array(tensor, dtype=np.float64)
+    merged = _merge_short_edges(x, min_edge_cm)
+    dropped, closure = _close_loops(x)
+    pairs, cleared = _pair_seams(x, length_weight)
+    darts = _symmetric_darts(x, pairs)
+    straightened = _straighten_crossing_panels(x, touch_cm)
+    return x.astype(np.float32), {"panels_dropped": dropped, "edges_merged": merged, "max_closure_cm": closure,
+                                  "stitch_pairs": len(pairs), "stitch_flags_cleared": cleared, "darts": darts,
+                                  "panels_straightened": straightened}
+
+
+def _merge_short_edges(x: np.ndarray, min_edge_cm: float) -> int:
+    """Remove valid edges shorter than ``min_edge_cm`` (in place): the edge's dx joins the next edge,
+    the panel's later rows move up (valid rows stay contiguous). Returns how many were removed."""
+    n = 0
+    for i in np.flatnonzero(x[:, 0, VALID] > 0.5):  # a loop over panels
+        rows = x[i, 1:]
+        ev = np.flatnonzero(rows[:, VALID] > 0.5)
+        short = np.hypot(rows[ev, DX.start], rows[ev, DX.start + 1]) < min_edge_cm
+        if not short.any() or short.all():
+            continue
+        keep = ev[~short]
+        for k in np.flatnonzero(short):  # carry each short edge's dx to the next kept edge (cyclic)
+            nxt = keep[np.searchsorted(keep, ev[k]) % len(keep)]
+            rows[nxt, DX] += rows[ev[k], DX]
+        kept = rows[keep].copy()
+        rows[:] = 0.0
+        rows[: len(kept)] = kept
+        n += int(short.sum())
+    return n
+
+
+def _close_loops(x: np.ndarray) -> tuple[int, float]:
+    """Drop panels with fewer than 3 valid edges; spread each panel's closure error Σ dx over its edges
+    in proportion to their lengths (in place). Returns (panels dropped, largest closure error in cm)."""
     dropped, closure = 0, 0.0
     for i in np.flatnonzero(x[:, 0, VALID] > 0.5):  # a loop over panels
         rows = x[i, 1:]
@@ -167,38 +218,96 @@ def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0) -> tuple[np.nd
         closure = max(closure, float(np.hypot(*r)))
         length = np.hypot(dx[:, 0], dx[:, 1])
         rows[ev, DX] = dx - r[None] * (length / max(length.sum(), 1e-12))[:, None]
-    # Stitch pairs: the decoder's pairing (greedy closest tags) among flagged edges of valid panels.
+    return dropped, closure
+
+
+def _pair_seams(x: np.ndarray, length_weight: float) -> tuple[list, int]:
+    """Pair the stitch-flagged edges of valid panels (the decoder's greedy rule on tag + length key),
+    give both edges of each pair their mean tag, clear the flag of edges left alone (in place).
+
+    Returns
+    -------
+    pairs : list of ((panel, row), (panel, row)), rows counted in the tensor (1 = first edge)
+    cleared : how many flags were cleared
+    """
     pv = x[:, 0, VALID] > 0.5
     ei, ej = np.nonzero(pv[:, None] & (x[:, 1:, VALID] > 0.5) & (np.abs(x[:, 1:, STITCH]) > 0.5))
     ej = ej + 1
     # The two edges of a seam have about the same length: |dx| joins the tag in the pairing distance.
-    key = np.concatenate([x[ei, ej, TAG], length_weight * np.hypot(x[ei, ej, DX.start], x[ei, ej, DX.start + 1])[:, None]],
-                         axis=1)
-    pairs = pair_stitches([(int(i), int(j), key[k], x[i, j, STITCH]) for k, (i, j) in enumerate(zip(ei, ej))])
+    length = np.hypot(x[ei, ej, DX.start], x[ei, ej, DX.start + 1])
+    key = np.concatenate([x[ei, ej, TAG], length_weight * length[:, None]], axis=1)
+    found = pair_stitches([(int(i), int(j), key[k], x[i, j, STITCH]) for k, (i, j) in enumerate(zip(ei, ej))])
     paired = np.zeros(len(ei), bool)
-    for a, b in pairs:  # a loop over seams
+    pairs = []
+    for a, b in found:  # a loop over seams
         paired[[a, b]] = True
+        # Equal tags on both sides: the decoder pairs them first (distance 0), whatever the others.
         x[ei[[a, b]], ej[[a, b]], TAG] = (x[ei[a], ej[a], TAG] + x[ei[b], ej[b], TAG]) / 2
+        pairs.append(((int(ei[a]), int(ej[a])), (int(ei[b]), int(ej[b]))))
     x[ei[~paired], ej[~paired], STITCH] = 0.0
-    n_pairs = len(pairs)
-    straightened = _straighten_crossing_panels(x)
-    return x.astype(np.float32), {"panels_dropped": dropped, "max_closure_cm": closure, "stitch_pairs": n_pairs,
-                                  "stitch_flags_cleared": int((~paired).sum()), "panels_straightened": straightened}
+    return pairs, int((~paired).sum())
 
 
-def _straighten_crossing_panels(x: np.ndarray) -> int:
-    """Make every edge of each panel whose decoded outline is not simple straight (in place); returns
-    how many panels were straightened."""
-    import shapely
+def _symmetric_darts(x: np.ndarray, pairs: list) -> int:
+    """Make every dart isosceles (in place); returns how many darts there were.
 
-    from gp_data.pattern.curves import panel_outline
-    from gp_data.pattern.tensor import ARC, C1, C2
+    A dart is a seam joining two consecutive edges of one panel (mouth -> apex -> mouth); sewn to
+    each other, its legs must be equally long, as GarmentCode's darts are. A sampled dart is often
+    skewed (one leg longer, the apex off the mouth's bisector), which GarmentCode's box mesher
+    rejects (``DegenerateTrianglesError``): the apex moves onto the perpendicular bisector of the
+    mouth, at its sampled distance from the mouth line. The legs' sum is kept, so the loop stays closed.
+    """
+    n = 0
+    for (pa, ra), (pb, rb) in pairs:  # a loop over seams
+        if pa != pb:
+            continue
+        last = int((x[pa, 1:, VALID] > 0.5).sum())  # valid rows are 1..last
+        a, b = sorted((ra, rb))
+        if b == a + 1:
+            first, second = a, b
+        elif a == 1 and b == last:
+            first, second = b, a
+        else:
+            continue
+        d1, d2 = x[pa, first, DX].copy(), x[pa, second, DX].copy()
+        w = d1 + d2
+        wl = float(np.hypot(*w))
+        if wl < 1e-9:
+            continue
+        nrm = np.array([-w[1], w[0]]) / wl
+        h = float(d1 @ nrm)
+        x[pa, first, DX] = w / 2 + h * nrm
+        x[pa, second, DX] = w / 2 - h * nrm
+        n += 1
+    return n
 
+
+def _outline_is_simple(panel, touch_cm: float) -> bool:
+    """Whether a decoded panel's outline neither crosses nor touches itself: no two non-adjacent edges
+    closer than ``touch_cm``."""
+    pts, eid = panel_outline(panel, 1.0)
+    if not shapely.LinearRing(pts).is_simple:
+        return False
+    n = len(panel.edges)
+    if n < 4:
+        return True
+    ring = np.vstack([pts, pts[:1]])
+    lines = [shapely.LineString(ring[np.r_[np.flatnonzero(eid == k), np.flatnonzero(eid == k).max() + 1]])
+             for k in range(n)]
+    i, j = np.triu_indices(n, k=2)
+    far = (j - i) % n != n - 1  # the last and the first edge meet at the loop start
+    i, j = i[far], j[far]
+    return bool((shapely.distance(np.array(lines, dtype=object)[i], np.array(lines, dtype=object)[j]) >= touch_cm).all())
+
+
+def _straighten_crossing_panels(x: np.ndarray, touch_cm: float = 0.05) -> int:
+    """Make every edge of each panel whose decoded outline is not simple (crosses or touches itself)
+    straight (in place); returns how many panels were straightened."""
     slots = np.flatnonzero(x[:, 0, VALID] > 0.5)
     pattern = decode_pattern(x.astype(np.float32))
     n = 0
     for slot, panel in zip(slots, pattern.panels):  # a loop over panels (repair keeps >= 3 edges each)
-        if shapely.LinearRing(panel_outline(panel, 1.0)[0]).is_simple:
+        if _outline_is_simple(panel, touch_cm):
             continue
         rows = x[slot, 1:]
         ev = rows[:, VALID] > 0.5
@@ -216,9 +325,6 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from gp_data.dataset.io import write_bytes
-    from gp_data.pattern.curves import panel_outline, sample_edge
 
     cols = 2 if particles is not None else 1
     fig, axes = plt.subplots(1, cols, figsize=(7 * cols, 6), squeeze=False)
@@ -264,13 +370,8 @@ def draw_pattern(pattern, path: str | Path, particles: np.ndarray | None = None,
 def read_particle_sets(source: str | Path, garment: str | None = None) -> list[tuple[str, np.ndarray]]:
     """(name, (n, 6) raw particles) of a ``gpdata particles`` folder, a sample / edit output (Parquet
     or PLY, file or folder) or a data set (``garment`` picks one; default all of it)."""
-    from gp_data.errors import GarmentError
-    from gp_data.train.evaluate import load_sets
-
     p = Path(source)
     if p.is_dir() and (p / "dataset.json").exists() and garment is not None:
-        from gp_data.train.data import GarmentDataset
-
         ds = GarmentDataset(p, split="all", normalize=False)
         if garment not in ds.names:
             raise GarmentError("missing_file", f"garment {garment!r} is not an ok garment of the data set",
@@ -309,8 +410,6 @@ def patterns_from_particles(run_dir: str | Path, source: str | Path, out_dir: st
     rows = []
     it = zip(sets, tensors)
     if progress:
-        from tqdm import tqdm
-
         it = tqdm(list(it), desc="pattern", unit="garment")
     for (name, q), t in it:  # a loop over garments
         fixed, rep = repair_tensor(t)
