@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import pickle
 import sys
 
@@ -33,12 +34,13 @@ class PathOrURL(click.ParamType):
 
 
 EXIT_INTERRUPTED = 130
+EXIT_INTERNAL = 2  # as a build with internal_error rows
 
 
 def library_errors(fn):
     """Turn gp_data's exceptions, and the OS errors and bad files a user can cause, into one
-    line on stderr and a non-zero exit code (1; 130 when interrupted). No traceback reaches
-    the user."""
+    line on stderr and a non-zero exit code (1; 130 when interrupted; 2 for a bug in gp_data,
+    whose traceback ``GPDATA_DEBUG=1`` shows). No traceback reaches the user."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -63,6 +65,14 @@ def library_errors(fn):
         except KeyboardInterrupt:
             click.echo("interrupted; finished work is kept (a build continues with --resume)", err=True)
             sys.exit(EXIT_INTERRUPTED)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise  # click's own exits and usage errors: click handles them
+        except Exception as exc:  # noqa: BLE001 -- a bug in gp_data still reaches the user as one line
+            if os.environ.get("GPDATA_DEBUG"):
+                raise
+            click.echo(f"error: internal error in gp_data ({type(exc).__name__}: {exc}); this is a bug, please "
+                       "report it (GPDATA_DEBUG=1 shows the traceback)", err=True)
+            sys.exit(EXIT_INTERNAL)
 
     return wrapper
 

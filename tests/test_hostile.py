@@ -155,6 +155,8 @@ def _mix_raw(root: Path, outside: Path) -> tuple[Path, list[str]]:
     for k, (kind, name) in enumerate(GOOD):
         twin = bi.copy_garment(root / "a" / f"twin{k}", name, kind)
         ids.append(rename_garment(twin, f"a_twin{k}").name)
+    # a garment that lost its spec: found by its meshes, not silently skipped
+    ids.append(rename_garment(bi.copy_garment(root / "a" / "lost", drop=(hi.SPEC,)), "ab_lost_spec").name)
     # a garment folder that links outside the input root, a dangling link, a loop back to the root
     far = bi.copy_garment(outside, hi.SHIRT)
     far = rename_garment(far, "far_away")
@@ -185,6 +187,7 @@ def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
         assert f"aa{k:02d}_{make.__name__}{suffix}" in r["message"]
     assert rows["far_away"]["category"] == "outside_root" and str(tmp_path / "outside") in rows["far_away"]["message"]
     assert rows["gone"]["category"] == "unreadable"
+    assert rows["ab_lost_spec"]["category"] == "missing_file" and f"ab_lost_spec{hi.SPEC}" in rows["ab_lost_spec"]["message"]
     ref = {r["garment"]: r for r in pq.read_table(tmp_path / "good_ds" / "garments.parquet").to_pylist()}
     assert good.garments == len(GOOD) and set(ref) == {n for _, n in GOOD}
     panels_a, panels_b = (pq.read_table(tmp_path / d / "panels.parquet").to_pylist() for d in ("good_ds", "mix_ds"))
@@ -305,6 +308,27 @@ def test_internal_error_exits_nonzero(tmp_path, monkeypatch):
     monkeypatch.undo()
     r = CliRunner().invoke(main, ["build", str(raw), str(tmp_path / "ds2"), "--quiet", "--strict"])
     assert r.exit_code == 0, r.output
+
+
+def test_a_bug_reaches_the_user_as_one_line(tmp_path, monkeypatch):
+    """An unexpected exception in a command (a bug, e.g. one a hostile data set trips) is one line and
+    exit 2, never a traceback; GPDATA_DEBUG=1 lets it through."""
+    from click.testing import CliRunner
+
+    from gp_data.analysis import validate
+    from gp_data.cli.main import main
+
+    def bug(*a, **k):
+        raise ValueError("'x' must be finite")  # what cKDTree said about a NaN row before the outline check skipped it
+
+    monkeypatch.setattr(validate, "validate_dataset", bug)
+    r = CliRunner().invoke(main, ["validate", str(tmp_path)])
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and "internal error" in lines[0] and "ValueError" in lines[0] and "must be finite" in lines[0]
+    monkeypatch.setenv("GPDATA_DEBUG", "1")
+    r = CliRunner().invoke(main, ["validate", str(tmp_path)])
+    assert isinstance(r.exception, ValueError)
 
 
 # ----------------------------------------------------------------------------- resume sees changed inputs

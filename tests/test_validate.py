@@ -226,7 +226,9 @@ def test_nan_in_shard_is_caught_by_the_finite_check_only(built, tmp_path):
     ds = _copy(built, tmp_path)
     rel = _info(ds)["shards"][0]["path"]
     victim = _ok_rows(ds)[1]
-    row = victim["row_offset"] + 3
+    # a boundary particle: the outline check (sample 0: every garment) must not trip over it either
+    b = pq.read_table(ds / rel, columns=["boundary"]).column("boundary").to_numpy(zero_copy_only=False)
+    row = victim["row_offset"] + int(np.flatnonzero(b[victim["row_offset"]:])[0])
     starts = np.cumsum([0] + [pq.ParquetFile(ds / rel).metadata.row_group(k).num_rows
                               for k in range(pq.ParquetFile(ds / rel).metadata.num_row_groups)])
 
@@ -239,7 +241,7 @@ def test_nan_in_shard_is_caught_by_the_finite_check_only(built, tmp_path):
 
     _rewrite_shard(ds, rel, poke)
     _reseal(ds, rel)
-    r = validate_dataset(ds, sample=1, progress=False)
+    r = validate_dataset(ds, sample=0, progress=False)
     assert r["ok"] is False
     assert _failing(r) == {"finite"}
     msg = r["integrity"]["finite"]["message"]

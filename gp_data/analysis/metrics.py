@@ -323,67 +323,94 @@ def emd_sinkhorn(a, b, eps: float | None = None, p: int = 1, max_iter: int = SIN
     a, b = _as_points(a), _as_points(b)
     if p not in (1, 2):
         raise ValueError("p must be 1 or 2")
-    n, m = len(a), len(b)
     lo = np.minimum(a.min(0), b.min(0))
     hi = np.maximum(a.max(0), b.max(0))
     cmax = float(np.linalg.norm(hi - lo)) ** p or 1.0
     eps_final = float(eps) if eps is not None else SINKHORN["rel_eps"] * cmax
     if eps_final <= 0:
         raise ValueError("eps must be > 0")
-    log_a, log_b = -np.log(n), -np.log(m)
-    f = np.zeros(n)
-    g = np.zeros(m)
-    spans = [(s, min(s + block, n)) for s in range(0, n, block)]
-    # keep the cost blocks when they fit the budget (saves the O(n m d) recomputation per pass)
-    cached = [_cost_block(a[s:t], b, p) for s, t in spans] if n * m * 8 <= cache_bytes else None
+    sk = _BlockSinkhorn(a, b, p, block, cache_bytes)
+    iterations, err = sk.solve(_eps_schedule(cmax, eps_final), max_iter, tol)
+    cost_value = sk.transport_cost(eps_final)
+    if return_info:
+        return cost_value, {"iterations": iterations, "marginal_error": float(err), "eps": eps_final}
+    return cost_value
 
-    def cost(k):
-        s, t = spans[k]
-        return cached[k] if cached is not None else _cost_block(a[s:t], b, p)
 
-    def update_f(e):
-        """f-step; returns the L1 row-marginal error of the plan *before* the step (free here)."""
-        err = 0.0
-        for k, (s, t) in enumerate(spans):
-            lse = _lse_rows((g[None, :] - cost(k)) / e + log_b)
-            err += float(np.abs(np.exp(log_a + f[s:t] / e + lse) - 1.0 / n).sum())
-            f[s:t] = -e * lse
-        return err
-
-    def update_g(e):
-        # running column log-sum-exp over row blocks
-        col_max = np.full(m, -np.inf)
-        col_sum = np.zeros(m)
-        for k, (s, t) in enumerate(spans):
-            x = (f[s:t, None] - cost(k)) / e + log_a
-            new_max = np.maximum(col_max, x.max(axis=0))
-            col_sum = col_sum * np.exp(col_max - new_max) + np.exp(x - new_max[None, :]).sum(axis=0)
-            col_max = new_max
-        g[:] = -e * (col_max + np.log(col_sum))
-
-    # epsilon scaling: solve coarse problems first, warm-starting the potentials
+def _eps_schedule(cmax: float, eps_final: float) -> list[float]:
+    """Epsilon scaling: cmax, cmax·scaling, ... down to ``eps_final`` (coarse problems first)."""
     schedule = []
     e = cmax
     while e > eps_final:
         schedule.append(e)
         e *= SINKHORN["scaling"]
     schedule.append(eps_final)
-    it_total = 0
-    err = np.inf
-    for k, e in enumerate(schedule):
-        last = k == len(schedule) - 1
-        for it in range(max_iter if last else SINKHORN["stage_iters"]):
-            err = update_f(e)
-            if last and it > 0 and err < tol:
-                break  # the plan after the previous g-step already met the tolerance
-            update_g(e)
-            it_total += 1
-    total = 0.0
-    for k, (s, t) in enumerate(spans):
-        c = cost(k)
-        lp = (f[s:t, None] + g[None, :] - c) / eps_final + log_a + log_b
-        total += float((np.exp(lp) * c).sum())
-    cost_value = total
-    if return_info:
-        return cost_value, {"iterations": it_total, "marginal_error": float(err), "eps": eps_final}
-    return cost_value
+    return schedule
+
+
+class _BlockSinkhorn:
+    """Log-domain Sinkhorn potentials ``f`` (n,), ``g`` (m,) for uniform marginals, with the cost
+    ``|a_i - b_j|^p`` taken in blocks of rows (kept when ``n·m·8 <= cache_bytes``, else recomputed
+    per pass), so no dense n x m matrix exists beyond the cache budget."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, p: int, block: int, cache_bytes: int):
+        self.a, self.b, self.p = a, b, p
+        self.n, self.m = len(a), len(b)
+        self.log_a, self.log_b = -np.log(self.n), -np.log(self.m)
+        self.f = np.zeros(self.n)
+        self.g = np.zeros(self.m)
+        self.spans = [(s, min(s + block, self.n)) for s in range(0, self.n, block)]
+        # keep the cost blocks when they fit the budget (saves the O(n m d) recomputation per pass)
+        self.cached = ([_cost_block(a[s:t], b, p) for s, t in self.spans]
+                       if self.n * self.m * 8 <= cache_bytes else None)
+
+    def cost(self, k: int) -> np.ndarray:
+        """(t - s, m) float64: the cost block of row span ``k``."""
+        if self.cached is not None:
+            return self.cached[k]
+        s, t = self.spans[k]
+        return _cost_block(self.a[s:t], self.b, self.p)
+
+    def update_f(self, e: float) -> float:
+        """f-step; returns the L1 row-marginal error of the plan *before* the step (free here)."""
+        f, g, n = self.f, self.g, self.n
+        err = 0.0
+        for k, (s, t) in enumerate(self.spans):
+            lse = _lse_rows((g[None, :] - self.cost(k)) / e + self.log_b)
+            err += float(np.abs(np.exp(self.log_a + f[s:t] / e + lse) - 1.0 / n).sum())
+            f[s:t] = -e * lse
+        return err
+
+    def update_g(self, e: float) -> None:
+        """g-step, with a running column log-sum-exp over the row blocks."""
+        col_max = np.full(self.m, -np.inf)
+        col_sum = np.zeros(self.m)
+        for k, (s, t) in enumerate(self.spans):
+            x = (self.f[s:t, None] - self.cost(k)) / e + self.log_a
+            new_max = np.maximum(col_max, x.max(axis=0))
+            col_sum = col_sum * np.exp(col_max - new_max) + np.exp(x - new_max[None, :]).sum(axis=0)
+            col_max = new_max
+        self.g[:] = -e * (col_max + np.log(col_sum))
+
+    def solve(self, schedule: list[float], max_iter: int, tol: float) -> tuple[int, float]:
+        """Run the schedule (warm-started potentials); returns (iterations, last marginal error)."""
+        it_total = 0
+        err = np.inf
+        for k, e in enumerate(schedule):
+            last = k == len(schedule) - 1
+            for it in range(max_iter if last else SINKHORN["stage_iters"]):
+                err = self.update_f(e)
+                if last and it > 0 and err < tol:
+                    break  # the plan after the previous g-step already met the tolerance
+                self.update_g(e)
+                it_total += 1
+        return it_total, err
+
+    def transport_cost(self, e: float) -> float:
+        """<P, C> of the plan of the current potentials at regularisation ``e``."""
+        total = 0.0
+        for k, (s, t) in enumerate(self.spans):
+            c = self.cost(k)
+            lp = (self.f[s:t, None] + self.g[None, :] - c) / e + self.log_a + self.log_b
+            total += float((np.exp(lp) * c).sum())
+        return total

@@ -118,8 +118,13 @@ def garment_files(folder: str | Path, prefer: str = "obj") -> dict[str, Path | N
     }
 
 
+# a folder holding <folder name><suffix> for one of these is a garment folder even without its spec
+MESH_SUFFIXES = ("_boxmesh.obj", "_boxmesh.ply", "_sim.obj", "_sim.ply", "_sim_segmentation.txt")
+
+
 def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
-    """Every folder under ``root`` (itself included) holding ``<folder name>_specification.json``.
+    """Every folder under ``root`` (itself included) holding ``<folder name>_specification.json``
+    or one of the garment's meshes (:data:`MESH_SUFFIXES`; its row then says the spec is missing).
 
     Works for flat layouts and for GarmentCodeData's
     ``garments_5000_<k>/default_body/data/<name>/``. Hidden folders (``.staging`` of a build
@@ -173,8 +178,8 @@ def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
             dirnames[:] = keep
             if d != root and not os.access(d, os.R_OK | os.X_OK):
                 found.append(d)  # listed but not enterable: its entries cannot be read
-            if spec_name in filenames:
-                found.append(d)
+            if spec_name in filenames or any(f"{d.name}{x}" in filenames for x in MESH_SUFFIXES):
+                found.append(d)  # meshes without their spec: a garment that lost it (missing_file), not silence
             else:  # outside garment folders, a dangling link may have been one: record it
                 found.extend(d / n for n in filenames if not n.startswith(".") and os.path.islink(d / n)
                              and not os.path.exists(d / n))

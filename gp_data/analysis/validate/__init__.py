@@ -5,7 +5,7 @@ Passes, cheapest first, one module each:
 1. **Integrity** (:mod:`.integrity`, every garment, every shard): files, hashes, schemas, every
    row accounted for, finite values, splits, statistics. Its :class:`~.common.ValidationState`
    feeds the other passes.
-2. **Patterns** (:mod:`gp_data.analysis.pattern_checks`): the pattern tables.
+2. **Patterns** (:mod:`.patterns`): the pattern tables.
 3. **Content figures** (:mod:`.figures`): distributions from the manifest tables.
 4. **Geometry and recovery** (:mod:`.geometry_checks`) on a seeded sample of ok garments.
 
@@ -21,7 +21,6 @@ import time
 
 import numpy as np
 
-from gp_data.analysis.pattern_checks import check_patterns
 from gp_data.analysis.report import write_html
 from gp_data.analysis.validate.common import READ_ERRORS, ValidationState
 from gp_data.analysis.validate.figures import content_figures
@@ -32,6 +31,7 @@ from gp_data.analysis.validate.geometry_checks import (
     read_particles,
 )
 from gp_data.analysis.validate.integrity import check_integrity
+from gp_data.analysis.validate.patterns import check_patterns
 from gp_data.dataset.io import write_bytes
 from gp_data.dataset.storage import local_dataset
 from gp_data.errors import GPDataError

@@ -2,6 +2,8 @@
 recomputed statistics; :mod:`.integrity` runs them shard by shard."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -76,14 +78,33 @@ class Accumulator:
         self.st_nonfinite: set[str] = set()
 
 
-def check_shard_content(chk: Checks, shard: str, t, m: Manifest, pidx: PanelIndex | None,
-                         panels_ok: np.ndarray, acc: Accumulator) -> None:
-    """All row-level checks of one shard's columns (vectorised over rows).
+@dataclass
+class ShardRuns:
+    """One decoded shard split into its garment runs (what every row-level check reads).
 
-    Longer than the others on purpose: every check reuses the same decoded columns and run
-    boundaries, and splitting it would pass a dozen arrays between the pieces.
+    starts, lens : (r,) int64 first row and length of each run of equal ``garment`` values
+    names : r garment names; gi : (r,) int64 manifest row of each run (-1: unknown name)
+    same : (r,) bool the run is exactly the manifest's garment (shard, offset, count agree)
+    run_of_row : (n_rows,) int64 run of each row; cols : the float value columns present
     """
-    n_rows = t.num_rows
+
+    shard: str
+    t: pa.Table
+    starts: np.ndarray
+    lens: np.ndarray
+    names: list
+    gi: np.ndarray
+    same: np.ndarray
+    run_of_row: np.ndarray
+    cols: dict
+
+    def runs_with(self, bad: np.ndarray) -> np.ndarray:
+        """(r,) int64: rows flagged in ``bad`` (n_rows,) per run."""
+        return np.add.reduceat(bad.astype(np.int64), self.starts)
+
+
+def _runs(chk: Checks, shard: str, t, m: Manifest) -> ShardRuns:
+    """The shard's garment runs against the manifest (naming every mismatch)."""
     starts, lens, names = shard_runs(t.column("garment"))
     exp = np.flatnonzero((m.shard == shard) & (m.n_particles > 0))
     exp = exp[np.argsort(m.row_offset[exp], kind="stable")]
@@ -96,113 +117,135 @@ def check_shard_content(chk: Checks, shard: str, t, m: Manifest, pidx: PanelInde
     same = (gi >= 0)
     same[same] &= (m.shard[gi[same]] == shard) & (m.row_offset[gi[same]] == starts[same]) \
         & (m.n_particles[gi[same]] == lens[same])
-    acc.seen[gi[same]] = True
-    acc.rows += n_rows
-    if n_rows == 0:
-        return
     run_of_row = np.repeat(np.arange(len(starts)), lens)
-    # statistics over the ok train rows (compared with dataset.json stats after the pass)
-    gsafe = np.maximum(gi, 0)
-    train_run = same & (m.status[gsafe] == "ok") & (m.split[gsafe] == "train")
-    train_row = train_run[run_of_row]
+    cols = {c: column(t.column(c)) for c in FLOATS if c in t.column_names}
+    return ShardRuns(shard, t, starts, lens, names, gi, same, run_of_row, cols)
+
+
+def check_shard_content(chk: Checks, shard: str, t, m: Manifest, pidx: PanelIndex | None,
+                         panels_ok: np.ndarray, acc: Accumulator) -> None:
+    """All row-level checks of one shard's columns (vectorised over rows), in this order: runs
+    against the manifest, statistics, nulls and finite values, boundary, counts and boxes, panel
+    index (and the per-panel figures)."""
+    sr = _runs(chk, shard, t, m)
+    acc.seen[sr.gi[sr.same]] = True
+    acc.rows += t.num_rows
+    if t.num_rows == 0:
+        return
+    _accumulate_stats(sr, m, acc)
+    _check_finite(chk, sr)
+    b = _check_boundary(chk, sr)
+    _check_counts_and_boxes(chk, sr, b, m)
+    _check_panel_index(chk, sr, m, pidx, panels_ok, acc)
+
+
+def _accumulate_stats(sr: ShardRuns, m: Manifest, acc: Accumulator) -> None:
+    """Statistics over the ok train rows (compared with dataset.json stats after the pass)."""
+    gsafe = np.maximum(sr.gi, 0)
+    train_run = sr.same & (m.status[gsafe] == "ok") & (m.split[gsafe] == "train")
+    train_row = train_run[sr.run_of_row]
     n_train = int(train_row.sum())
-    if n_train:
-        acc.st_n += n_train
-        for k, c in enumerate(VALUE_COLUMNS):
-            a = column(t.column(c))[train_row].astype(np.float64)
-            if not np.isfinite(a).all():
-                acc.st_nonfinite.add(c)
-                a = a[np.isfinite(a)]
-            if len(a):
-                acc.st_sum[k] += a.sum()
-                acc.st_sq[k] += np.einsum("i,i->", a, a)  # not np.dot: BLAS threads cost more than they win here
-                acc.st_lo[k] = min(acc.st_lo[k], a.min())
-                acc.st_hi[k] = max(acc.st_hi[k], a.max())
+    if not n_train:
+        return
+    acc.st_n += n_train
+    for k, c in enumerate(VALUE_COLUMNS):
+        a = column(sr.t.column(c))[train_row].astype(np.float64)
+        if not np.isfinite(a).all():
+            acc.st_nonfinite.add(c)
+            a = a[np.isfinite(a)]
+        if len(a):
+            acc.st_sum[k] += a.sum()
+            acc.st_sq[k] += np.einsum("i,i->", a, a)  # not np.dot: BLAS threads cost more than they win here
+            acc.st_lo[k] = min(acc.st_lo[k], a.min())
+            acc.st_hi[k] = max(acc.st_hi[k], a.max())
 
-    def runs_with(bad: np.ndarray) -> np.ndarray:
-        return np.add.reduceat(bad.astype(np.int64), starts)
 
-    def name_of(r: int) -> str:
-        return names[r]
-
-    # --- nulls / finite -------------------------------------------------------------------
+def _check_finite(chk: Checks, sr: ShardRuns) -> None:
+    """No nulls in any column, no NaN/inf in the float columns (naming garment and first row)."""
+    shard, t, starts, lens, cols = sr.shard, sr.t, sr.starts, sr.lens, sr.cols
     for c in t.column_names:
         nc = t.column(c).null_count
         if nc:
             chk.fail("finite", f"{shard}: column {c!r} holds {nc} nulls")
-    cols = {c: column(t.column(c)) for c in FLOATS if c in t.column_names}
-    nonfinite = np.zeros(n_rows, dtype=bool)
+    nonfinite = np.zeros(t.num_rows, dtype=bool)
     which = []
     for c, a in cols.items():
         bad = ~np.isfinite(a)
         if bad.any():
             which.append(c)
             nonfinite |= bad
-    if nonfinite.any():
-        per = runs_with(nonfinite)
-        for r in np.flatnonzero(per):
-            rows = np.flatnonzero(nonfinite[starts[r]:starts[r] + lens[r]])
-            bad_cols = [c for c in which if not np.isfinite(cols[c][starts[r] + rows]).all()]
-            chk.fail("finite", f"{shard}: garment {name_of(r)!r} has {per[r]} rows with NaN/inf in "
-                     f"{'/'.join(bad_cols)} (first at shard row {starts[r] + rows[0]})", name_of(r))
+    if not nonfinite.any():
+        return
+    per = sr.runs_with(nonfinite)
+    for r in np.flatnonzero(per):
+        rows = np.flatnonzero(nonfinite[starts[r]:starts[r] + lens[r]])
+        bad_cols = [c for c in which if not np.isfinite(cols[c][starts[r] + rows]).all()]
+        chk.fail("finite", f"{shard}: garment {sr.names[r]!r} has {per[r]} rows with NaN/inf in "
+                 f"{'/'.join(bad_cols)} (first at shard row {starts[r] + rows[0]})", sr.names[r])
 
-    # --- boundary only 0/1 ----------------------------------------------------------------
-    bcol = t.column("boundary")
+
+def _check_boundary(chk: Checks, sr: ShardRuns) -> np.ndarray:
+    """``boundary`` only 0/1; returns it as (n_rows,) bool."""
+    bcol = sr.t.column("boundary")
     if pa.types.is_boolean(bcol.type):
-        b = column(bcol).astype(bool)
-    else:
-        raw = column(bcol)
-        bad = ~np.isin(raw, (0, 1))
-        if bad.any():
-            per = runs_with(bad)
-            for r in np.flatnonzero(per):
-                chk.fail("boundary", f"{shard}: garment {name_of(r)!r} has {per[r]} boundary values outside {{0, 1}}",
-                         name_of(r))
-        b = raw == 1
+        return column(bcol).astype(bool)
+    raw = column(bcol)
+    bad = ~np.isin(raw, (0, 1))
+    if bad.any():
+        per = sr.runs_with(bad)
+        for r in np.flatnonzero(per):
+            chk.fail("boundary", f"{sr.shard}: garment {sr.names[r]!r} has {per[r]} boundary values outside {{0, 1}}",
+                     sr.names[r])
+    return raw == 1
 
-    # --- per-garment counts and boxes against the manifest --------------------------------
+
+def _check_counts_and_boxes(chk: Checks, sr: ShardRuns, b: np.ndarray, m: Manifest) -> None:
+    """Per-garment boundary counts and bounding boxes against the manifest."""
+    gi, same, starts, names = sr.gi, sr.same, sr.starts, sr.names
     nb = np.add.reduceat(b.astype(np.int64), starts)
-    sel = np.flatnonzero(same & (nb != m.n_boundary[np.maximum(gi, 0)]))
-    for r in sel:
-        chk.fail("counts", f"garment {name_of(r)!r}: garments.parquet n_boundary = {m.n_boundary[gi[r]]}, "
-                 f"{shard} holds {nb[r]} boundary rows", name_of(r))
-    for c, a in cols.items():
+    for r in np.flatnonzero(same & (nb != m.n_boundary[np.maximum(gi, 0)])):
+        chk.fail("counts", f"garment {names[r]!r}: garments.parquet n_boundary = {m.n_boundary[gi[r]]}, "
+                 f"{sr.shard} holds {nb[r]} boundary rows", names[r])
+    for c, a in sr.cols.items():
         lo = np.fmin.reduceat(a, starts).astype(np.float64)  # fmin: a NaN is the finite check's business
         hi = np.fmax.reduceat(a, starts).astype(np.float64)
         for tag, val in (("min", lo), ("max", hi)):
             ref = m.bbox[f"{c}_{tag}"][np.maximum(gi, 0)]
             bad = same & ~(np.abs(val - ref) <= BBOX_TOL_CM)
             for r in np.flatnonzero(bad):
-                chk.fail("counts", f"garment {name_of(r)!r}: garments.parquet {c}_{tag} = {ref[r]:.6g} cm, "
-                         f"its rows give {val[r]:.6g} cm", name_of(r))
+                chk.fail("counts", f"garment {names[r]!r}: garments.parquet {c}_{tag} = {ref[r]:.6g} cm, "
+                         f"its rows give {val[r]:.6g} cm", names[r])
 
-    # --- panel index ----------------------------------------------------------------------
-    panel = column(t.column("panel")).astype(np.int64)
+
+def _check_panel_index(chk: Checks, sr: ShardRuns, m: Manifest, pidx: PanelIndex | None,
+                       panels_ok: np.ndarray, acc: Accumulator) -> None:
+    """``panel`` in [0, n_panels); per-panel particle counts and uv boxes into ``acc``."""
+    gi, starts, lens = sr.gi, sr.starts, sr.lens
+    panel = column(sr.t.column("panel")).astype(np.int64)
     npan = np.where(gi >= 0, m.n_panels[np.maximum(gi, 0)], np.iinfo(np.int64).max)
-    npan_row = npan[run_of_row]
-    bad = (panel < 0) | (panel >= npan_row)
+    bad = (panel < 0) | (panel >= npan[sr.run_of_row])
     if bad.any():
-        per = runs_with(bad)
+        per = sr.runs_with(bad)
         for r in np.flatnonzero(per):
             seg = panel[starts[r]:starts[r] + lens[r]]
-            chk.fail("panel_index", f"garment {name_of(r)!r}: {per[r]} rows of {shard} have a panel index outside "
-                     f"[0, {npan[r]}) (seen {int(seg.min())}..{int(seg.max())})", name_of(r))
-    if pidx is not None:
-        # global panels.parquet row of every particle (only garments whose panel table is sound)
-        usable = same & panels_ok[np.maximum(gi, 0)] & (gi >= 0)
-        base = np.where(usable, pidx.start[np.maximum(gi, 0)], -1)
-        base_row = base[run_of_row]
-        keep = (base_row >= 0) & ~bad
-        prow = pidx.order[base_row[keep] + panel[keep]]
-        acc.panel_count += np.bincount(prow, minlength=len(acc.panel_count))
-        u, v = cols.get("u"), cols.get("v")
-        if u is not None and v is not None:
-            uk, vk = u[keep].astype(np.float64), v[keep].astype(np.float64)
-            fin = np.isfinite(uk) & np.isfinite(vk)
-            np.minimum.at(acc.panel_box[:, 0], prow[fin], uk[fin])
-            np.maximum.at(acc.panel_box[:, 1], prow[fin], uk[fin])
-            np.minimum.at(acc.panel_box[:, 2], prow[fin], vk[fin])
-            np.maximum.at(acc.panel_box[:, 3], prow[fin], vk[fin])
+            chk.fail("panel_index", f"garment {sr.names[r]!r}: {per[r]} rows of {sr.shard} have a panel index "
+                     f"outside [0, {npan[r]}) (seen {int(seg.min())}..{int(seg.max())})", sr.names[r])
+    if pidx is None:
+        return
+    # global panels.parquet row of every particle (only garments whose panel table is sound)
+    usable = sr.same & panels_ok[np.maximum(gi, 0)] & (gi >= 0)
+    base_row = np.where(usable, pidx.start[np.maximum(gi, 0)], -1)[sr.run_of_row]
+    keep = (base_row >= 0) & ~bad
+    prow = pidx.order[base_row[keep] + panel[keep]]
+    acc.panel_count += np.bincount(prow, minlength=len(acc.panel_count))
+    u, v = sr.cols.get("u"), sr.cols.get("v")
+    if u is not None and v is not None:
+        uk, vk = u[keep].astype(np.float64), v[keep].astype(np.float64)
+        fin = np.isfinite(uk) & np.isfinite(vk)
+        np.minimum.at(acc.panel_box[:, 0], prow[fin], uk[fin])
+        np.maximum.at(acc.panel_box[:, 1], prow[fin], uk[fin])
+        np.minimum.at(acc.panel_box[:, 2], prow[fin], vk[fin])
+        np.maximum.at(acc.panel_box[:, 3], prow[fin], vk[fin])
 
 
 def check_stats(chk: Checks, stats: dict, acc: Accumulator, with_rows: np.ndarray, m: Manifest) -> None:
@@ -245,7 +288,8 @@ def check_stats(chk: Checks, stats: dict, acc: Accumulator, with_rows: np.ndarra
                 continue
             w, g = want[key][k], got[key][k]
             if not abs(w - g) <= tol[key] * max(1.0, abs(g)):
-                chk.fail("stats", f"dataset.json stats.{key}[{c}] = {w!r}, the ok train rows give {g!r}")
+                chk.fail("stats", f"dataset.json stats.{key}[{c}] = {float(w)!r}, the ok train rows give "
+                         f"{float(g)!r}")
     skipped = sorted(acc.st_nonfinite)
     chk.note("stats", f"mean/std/min/max of {n} ok train rows match dataset.json"
              + (f" (not compared for {', '.join(skipped)}: non-finite values)" if skipped else ""))

@@ -1,4 +1,4 @@
-"""``gpdata validate``'s checks of the pattern tables (patterns.parquet, stitches.parquet).
+"""The patterns pass of ``gpdata validate``: checks of the pattern tables (patterns.parquet, stitches.parquet).
 
 Integrity (every garment): one pattern row per ok garment in build order, panel names and counts
 equal panels.parquet's, finite tensor, zero padding, closed edge loops, stitch flags and tags
@@ -12,6 +12,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from gp_data.analysis.validate.common import READ_ERRORS
+from gp_data.analysis.validate.geometry_checks import read_particles
+from gp_data.errors import GPDataError
+from gp_data.pattern.curves import panel_outline
+from gp_data.pattern.table import read_patterns, read_stitches
+from gp_data.pattern.tensor import DX, STITCH, TAG, VALID, decode_pattern
+from gp_data.records import Placement
 
 # boundary particles lie on the exact outline (float32 storage, ~1e-5 cm); 0.05 cm leaves room
 # for the outline sampled at 0.02 cm (nearest-sample distance <= 0.01 cm) and the fitted shift
@@ -34,11 +43,6 @@ def outline_residual(tensor: np.ndarray, panel: int, uv_boundary: np.ndarray, pl
     uv_boundary : (k, 2) packed (u, v) cm of the panel's boundary particles
     placement : records.Placement of the panel (panels.parquet)
     """
-    from scipy.spatial import cKDTree
-
-    from gp_data.pattern.curves import panel_outline
-    from gp_data.pattern.tensor import decode_pattern
-
     t = np.zeros_like(tensor)
     t[0] = tensor[panel]
     pat = decode_pattern(t)
@@ -67,10 +71,6 @@ def check_patterns(dataset_dir, state, checks: dict, failures: list, sample: int
     state : :func:`gp_data.analysis.validate.check_integrity`'s state (info, manifest, panels)
     sample : garments for the outline check (seeded; 0 = every ok garment)
     """
-    from gp_data.errors import GPDataError
-    from gp_data.pattern.table import read_patterns, read_stitches
-    from gp_data.pattern.tensor import DX, STITCH, TAG, VALID
-
     root = Path(dataset_dir)
     info = state.info or {}
     for n in ("patterns", "pattern_outlines"):
@@ -86,26 +86,39 @@ def check_patterns(dataset_dir, state, checks: dict, failures: list, sample: int
         _fail(checks, failures, "patterns", f"unreadable pattern tables: {exc}")
         _fail(checks, failures, "pattern_outlines", "not run: unreadable pattern tables")
         return
-    m, pt = state.manifest, state.panels
-    names = d["garment"]
-    tens = d["tensor"]
+    m = state.manifest
     if m is not None:
         ok_names = [str(g) for g, s in zip(m.garment, m.status) if s == "ok"]
-        if names != ok_names:
-            _fail(checks, failures, "patterns", f"patterns.parquet lists {len(names)} garments, the manifest "
+        if d["garment"] != ok_names:
+            _fail(checks, failures, "patterns", f"patterns.parquet lists {len(d['garment'])} garments, the manifest "
                   f"{len(ok_names)} ok garments (or another order)")
+    panel_names, placements = _panel_table(state.panels)
+    finite = _check_tensors(d, st, panel_names, checks, failures)
+    if m is None:
+        _fail(checks, failures, "pattern_outlines", "not run: manifest unreadable")
+        return
+    _check_outlines(root, m, d, finite, placements, checks, failures, sample, seed)
+
+
+def _panel_table(pt) -> tuple[dict, dict]:
+    """panels.parquet as ({garment: [panel names]}, {(garment, panel): Placement}); empty without it."""
     panel_names: dict = {}
     placements: dict = {}
-    if pt is not None:
-        from gp_data.records import Placement
+    if pt is None:
+        return panel_names, placements
+    cols = {c: pt.column(c).to_pylist() for c in ("garment", "panel", "name", "side", "angle", "tx", "ty",
+                                                    "mirror", "tree_path")}
+    for k in range(pt.num_rows):
+        g = cols["garment"][k]
+        panel_names.setdefault(g, []).append(cols["name"][k])
+        placements[(g, cols["panel"][k])] = Placement(cols["side"][k], cols["angle"][k], cols["tx"][k],
+                                                      cols["ty"][k], cols["mirror"][k], cols["tree_path"][k])
+    return panel_names, placements
 
-        cols = {c: pt.column(c).to_pylist() for c in ("garment", "panel", "name", "side", "angle", "tx", "ty",
-                                                        "mirror", "tree_path")}
-        for k in range(pt.num_rows):
-            g = cols["garment"][k]
-            panel_names.setdefault(g, []).append(cols["name"][k])
-            placements[(g, cols["panel"][k])] = Placement(cols["side"][k], cols["angle"][k], cols["tx"][k],
-                                                          cols["ty"][k], cols["mirror"][k], cols["tree_path"][k])
+
+def _check_tensors(d: dict, st, panel_names: dict, checks: dict, failures: list) -> np.ndarray:
+    """The ``patterns`` check over every tensor; returns (g,) bool: the tensor is finite."""
+    names, tens = d["garment"], d["tensor"]
     finite = np.isfinite(tens).all(axis=(1, 2, 3))
     for i in np.flatnonzero(~finite):
         _fail(checks, failures, "patterns", f"garment {names[i]!r}: pattern tensor holds NaN or inf", names[i])
@@ -130,28 +143,39 @@ def check_patterns(dataset_dir, state, checks: dict, failures: list, sample: int
             _fail(checks, failures, "patterns", f"garment {g!r}: {int(pv[i].sum())} valid panels, "
                   f"{len(d['panel_names'][i])} names", g)
         rows = st.filter(np.asarray(st_g == g)) if len(st_g) else st
-        n_st = rows.num_rows
-        if n_st != int(d["n_stitches"][i]) or 2 * n_st != int(stitched[i].sum()):
-            _fail(checks, failures, "patterns", f"garment {g!r}: {n_st} stitches in stitches.parquet, "
-                  f"{int(stitched[i].sum())} stitched edges in the tensor", g)
-            continue
-        if n_st:
-            a = (rows.column("panel_a").to_numpy(), rows.column("edge_a").to_numpy() + 1)
-            b = (rows.column("panel_b").to_numpy(), rows.column("edge_b").to_numpy() + 1)
-            ta, tb = tens[i][a][:, TAG], tens[i][b][:, TAG]
-            if not (stitched[i][a[0], a[1] - 1].all() and stitched[i][b[0], b[1] - 1].all()) or \
-                    np.abs(ta - tb).max() > 1e-3:
-                _fail(checks, failures, "patterns", f"garment {g!r}: stitches.parquet disagrees with the tensor's "
-                      "stitch flags or tags", g)
+        _check_stitches(g, tens[i], rows, int(d["n_stitches"][i]), stitched[i], checks, failures)
     if checks["patterns"]["ok"]:
         checks["patterns"]["message"] = (f"{len(names)} pattern tensors: finite, zero-padded, closed loops, panels "
                                          f"as panels.parquet, {st.num_rows} stitches paired")
-    # --- outlines vs particles (sampled) ------------------------------------------------------
-    if m is None:
-        _fail(checks, failures, "pattern_outlines", "not run: manifest unreadable")
-        return
-    from gp_data.analysis.validate import READ_ERRORS, read_particles
+    return finite
 
+
+def _check_stitches(g: str, tensor: np.ndarray, rows, n_stitches: int, stitched: np.ndarray, checks: dict,
+                    failures: list) -> None:
+    """One garment's stitches.parquet rows agree with its tensor's stitch flags and tags.
+
+    tensor : (M_MAX, E_MAX + 1, D); stitched : (M_MAX, E_MAX) bool, the tensor's stitched edges
+    """
+    n_st = rows.num_rows
+    if n_st != n_stitches or 2 * n_st != int(stitched.sum()):
+        _fail(checks, failures, "patterns", f"garment {g!r}: {n_st} stitches in stitches.parquet, "
+              f"{int(stitched.sum())} stitched edges in the tensor", g)
+        return
+    if not n_st:
+        return
+    a = (rows.column("panel_a").to_numpy(), rows.column("edge_a").to_numpy() + 1)
+    b = (rows.column("panel_b").to_numpy(), rows.column("edge_b").to_numpy() + 1)
+    ta, tb = tensor[a][:, TAG], tensor[b][:, TAG]
+    if not (stitched[a[0], a[1] - 1].all() and stitched[b[0], b[1] - 1].all()) or np.abs(ta - tb).max() > 1e-3:
+        _fail(checks, failures, "patterns", f"garment {g!r}: stitches.parquet disagrees with the tensor's "
+              "stitch flags or tags", g)
+
+
+def _check_outlines(root: Path, m, d: dict, finite: np.ndarray, placements: dict, checks: dict, failures: list,
+                    sample: int, seed: int) -> None:
+    """The ``pattern_outlines`` check on a seeded sample of ok garments (0: all of them)."""
+    names, tens = d["garment"], d["tensor"]
+    pv = tens[:, :, 0, VALID] > 0.5
     ok_idx = np.flatnonzero(m.status == "ok")
     rng = np.random.default_rng(seed)
     pick = ok_idx if sample <= 0 or sample >= len(ok_idx) else np.sort(rng.choice(ok_idx, sample, replace=False))
@@ -167,7 +191,8 @@ def check_patterns(dataset_dir, state, checks: dict, failures: list, sample: int
         except READ_ERRORS + (GPDataError,):
             continue  # the integrity pass reports unreadable shards
         uv = parts.uv.astype(np.float64)
-        b, pan = parts.boundary, parts.panel
+        # non-finite rows are the integrity pass's ``finite`` failure; they have no distance to an outline
+        b, pan = parts.boundary & np.isfinite(uv).all(axis=1), parts.panel
         for k in range(int(pv[where[g]].sum())):
             pl = placements.get((g, k))
             sel = b & (pan == k)

@@ -1,0 +1,366 @@
+"""Issue 16's attack run: more than 100 kinds of bad or odd garment folders mixed with good real garments.
+
+Builds the good garments alone, then the same garments mixed with the attack corpus (the hostile
+corpus of tests/hostile_inputs.py, the broken-input corpus of tests/test_errors.py, file-level and
+spec-level mutations generated here, permission cases, folder-level links, heavy cases, identical
+copies of good garments sorting first), through the CLI (as an unprivileged child when run as
+root, so permission errors are real). Checks and prints:
+
+- every input folder has exactly one row; no ``internal_error``; no traceback on stderr;
+- the good garments' rows (every column but their address: shard, row_offset, row_group),
+  particles, panel rows and splits equal those of the good-only build;
+- each heavy case (``units_in_meter`` 0.01 and 1) fails with a category, and how fast
+  (``process_garment`` in this process);
+- two concurrent builds into one folder: the second refuses at once naming the holder.
+
+Usage::
+
+    python benchmarks/attack_run.py            # ~42 good garments (needs ../shared/data)
+    python benchmarks/attack_run.py --good 12  # fewer good garments, quicker
+
+Figures go to docs/guarantees.md. Timings are upper bounds on a shared machine.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+import broken_inputs as bi  # noqa: E402
+import hostile_inputs as hi  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+import test_errors as te  # noqa: E402
+
+from gp_data.dataset.reader import read_garment, read_info  # noqa: E402
+from gp_data.stages.particles import process_garment  # noqa: E402
+
+SHARED = REPO.parent / "shared" / "data"
+ADDRESS = {"shard", "row_offset", "row_group"}
+
+
+# ----------------------------------------------------------------------------- the corpus
+def _rename(folder: Path, new: str) -> Path:
+    """Rename a garment folder and its files' name prefix (a garment is found by its folder name)."""
+    old = folder.name
+    for f in folder.iterdir():
+        if f.name.startswith(old):
+            f.rename(folder / (new + f.name[len(old):]))
+    dst = folder.with_name(new)
+    folder.rename(dst)
+    return dst
+
+
+def _file_mutations() -> list:
+    """One make(tmp) per (input file of the draped shirt, way of spoiling it)."""
+    files = sorted(f.name[len(hi.SHIRT):] if f.name.startswith(hi.SHIRT) else "/" + f.name
+                   for f in (bi.DATA / "sim" / hi.SHIRT).iterdir())
+    ways = {
+        "empty": lambda p: p.write_bytes(b""),
+        "garbage": lambda p: p.write_bytes(bytes((i * 7919 + 13) % 256 for i in range(4096))),
+        "zeros": lambda p: p.write_bytes(bytes(4096)),
+        "halved": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]),
+        "utf16": lambda p: p.write_bytes(p.read_bytes().decode("latin-1").encode("utf-16")),
+    }
+    makes = []
+    for suffix in files:
+        for way, fn in ways.items():
+            def make(tmp, suffix=suffix, fn=fn):
+                g = hi._sim(tmp)
+                fn(g / suffix[1:] if suffix.startswith("/") else bi.path_of(g, suffix))
+                return g
+            make.__name__ = f"{way}{suffix.replace('/', '_').replace('.', '_')}"
+            makes.append(make)
+    return makes
+
+
+def _spec_mutations() -> list:
+    """Wrong types, empty collections and out-of-range references in the specification."""
+    def panel(d):
+        return bi.first_panel(d)
+
+    edits = {
+        "units_string": lambda d: d["properties"].__setitem__("units_in_meter", "100"),
+        "units_null": lambda d: d["properties"].__setitem__("units_in_meter", None),
+        "units_nan": lambda d: d["properties"].__setitem__("units_in_meter", float("nan")),
+        "units_missing": lambda d: d["properties"].pop("units_in_meter"),
+        "properties_list": lambda d: d.__setitem__("properties", []),
+        "pattern_null": lambda d: d.__setitem__("pattern", None),
+        "no_panels": lambda d: d["pattern"].__setitem__("panels", {}),
+        "panels_list": lambda d: d["pattern"].__setitem__("panels", []),
+        "stitches_dict": lambda d: d["pattern"].__setitem__("stitches", {}),
+        "vertices_empty": lambda d: panel(d).__setitem__("vertices", []),
+        "vertex_strings": lambda d: panel(d)["vertices"].__setitem__(0, ["a", "b"]),
+        "vertex_3d": lambda d: panel(d)["vertices"].__setitem__(0, [1.0, 2.0, 3.0]),
+        "edges_empty": lambda d: panel(d).__setitem__("edges", []),
+        "edge_endpoint_out_of_range": lambda d: panel(d)["edges"][0].__setitem__("endpoints", [0, 10**6]),
+        "edge_negative_endpoint": lambda d: panel(d)["edges"][0].__setitem__("endpoints", [-1, 0]),
+        "translation_short": lambda d: panel(d).__setitem__("translation", [1.0]),
+        "rotation_strings": lambda d: panel(d).__setitem__("rotation", ["x", "y", "z"]),
+        "stitch_edge_out_of_range": lambda d: d["pattern"]["stitches"][0][0].__setitem__("edge", 999),
+        "stitch_one_side": lambda d: d["pattern"]["stitches"].__setitem__(0, d["pattern"]["stitches"][0][:1]),
+        "top_level_list": lambda d: (d.clear(), d.__setitem__("x", [])),
+    }
+    makes = []
+    for name, fn in edits.items():
+        def make(tmp, fn=fn):
+            g = hi._sim(tmp)
+            bi.edit_spec(g, fn)
+            return g
+        make.__name__ = f"spec_{name}"
+        makes.append(make)
+
+    def spec_is_array(tmp):
+        g = hi._sim(tmp)
+        bi.path_of(g, hi.SPEC).write_text("[1, 2, 3]")
+        return g
+
+    def spec_bom(tmp):
+        g = hi._sim(tmp)
+        p = bi.path_of(g, hi.SPEC)
+        p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+        return g
+
+    return makes + [spec_is_array, spec_bom]
+
+
+def _heavy() -> list:
+    def units_0_01(tmp):
+        g = bi.copy_garment(tmp, hi.SPEC_ONLY, "specs")
+        bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", 0.01))
+        return g
+
+    def units_1_draped(tmp):
+        g = hi._sim(tmp)
+        bi.edit_spec(g, lambda d: d["properties"].__setitem__("units_in_meter", 1))
+        return g
+
+    return [units_0_01, units_1_draped]
+
+
+def _broken(corrupt):
+    def make(tmp):
+        g = bi.copy_garment(tmp)
+        corrupt(g)
+        return g
+    make.__name__ = corrupt.__name__
+    return make
+
+
+def corpus() -> list:
+    """Every make(tmp) -> garment folder of the run, each a distinct kind."""
+    makes = [c[0] for c in hi.CASES] + [_broken(c[0]) for c in te.CASES]
+    makes += _file_mutations() + _spec_mutations() + _heavy()
+    names = [m.__name__ for m in makes]
+    dup = [n for n, k in Counter(names).items() if k > 1]
+    assert not dup, dup
+    return makes
+
+
+def _permission_cases(root: Path) -> tuple[list[tuple[Path, int]], list[str]]:
+    """Folders without read or execute permission, inside an unreadable parent, an unreadable spec
+    and an unreadable design_params.yaml. Returns (chmods to apply, row ids)."""
+    cases = {}
+    for name in ("no_read", "no_exec", "parent", "spec", "caption"):
+        cases[name] = _rename(bi.copy_garment(root / "perm" / name, "rand_033UAN6C0K", "specs"), f"p_{name}")
+    bi.path_of(cases["spec"], hi.SPEC).chmod(0)
+    bi.path_of(cases["caption"], "_design_params.yaml").chmod(0)
+    chmods = [(cases["no_read"], 0o300), (cases["no_exec"], 0o600), (root / "perm" / "parent", 0o000)]
+    return chmods, ["p_no_read", "p_no_exec", "parent", "p_spec", "p_caption"]
+
+
+def _links(root: Path, outside: Path) -> list[str]:
+    far = _rename(bi.copy_garment(outside, hi.SHIRT), "far_away")
+    (root / "links").mkdir()
+    (root / "links" / "far_away").symlink_to(far, target_is_directory=True)
+    (root / "links" / "gone").symlink_to(root / "nothing_here", target_is_directory=True)
+    (root / "links" / "loop").symlink_to(root, target_is_directory=True)
+    return ["far_away", "gone"]
+
+
+def good_sources(n: int) -> list[Path]:
+    """Up to ``n`` good real garments: tests/data, then ../shared/data (names unique)."""
+    seen, out = set(), []
+    roots = [bi.DATA / "sim", SHARED / "garmentcode-sim", bi.DATA / "specs", SHARED / "gcd-specs"]
+    for r in roots:
+        for f in sorted(r.iterdir()) if r.is_dir() else []:
+            if f.is_dir() and f.name not in seen and f.name != "rand_GTF0Q12Y8L":
+                seen.add(f.name)
+                out.append(f)
+    return out[:n]
+
+
+# ----------------------------------------------------------------------------- running
+def _drop_dac():
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+        if libc.prctl(24, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+
+def gpdata(*args, popen: bool = False):
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "gp_data.cli.main", *map(str, args)]
+    pre = _drop_dac if os.geteuid() == 0 else None
+    if popen:
+        return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=pre)
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, preexec_fn=pre)
+
+
+def make_mix(tmp: Path, goods: list[Path]) -> tuple[Path, Path, list[str], list, list[str]]:
+    """The good-only input root and the mixed one; returns (good root, mix root, expected ids,
+    chmods, attack kind names)."""
+    good_raw, mix = tmp / "good_raw", tmp / "mix_raw"
+    for g in goods:
+        shutil.copytree(g, good_raw / "good" / g.name)
+    shutil.copytree(good_raw, mix, symlinks=True)
+    ids = [g.name for g in goods]
+    kinds = []
+    for k, make in enumerate(corpus()):
+        work = mix / "attack" / f"k{k:03d}"
+        work.mkdir(parents=True)
+        ids.append(_rename(make(work), f"a{k:03d}_{make.__name__}").name)
+        kinds.append(make.__name__)
+    for k, g in enumerate(goods[:3]):  # identical copies that sort before the originals
+        ids.append(_rename(shutil.copytree(g, mix / "twins" / f"t{k}" / g.name), f"a_twin{k}").name)
+    kinds.append("identical_copy_sorting_first")
+    ids += _links(mix, tmp / "outside")
+    kinds += ["link_outside_root", "dangling_link", "link_loop"]
+    chmods, pids = _permission_cases(mix)
+    ids += pids
+    kinds += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params"]
+    return good_raw, mix, ids, chmods, kinds
+
+
+def compare_good(good_ds: Path, mix_ds: Path) -> list[str]:
+    """Differences between the good garments of the two builds (empty: identical)."""
+    ref = {r["garment"]: r for r in pq.read_table(good_ds / "garments.parquet").to_pylist()}
+    mix = {r["garment"]: r for r in pq.read_table(mix_ds / "garments.parquet").to_pylist()}
+    pa_, pb = (pq.read_table(d / "panels.parquet").to_pylist() for d in (good_ds, mix_ds))
+    diffs = []
+    for name, a in ref.items():
+        b = mix.get(name)
+        if b is None:
+            diffs.append(f"{name}: no row in the mixed build")
+            continue
+        cols = sorted(c for c in a if c not in ADDRESS and a[c] != b.get(c))
+        if cols:
+            diffs.append(f"{name}: columns {cols} differ")
+        if a["status"] == "ok" and not read_garment(good_ds, name).equals(read_garment(mix_ds, name)):
+            diffs.append(f"{name}: particles differ")
+        if [p for p in pa_ if p["garment"] == name] != [p for p in pb if p["garment"] == name]:
+            diffs.append(f"{name}: panel rows differ")
+    return diffs
+
+
+def heavy_seconds(tmp: Path) -> dict:
+    """Category and seconds of each heavy case, built alone in this process."""
+    out = {}
+    for make in _heavy() + [hi.memory_bomb_units]:
+        work = tmp / "heavy" / make.__name__
+        work.mkdir(parents=True)
+        g = make(work)
+        t0 = time.perf_counter()
+        r = process_garment(g)
+        out[make.__name__] = (r.status, r.category, round(time.perf_counter() - t0, 2))
+    return out
+
+
+def concurrent_builds(mix: Path, out: Path, chmods) -> dict:
+    """Two builds of the mixed root into one folder; the second starts once the first holds the lock."""
+    for p, mode in chmods:
+        p.chmod(mode)
+    try:
+        first = gpdata("build", mix, out, "--quiet", popen=True)
+        lock = out / ".gpdata.lock"
+        t0 = time.perf_counter()
+        while not (lock.exists() and lock.read_text()) and time.perf_counter() - t0 < 120:
+            time.sleep(0.02)
+        t1 = time.perf_counter()
+        second = gpdata("build", mix, out, "--quiet")
+        refuse_s = time.perf_counter() - t1
+        still_running = first.poll() is None
+        _, err1 = first.communicate()
+    finally:
+        for p, _ in chmods:
+            p.chmod(0o755)
+    return {"second_rc": second.returncode, "second_stderr": second.stderr.strip(), "refuse_s": round(refuse_s, 2),
+            "first_still_running": still_running, "first_rc": first.returncode,
+            "traceback": "Traceback" in err1 + second.stderr, "first_pid": first.pid}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--good", type=int, default=42, help="good real garments to mix in (default 42)")
+    ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
+    args = ap.parse_args()
+    tmp = args.keep or Path(tempfile.mkdtemp(prefix="gp_attack_"))
+    goods = good_sources(args.good)
+    good_raw, mix, ids, chmods, kinds = make_mix(tmp, goods)
+    print(f"corpus: {len(kinds)} kinds of attack, {len(goods)} good garments, {len(ids)} input folders")
+
+    t0 = time.perf_counter()
+    r_good = gpdata("build", good_raw, tmp / "good_ds", "--quiet")
+    t_good = time.perf_counter() - t0
+    for p, mode in chmods:
+        p.chmod(mode)
+    try:
+        t0 = time.perf_counter()
+        r_mix = gpdata("build", mix, tmp / "mix_ds", "--quiet")
+        t_mix = time.perf_counter() - t0
+    finally:
+        for p, _ in chmods:
+            p.chmod(0o755)
+    rows = pq.read_table(tmp / "mix_ds" / "garments.parquet").to_pylist()
+    got = Counter(r["garment"] for r in rows)
+    missing = sorted(set(ids) - set(got))
+    extra = sorted(set(got) - set(ids))
+    twice = sorted(g for g, k in got.items() if k > 1)
+    cats = Counter(r["category"] for r in rows if r["status"] != "ok")
+    attack = [r for r in rows if r["garment"].startswith(("a", "p_", "far_away", "gone", "parent"))
+              and r["garment"] not in {g.name for g in goods}]
+    print(f"good-only build: exit {r_good.returncode}, {t_good:.1f} s; mixed build: exit {r_mix.returncode}, "
+          f"{t_mix:.1f} s, {len(rows)} rows")
+    print(f"rows: missing {missing}, unexpected {extra}, twice {twice}")
+    print(f"statuses: {dict(Counter(r['status'] for r in rows))}; attack rows: "
+          f"{dict(Counter(r['status'] for r in attack))}")
+    print(f"categories ({len(cats)}): {dict(sorted(cats.items()))}")
+    print(f"internal_error rows: {cats.get('internal_error', 0)}")
+    tb = [n for n, r in (("good", r_good), ("mix", r_mix)) if "Traceback" in r.stdout + r.stderr]
+    print(f"tracebacks: {tb or 'none'}")
+    diffs = compare_good(tmp / "good_ds", tmp / "mix_ds")
+    print(f"good garments identical (rows but address, particles, panels, splits): {not diffs} {diffs[:5]}")
+    dups = read_info(tmp / "mix_ds")["duplicates"]["identical_inputs"]
+    print(f"identical-input groups: {dups['groups']} ({dups['garments']} garments)")
+    ok_attack = sorted(r["garment"] for r in attack if r["status"] == "ok")
+    print(f"attack folders that built ok ({len(ok_attack)}): {ok_attack}")
+    for name, (status, cat, s) in heavy_seconds(tmp).items():
+        print(f"heavy {name}: {status} {cat} in {s} s")
+    c = concurrent_builds(mix, tmp / "conc_ds", chmods)
+    print(f"concurrent: second exit {c['second_rc']} after {c['refuse_s']} s, first still running "
+          f"{c['first_still_running']}, first exit {c['first_rc']}, traceback {c['traceback']}")
+    print(f"  second's stderr: {c['second_stderr']!r} (first pid {c['first_pid']})")
+    v = gpdata("validate", tmp / "mix_ds", "--sample", "0")
+    print(f"validate mixed: exit {v.returncode}")
+    good = (not missing and not extra and not twice and not cats.get("internal_error") and not tb and not diffs
+            and r_mix.returncode == 0 and c["second_rc"] == 1 and f"pid {c['first_pid']}" in c["second_stderr"]
+            and not c["traceback"] and v.returncode == 0)
+    print("ATTACK RUN", "HOLDS" if good else "FAILS")
+    if not args.keep:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0 if good else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
