@@ -17,14 +17,13 @@ Usage::
 
     python benchmarks/attack_run.py            # ~42 good garments (needs ../shared/data)
     python benchmarks/attack_run.py --good 12  # fewer good garments, quicker
+    GPDATA_SHARED_DATA=/path/to/shared/data python benchmarks/attack_run.py   # data elsewhere
 
 Figures go to docs/guarantees.md. Timings are upper bounds on a shared machine.
 """
 from __future__ import annotations
 
 import argparse
-import ctypes
-import json
 import os
 import shutil
 import subprocess
@@ -37,30 +36,18 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-import broken_inputs as bi  # noqa: E402
-import hostile_inputs as hi  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
-import test_errors as te  # noqa: E402
+import broken_inputs as bi
+import hostile_inputs as hi
+import pyarrow.parquet as pq
+import test_errors as te
 
-from gp_data.dataset.reader import read_garment, read_info  # noqa: E402
-from gp_data.stages.particles import process_garment  # noqa: E402
+from gp_data.dataset.reader import read_garment, read_info
+from gp_data.stages.particles import process_garment
 
-SHARED = REPO.parent / "shared" / "data"
 ADDRESS = {"shard", "row_offset", "row_group"}
 
 
 # ----------------------------------------------------------------------------- the corpus
-def _rename(folder: Path, new: str) -> Path:
-    """Rename a garment folder and its files' name prefix (a garment is found by its folder name)."""
-    old = folder.name
-    for f in folder.iterdir():
-        if f.name.startswith(old):
-            f.rename(folder / (new + f.name[len(old):]))
-    dst = folder.with_name(new)
-    folder.rename(dst)
-    return dst
-
-
 def _file_mutations() -> list:
     """One make(tmp) per (input file of the draped shirt, way of spoiling it)."""
     files = sorted(f.name[len(hi.SHIRT):] if f.name.startswith(hi.SHIRT) else "/" + f.name
@@ -172,7 +159,7 @@ def _permission_cases(root: Path) -> tuple[list[tuple[Path, int]], list[str]]:
     and an unreadable design_params.yaml. Returns (chmods to apply, row ids)."""
     cases = {}
     for name in ("no_read", "no_exec", "parent", "spec", "caption"):
-        cases[name] = _rename(bi.copy_garment(root / "perm" / name, "rand_033UAN6C0K", "specs"), f"p_{name}")
+        cases[name] = hi.rename_garment(bi.copy_garment(root / "perm" / name, "rand_033UAN6C0K", "specs"), f"p_{name}")
     bi.path_of(cases["spec"], hi.SPEC).chmod(0)
     bi.path_of(cases["caption"], "_design_params.yaml").chmod(0)
     chmods = [(cases["no_read"], 0o300), (cases["no_exec"], 0o600), (root / "perm" / "parent", 0o000)]
@@ -180,7 +167,7 @@ def _permission_cases(root: Path) -> tuple[list[tuple[Path, int]], list[str]]:
 
 
 def _links(root: Path, outside: Path) -> list[str]:
-    far = _rename(bi.copy_garment(outside, hi.SHIRT), "far_away")
+    far = hi.rename_garment(bi.copy_garment(outside, hi.SHIRT), "far_away")
     (root / "links").mkdir()
     (root / "links" / "far_away").symlink_to(far, target_is_directory=True)
     (root / "links" / "gone").symlink_to(root / "nothing_here", target_is_directory=True)
@@ -191,7 +178,8 @@ def _links(root: Path, outside: Path) -> list[str]:
 def good_sources(n: int) -> list[Path]:
     """Up to ``n`` good real garments: tests/data, then ../shared/data (names unique)."""
     seen, out = set(), []
-    roots = [bi.DATA / "sim", SHARED / "garmentcode-sim", bi.DATA / "specs", SHARED / "gcd-specs"]
+    shared = Path(os.environ.get("GPDATA_SHARED_DATA", REPO.parent / "shared" / "data"))
+    roots = [bi.DATA / "sim", shared / "garmentcode-sim", bi.DATA / "specs", shared / "gcd-specs"]
     for r in roots:
         for f in sorted(r.iterdir()) if r.is_dir() else []:
             if f.is_dir() and f.name not in seen and f.name != "rand_GTF0Q12Y8L":
@@ -201,20 +189,13 @@ def good_sources(n: int) -> list[Path]:
 
 
 # ----------------------------------------------------------------------------- running
-def _drop_dac():
-    libc = ctypes.CDLL(None, use_errno=True)
-    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
-        if libc.prctl(24, cap, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
-
-
 def gpdata(*args, popen: bool = False):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "gp_data.cli.main", *map(str, args)]
-    pre = _drop_dac if os.geteuid() == 0 else None
+    pre = hi.drop_dac if os.geteuid() == 0 else None
     if popen:
         return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=pre)
+                                preexec_fn=pre)  # noqa: PLW1509 -- no threads here
     return subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, preexec_fn=pre)
 
 
@@ -230,10 +211,10 @@ def make_mix(tmp: Path, goods: list[Path]) -> tuple[Path, Path, list[str], list,
     for k, make in enumerate(corpus()):
         work = mix / "attack" / f"k{k:03d}"
         work.mkdir(parents=True)
-        ids.append(_rename(make(work), f"a{k:03d}_{make.__name__}").name)
+        ids.append(hi.rename_garment(make(work), f"a{k:03d}_{make.__name__}").name)
         kinds.append(make.__name__)
     for k, g in enumerate(goods[:3]):  # identical copies that sort before the originals
-        ids.append(_rename(shutil.copytree(g, mix / "twins" / f"t{k}" / g.name), f"a_twin{k}").name)
+        ids.append(hi.rename_garment(shutil.copytree(g, mix / "twins" / f"t{k}" / g.name), f"a_twin{k}").name)
     kinds.append("identical_copy_sorting_first")
     ids += _links(mix, tmp / "outside")
     kinds += ["link_outside_root", "dangling_link", "link_loop"]
@@ -241,6 +222,23 @@ def make_mix(tmp: Path, goods: list[Path]) -> tuple[Path, Path, list[str], list,
     ids += pids
     kinds += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params"]
     return good_raw, mix, ids, chmods, kinds
+
+
+OBJ_CASES = {c[0].__name__ for c in te.CASES if c[2] == "obj"}
+
+
+def why_ok(kind: str) -> str | None:
+    """Why an attack folder may build ok (the spoiled file is not one the build reads, or the
+    content is the same); None: it should have failed."""
+    if kind in OBJ_CASES or kind.endswith(("_sim_obj", "_boxmesh_obj")):
+        return "an OBJ file spoiled; the build reads the PLY (mesh_format ply)"
+    if kind.endswith(("_pattern_png", "_body_measurements_yaml", "_vertex_labels_yaml", "_sim_props_yaml")):
+        return "a file the build never reads"
+    if kind.endswith("_design_params_yaml") or kind in ("unreadable_design_params", "identical_copy_sorting_first"):
+        return "caption only (a warning when it cannot be read), or an identical copy"
+    if kind in ("utf16_specification_json", "spec_bom", "spec_units_missing"):
+        return "the same JSON (UTF-16 / BOM are valid encodings) or GarmentCode's default (units_in_meter 100)"
+    return None
 
 
 def compare_good(good_ds: Path, mix_ds: Path) -> list[str]:
@@ -300,6 +298,16 @@ def concurrent_builds(mix: Path, out: Path, chmods) -> dict:
             "traceback": "Traceback" in err1 + second.stderr, "first_pid": first.pid}
 
 
+def kinds_by_row(ids: list[str], goods: list[Path], kinds: list[str]) -> list[str]:
+    """The attack kind of each non-good row id, in ``ids`` order (twins, links, permission cases last)."""
+    n_made = len(corpus())
+    out = kinds[:n_made]
+    out += ["identical_copy_sorting_first"] * min(3, len(goods))
+    out += ["link_outside_root", "dangling_link"]
+    out += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params"]
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--good", type=int, default=42, help="good real garments to mix in (default 42)")
@@ -343,8 +351,14 @@ def main() -> int:
     print(f"good garments identical (rows but address, particles, panels, splits): {not diffs} {diffs[:5]}")
     dups = read_info(tmp / "mix_ds")["duplicates"]["identical_inputs"]
     print(f"identical-input groups: {dups['groups']} ({dups['garments']} garments)")
-    ok_attack = sorted(r["garment"] for r in attack if r["status"] == "ok")
-    print(f"attack folders that built ok ({len(ok_attack)}): {ok_attack}")
+    kind_of = dict(zip([i for i in ids if i not in {g.name for g in goods}], kinds_by_row(ids, goods, kinds)))
+    ok_attack = [kind_of.get(r["garment"], r["garment"]) for r in attack if r["status"] == "ok"]
+    reasons = Counter(why_ok(k) for k in ok_attack)
+    print(f"attack folders that built ok: {len(ok_attack)}")
+    for why, k in reasons.items():
+        print(f"  {k:3d}  {why or 'UNEXPLAINED'}")
+    unexplained = [k for k in ok_attack if why_ok(k) is None]
+    print(f"  unexplained: {unexplained or 'none'}")
     for name, (status, cat, s) in heavy_seconds(tmp).items():
         print(f"heavy {name}: {status} {cat} in {s} s")
     c = concurrent_builds(mix, tmp / "conc_ds", chmods)
@@ -353,7 +367,7 @@ def main() -> int:
     print(f"  second's stderr: {c['second_stderr']!r} (first pid {c['first_pid']})")
     v = gpdata("validate", tmp / "mix_ds", "--sample", "0")
     print(f"validate mixed: exit {v.returncode}")
-    good = (not missing and not extra and not twice and not cats.get("internal_error") and not tb and not diffs
+    good = (not unexplained and not missing and not extra and not twice and not cats.get("internal_error") and not tb and not diffs
             and r_mix.returncode == 0 and c["second_rc"] == 1 and f"pid {c['first_pid']}" in c["second_stderr"]
             and not c["traceback"] and v.returncode == 0)
     print("ATTACK RUN", "HOLDS" if good else "FAILS")

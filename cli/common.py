@@ -67,7 +67,7 @@ def library_errors(fn):
             sys.exit(EXIT_INTERRUPTED)
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise  # click's own exits and usage errors: click handles them
-        except Exception as exc:  # noqa: BLE001 -- a bug in gp_data still reaches the user as one line
+        except Exception as exc:
             if os.environ.get("GPDATA_DEBUG"):
                 raise
             click.echo(f"error: internal error in gp_data ({type(exc).__name__}: {exc}); this is a bug, please "

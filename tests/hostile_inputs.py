@@ -7,6 +7,7 @@ a field starting with ``field`` (None: no field is asserted) as the place. Nothi
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 from pathlib import Path
@@ -16,6 +17,26 @@ import broken_inputs as bi
 SHIRT = bi.SHIRT  # draped, 4 panels
 SPEC_ONLY = "rand_00YONAPXZE"  # pattern-only (rigid) fixture
 SPEC = "_specification.json"
+
+
+def rename_garment(folder: Path, new: str) -> Path:
+    """Rename a garment folder and its files' name prefix (a garment is found by its folder name)."""
+    old = folder.name
+    for f in folder.iterdir():
+        if f.name.startswith(old):
+            f.rename(folder / (new + f.name[len(old):]))
+    dst = folder.with_name(new)
+    folder.rename(dst)
+    return dst
+
+
+def drop_dac():
+    """preexec_fn: remove the capabilities that let root ignore file permissions
+    (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH), so permission cases meet real permission errors."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):
+        if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
 
 
 def _sim(tmp_path: Path) -> Path:

@@ -7,7 +7,6 @@ tests run as root (root reads any file otherwise), so they test real permission 
 """
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import shutil
@@ -34,15 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 GOOD = [("sim", hi.SHIRT), ("specs", "rand_023FMIGQK0"), ("specs", "rand_033UAN6C0K")]
 
 
-def rename_garment(folder: Path, new: str) -> Path:
-    """Rename a garment folder and its files' name prefix (a garment is found by its folder name)."""
-    old = folder.name
-    for f in folder.iterdir():
-        if f.name.startswith(old):
-            f.rename(folder / (new + f.name[len(old):]))
-    dst = folder.with_name(new)
-    folder.rename(dst)
-    return dst
+rename_garment = hi.rename_garment
 
 
 # ----------------------------------------------------------------------------- one garment at a time
@@ -207,17 +198,9 @@ def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
 
 
 # ----------------------------------------------------------------------------- permissions
-def _drop_dac():
-    """preexec_fn: remove the capabilities that let root ignore file permissions."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
-        if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
-            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
-
-
 def _run_unprivileged(args: list[str], **kw) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    pre = _drop_dac if os.geteuid() == 0 else None
+    pre = hi.drop_dac if os.geteuid() == 0 else None
     return subprocess.run([sys.executable, "-m", "gp_data.cli.main", *args], capture_output=True, text=True, check=False,
                           env=env, preexec_fn=pre, timeout=300, **kw)
 

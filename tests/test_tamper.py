@@ -212,11 +212,34 @@ def dataset_json_deleted(ds):
     (ds / "dataset.json").unlink()
 
 
+def boundary_flipped_resealed(ds):
+    def fn(t):
+        b = t.column("boundary").to_numpy(zero_copy_only=False).copy()
+        b[3] = not b[3]
+        return _set_col(t, "boundary", b)
+
+    _edit_shard(ds, fn)
+
+
+def panel_row_dropped_resealed(ds):
+    t = pq.read_table(ds / "panels.parquet")
+    write_parquet(ds / "panels.parquet", t.slice(1), TABLE_LAYOUT)
+    _reseal(ds, "panels.parquet")
+
+
+def identical_inputs_edited(ds):
+    """dataset.json claims two different garments are identical inputs (the group record is the data set's)."""
+    info = _info(ds)
+    ids = pq.read_table(ds / "garments.parquet", columns=["garment"]).column("garment").to_pylist()[:2]
+    info["duplicates"]["identical_inputs"] = {"groups": 1, "garments": 2, "list": [ids]}
+    _write_info(ds, info)
+
+
 TAMPERINGS = [flip_shard_byte, nan_resealed, rows_dropped_resealed,
               truncated_shard, deleted_shard, extra_shard, deleted_panels, deleted_garments, std_zero, std_scaled,
               mean_nan, status_changed, split_changed, row_offset_changed, n_particles_changed,
               garment_row_duplicated, counts_changed, shard_rows_changed, dataset_json_truncated, format_changed,
-              dataset_json_deleted]
+              dataset_json_deleted, boundary_flipped_resealed, panel_row_dropped_resealed, identical_inputs_edited]
 
 
 def test_the_untampered_build_trains(built):

@@ -25,6 +25,10 @@ module needs no torch).
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from gp_data.progress import bar
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -83,8 +87,6 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.rand
 
 # ----------------------------------------------------------------------------- chamfer
 def _tree(points):
-    from scipy.spatial import cKDTree
-
     return cKDTree(np.asarray(points, dtype=np.float64))
 
 
@@ -158,8 +160,6 @@ def pairwise_chamfer(A: list, B: list | None = None, squared: bool = True, progr
         iu, ju = np.divmod(np.arange(len(A) * len(B)), len(B)) if len(B) else (np.zeros(0, int),) * 2
     pairs = zip(iu.tolist(), ju.tolist())
     if progress:
-        from gp_data.progress import bar
-
         pairs = bar(pairs, total=len(iu), desc="chamfer", unit="pair")
     for i, j in pairs:
         out[i, j] = _chamfer_trees(A[i], ta[i], B[j], tb[j], squared, workers)
@@ -261,8 +261,6 @@ def emd_exact(a, b, p: int = 1) -> float:
 
     Memory: one dense (n, n) float64 cost matrix, so ``n <= EMD_EXACT_MAX``; time ~O(n^3).
     """
-    from scipy.optimize import linear_sum_assignment
-
     a, b = _as_points(a), _as_points(b)
     if len(a) != len(b):
         raise ValueError(f"emd_exact needs equal-size sets, got {len(a)} and {len(b)} (resample first)")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gp_data.analysis.show import scatter_upright
 from gp_data.dataset.io import write_bytes
 
 # Panel colours: matplotlib's tab10, cycled (saturated; neighbours rarely share a colour).
@@ -181,8 +182,6 @@ def garment_png(parts: dict, title: str | None = None) -> str:
     ax.tick_params(labelsize=6)
     ax.spines[["top", "right"]].set_visible(False)
     a3 = fig.add_subplot(gs[1], projection="3d")
-    from gp_data.analysis.show import scatter_upright
-
     scatter_upright(a3, xyz, zoom=1.25, s=s_in * 0.8, c=col, linewidths=0, depthshade=False, rasterized=True)
     a3.view_init(elev=12, azim=-62)
     a3.set_axis_off()

@@ -14,9 +14,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gp_data.dataset.io import atomic_write
+from gp_data.dataset.reader import OUTPUT_FILES, ids_hint, is_dataset, read_particles
 from gp_data.errors import GPDataError
+from gp_data.stages.ingest import find_garments
+from gp_data.stages.particles import show_source
 
 
 def _check(uv, xyz, boundary, panel):
@@ -52,8 +56,6 @@ def scatter_upright(ax3, xyz, zoom: float = 1.0, **scatter_kw) -> None:
 
 def _marker_size(uv: np.ndarray, fig, ax) -> float:
     """Marker area (points^2) so that a particle's dot spans ~70% of the particle spacing."""
-    from scipy.spatial import cKDTree
-
     if len(uv) < 2:
         return 12.0
     d, _ = cKDTree(uv).query(uv, k=2)
@@ -212,14 +214,10 @@ def show(source, png, garment: str | None = None, config=None) -> dict:
     dict: ``kind`` (``garment`` | ``dataset`` | ``particles`` | ``run``), ``title``, ``garment``,
     ``n_particles`` (0 for a run), ``png``.
     """
-    from gp_data.dataset.reader import OUTPUT_FILES, is_dataset, read_particles
-
     src = Path(source)
     if not src.exists():
         raise GPDataError(f"{src} does not exist")
     if src.is_dir() and (src / f"{src.name}_specification.json").is_file() and not is_dataset(src):
-        from gp_data.stages.particles import show_source
-
         title, p = show_source(src) if config is None else show_source(src, config)
         kind = "garment"
     elif src.is_dir() and not is_dataset(src) and ((src / "log.jsonl").is_file() or (src / "checkpoints").is_dir()):
@@ -240,9 +238,6 @@ def show(source, png, garment: str | None = None, config=None) -> dict:
 
 
 def _not_showable(folder: Path, output_files) -> str:
-    from gp_data.dataset.reader import ids_hint
-    from gp_data.stages.ingest import find_garments
-
     msg = (f"{folder} is not a garment folder, a data set, a training run or a folder holding "
            f"{' / '.join(output_files)}")
     inner = find_garments(folder)

@@ -30,6 +30,8 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.dataset import storage
 from gp_data.dataset.backends import check_backend, run_tasks
@@ -76,6 +78,8 @@ def discover(root: str | Path) -> list[Path]:
     sorted by (folder name, path relative to ``root``), so the order, and hence the shards,
     do not depend on how the input is nested.
     """
+    # here, not at the top: the pipeline's modules are the workers' import cost (docs/scale.md);
+    # a driver that only plans and assembles a parallel build never loads them
     from gp_data.stages.ingest import find_garments
 
     root = Path(root)
@@ -319,20 +323,35 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise GPDataError(f"output path {out} exists and is not a folder")
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        # the lock comes before discovery: a second build refuses at once, however large the input
+        with OutputLock(out):
+            folders = _folders(raw, limit)
+            if not folders and not allow_empty:  # before anything is written
+                raise GPDataError(f"no garment folders found under {raw} (a garment folder holds "
+                                  "NAME_specification.json); pass allow_empty=True (--allow-empty) to write an "
+                                  "empty data set")
+            summary = _build_locked(raw, out, folders, config, jobs, backend, scheduler, resume, overwrite, limit,
+                                    progress, chunk_size, t_start)
+    except GPDataError:
+        if created:  # leave no empty folder behind a refused build
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+    return summary
+
+
+def _folders(raw, limit) -> list[tuple[str, str]]:
+    """(folder name, source relative to ``raw``) of every garment in build order, the first ``limit``."""
     if isinstance(raw, str):  # a store: one listing
         folders = [(storage.folder_name(raw, src), src) for src in storage.find_garments(raw)]
     else:
         folders = [(f.name, _rel(f, raw)) for f in discover(raw)]
-    if limit is not None:
-        folders = folders[: max(0, int(limit))]
-    if not folders and not allow_empty:  # before anything is written
-        raise GPDataError(f"no garment folders found under {raw} (a garment folder holds "
-                          "NAME_specification.json); pass allow_empty=True (--allow-empty) to write an empty data set")
-    out.mkdir(parents=True, exist_ok=True)
-    with OutputLock(out):  # a second build into OUT refuses here, naming this one
-        summary = _build_locked(raw, out, folders, config, jobs, backend, scheduler, resume, overwrite, limit,
-                                progress, chunk_size, t_start)
-    return summary
+    return folders if limit is None else folders[: max(0, int(limit))]
 
 
 def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs: int, backend: str, scheduler,
@@ -342,7 +361,6 @@ def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs
     if overwrite:
         clear_dataset(out)
     staging = out / STAGING
-
     items, dup_names = named_ids(folders)
     if chunk_size is None:
         chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
@@ -350,35 +368,15 @@ def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs
             "limit": limit, "garments": [list(it) for it in items], "duplicate_names": dup_names,
             "chunk_size": int(chunk_size)}
     plan_path = staging / "plan.json"
-
     summary = BuildSummary(out_dir=str(out))
     if resume and is_dataset(out) and not plan_path.is_file():
-        info = read_info(out)
-        if not _same_build(out, info, plan):
-            raise GPDataError(f"{out} holds a finished data set built with another config or input; "
-                              "use overwrite=True (--overwrite) to rebuild it")
-        changed = _changed_inputs(out, raw, config)
-        if changed:
-            raise GPDataError(f"{out} is a finished data set but the inputs of {len(changed)} garment(s) changed "
-                              f"since it was built (first: {changed[0]}); use overwrite=True (--overwrite) to "
-                              "rebuild it")
+        _check_finished(out, raw, plan, config)
         shutil.rmtree(staging, ignore_errors=True)  # leftovers of a kill while staging was being removed
-        return _summary_from_info(summary, info, t_start, already=True)
-
-    if plan_path.is_file():
-        old = json.loads(plan_path.read_text())
-        chunk_size = old.get("chunk_size", chunk_size)
-        plan["chunk_size"] = chunk_size
-        if old != plan:
-            raise GPDataError(f"{out} holds an interrupted build of another plan (config, input, limit or "
-                              "pyarrow/gp_data version differ); use overwrite=True (--overwrite) to start again")
-    else:
-        staging.mkdir(parents=True, exist_ok=True)
-        write_json(plan_path, plan)
+        return _summary_from_info(summary, read_info(out), t_start, already=True)
+    chunk_size = max(1, int(_open_plan(out, staging, plan)))
     remove_temps(staging)
     plan_hash = hashlib.sha256(dumps_json(plan)).hexdigest()
 
-    chunk_size = max(1, int(chunk_size))
     chunks = [items[i:i + chunk_size] for i in range(0, len(items), chunk_size)]
     done, done_status = set(), Counter()  # the statuses of finished chunks start the progress bar's counts
     for k in range(len(chunks)):
@@ -390,26 +388,10 @@ def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs
     summary.chunks = len(chunks)
     summary.chunks_done_before = len(done)
 
-    from tqdm import tqdm
-
-    counts = done_status
-    bar = tqdm(total=len(items), initial=sum(len(chunks[k]) for k in done), unit="garment",
-               disable=not progress, dynamic_ncols=True, desc="build")
-    bar.set_postfix(ok=counts["ok"], failed=counts["failed"], filtered=counts["filtered"], refresh=False)
+    bar = _ProgressBar(summary, len(items), sum(len(chunks[k]) for k in done), done_status, progress)
     t0 = time.perf_counter()
-    done_rows = 0
-
-    def on_done(s):
-        nonlocal done_rows
-        counts.update({k: s[k] for k in ("ok", "failed", "filtered")})
-        done_rows += s["rows"]
-        pid = str(s["pid"])
-        summary.worker_peak_rss_mb[pid] = max(summary.worker_peak_rss_mb.get(pid, 0.0), s["peak_rss_mb"])
-        bar.set_postfix(ok=counts["ok"], failed=counts["failed"], filtered=counts["filtered"], refresh=False)
-        bar.update(s["garments"])
-
     try:
-        _run_chunks(tasks, jobs, backend, scheduler, on_done)
+        _run_chunks(tasks, jobs, backend, scheduler, bar.on_done)
     finally:
         bar.close()
     summary.process_seconds = time.perf_counter() - t0
@@ -424,8 +406,64 @@ def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs
     n_new = sum(len(chunks[t[0]]) for t in tasks)
     if summary.process_seconds > 0 and n_new:
         summary.garments_per_s = n_new / summary.process_seconds
-        summary.particles_per_s = done_rows / summary.process_seconds
+        summary.particles_per_s = bar.rows / summary.process_seconds
     return summary
+
+
+def _check_finished(out: Path, raw: Path, plan: dict, config: BuildConfig) -> None:
+    """``resume`` on a finished data set: refuse unless it is this plan's result on unchanged inputs."""
+    if not _same_build(out, read_info(out), plan):
+        raise GPDataError(f"{out} holds a finished data set built with another config or input; "
+                          "use overwrite=True (--overwrite) to rebuild it")
+    changed = _changed_inputs(out, raw, config)
+    if changed:
+        raise GPDataError(f"{out} is a finished data set but the inputs of {len(changed)} garment(s) changed "
+                          f"since it was built (first: {changed[0]}); use overwrite=True (--overwrite) to "
+                          "rebuild it")
+
+
+def _open_plan(out: Path, staging: Path, plan: dict) -> int:
+    """Write ``plan`` to ``staging/plan.json``, or check an interrupted build's plan against it
+    (keeping its chunk size, which ``plan`` takes over); returns the chunk size."""
+    plan_path = staging / "plan.json"
+    if not plan_path.is_file():
+        staging.mkdir(parents=True, exist_ok=True)
+        write_json(plan_path, plan)
+        return plan["chunk_size"]
+    old = json.loads(plan_path.read_text())
+    plan["chunk_size"] = old.get("chunk_size", plan["chunk_size"])
+    if old != plan:
+        raise GPDataError(f"{out} holds an interrupted build of another plan (config, input, limit or "
+                          "pyarrow/gp_data version differ); use overwrite=True (--overwrite) to start again")
+    return plan["chunk_size"]
+
+
+class _ProgressBar:
+    """The build's tqdm bar (done, ok / failed / filtered) fed by the chunk summaries as they finish;
+    also collects the workers' peak memory into ``summary`` and counts the particle rows made."""
+
+    def __init__(self, summary: BuildSummary, total: int, initial: int, counts: Counter, enabled: bool):
+        self.summary, self.counts, self.rows = summary, counts, 0
+        self.bar = tqdm(total=total, initial=initial, unit="garment", disable=not enabled, dynamic_ncols=True,
+                        desc="build")
+        self._postfix()
+
+    def _postfix(self) -> None:
+        c = self.counts
+        self.bar.set_postfix(ok=c["ok"], failed=c["failed"], filtered=c["filtered"], refresh=False)
+
+    def on_done(self, s: dict) -> None:
+        """A chunk finished: ``s`` is its summary (statuses, rows, garments, pid, peak_rss_mb)."""
+        self.counts.update({k: s[k] for k in ("ok", "failed", "filtered")})
+        self.rows += s["rows"]
+        peak = self.summary.worker_peak_rss_mb
+        pid = str(s["pid"])
+        peak[pid] = max(peak.get(pid, 0.0), s["peak_rss_mb"])
+        self._postfix()
+        self.bar.update(s["garments"])
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def _build_to_url(raw_dir, url: str, config, jobs, backend, scheduler, resume, overwrite, limit, progress,
@@ -469,7 +507,7 @@ def _same_build(out: Path, info: dict, plan: dict) -> bool:
 def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
     """Garments of a finished data set whose input files no longer hash to their recorded
     ``input_hash`` (reads every input once: the cost of hashing the input root)."""
-    from gp_data.stages.particles import hash_inputs
+    from gp_data.stages.particles import hash_inputs  # the pipeline: see discover
 
     g = read_garments(out, ["garment", "source", "input_hash"]).to_pylist()
     changed = []

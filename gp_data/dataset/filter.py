@@ -27,6 +27,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from gp_data.config import BuildConfig
+from gp_data.dataset import storage
 from gp_data.dataset.format import DATASET_JSON
 from gp_data.dataset.io import sha256_file
 from gp_data.dataset.reader import (
@@ -44,6 +45,7 @@ from gp_data.dataset.writer import (
 )
 from gp_data.errors import GPDataError
 from gp_data.pattern.table import pattern_entries
+from gp_data.progress import bar
 
 
 @dataclass
@@ -127,8 +129,6 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     FilterSummary (counts, shards and row groups actually read)
     """
     t0 = time.perf_counter()
-    from gp_data.dataset import storage
-
     src = storage.local_dataset(dataset_dir)  # a URL: a verified local copy
     if storage.is_url(str(out_dir)):  # filter into the driver's work folder, then publish it
         if storage.remote_entries(str(out_dir)) and not overwrite:
@@ -147,46 +147,11 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
     out.mkdir(parents=True, exist_ok=True)
 
     g = read_garments(src)
-    mask = select(g, bbox, xyz_bbox, min_particles, max_particles, split, status)
-    kept = g.filter(pa.array(mask))
+    kept = g.filter(pa.array(select(g, bbox, xyz_bbox, min_particles, max_particles, split, status)))
     rows = kept.to_pylist()
     kept_ids = set(kept.column("garment").to_pylist())
     panels = read_panels(src)
     panels = panels.filter(pc.is_in(panels.column("garment"), value_set=pa.array(sorted(kept_ids), pa.string())))
-
-    summary = FilterSummary(out_dir=str(out), garments_in=g.num_rows, shards_in=len(info["shards"]))
-    read_groups: set[tuple[str, int]] = set()
-    opened: dict[str, tuple] = {}  # shard -> (ParquetFile, row-group starts)
-
-    # where each kept garment's rows are in the source (write_dataset re-places the rows)
-    where = [(i, r["garment"], r["shard"], r["row_group"], r["row_offset"], r["n_particles"])
-             for i, r in enumerate(rows) if r["shard"] is not None]
-
-    def tables():
-        from gp_data.progress import bar
-
-        key, rows_of_group, start = None, None, 0
-        for i, gid, shard, group, offset, n in bar(where, desc="filter", unit="garment", enabled=progress):
-            if shard not in opened:
-                pf = pq.ParquetFile(src / shard)
-                opened[shard] = (pf, row_group_starts(pf))
-            pf, starts = opened[shard]
-            if (shard, group) != key:  # kept garments of a group are consecutive: decode it once
-                key, start = (shard, group), int(starts[group])
-                rows_of_group = pf.read_row_group(group)
-                read_groups.add(key)
-            t = rows_of_group.slice(offset - start, n)
-            if t.num_rows != n or (n and t.column("garment")[0].as_py() != gid):
-                raise GPDataError(f"{src}: the manifest row of {gid!r} does not match {shard}")
-            yield i, t
-
-    # the source's folder-name groups, restricted to the kept garments
-    names = []
-    for d in info.get("duplicates", {}).get("names", {}).get("list", []):
-        idx = [k for k, gid in enumerate(d["ids"]) if gid in kept_ids]
-        if len(idx) > 1:
-            names.append({"name": d["name"], "ids": [d["ids"][k] for k in idx],
-                          "sources": [d["sources"][k] for k in idx]})
     criteria = {"bbox": None if bbox is None else [float(b) for b in bbox],
                 "xyz_bbox": None if xyz_bbox is None else [float(b) for b in xyz_bbox],
                 "min_particles": None if min_particles is None else int(min_particles),
@@ -201,15 +166,55 @@ def filter_dataset(dataset_dir, out_dir, bbox=None, xyz_bbox=None, min_particles
         "filter": {"source": str(src.resolve()), "source_sha256": sha256_file(src / DATASET_JSON),
                    "criteria": criteria},
     }
-    config = BuildConfig.from_dict(info["config"])
-    patterns = pattern_entries(src, {r["garment"] for r in rows})
-    doc = write_dataset(out, rows, panels, tables(), head, config.shard_rows, {"duplicates": duplicates_entry(names, rows)}, patterns)
+    rg = _KeptRows(src, rows)
+    doc = write_dataset(out, rows, panels, rg.tables(progress), head, BuildConfig.from_dict(info["config"]).shard_rows,
+                        {"duplicates": duplicates_entry(_kept_names(info, kept_ids), rows)},
+                        pattern_entries(src, kept_ids))
+    return FilterSummary(out_dir=str(out), garments=len(rows), garments_in=g.num_rows,
+                         particles=doc["counts"]["particles"], shards=len(doc["shards"]),
+                         bytes=sum(s["bytes"] for s in doc["shards"]), shards_read=len({s for s, _ in rg.read}),
+                         shards_in=len(info["shards"]), row_groups_read=len(rg.read),
+                         seconds=time.perf_counter() - t0)
 
-    summary.garments = len(rows)
-    summary.particles = doc["counts"]["particles"]
-    summary.shards = len(doc["shards"])
-    summary.bytes = sum(s["bytes"] for s in doc["shards"])
-    summary.shards_read = len({s for s, _ in read_groups})
-    summary.row_groups_read = len(read_groups)
-    summary.seconds = time.perf_counter() - t0
-    return summary
+
+def _kept_names(info: dict, kept_ids: set) -> list[dict]:
+    """The source's folder-name groups (dataset.json ``duplicates.names``) restricted to the kept garments."""
+    names = []
+    for d in info.get("duplicates", {}).get("names", {}).get("list", []):
+        idx = [k for k, gid in enumerate(d["ids"]) if gid in kept_ids]
+        if len(idx) > 1:
+            names.append({"name": d["name"], "ids": [d["ids"][k] for k in idx],
+                          "sources": [d["sources"][k] for k in idx]})
+    return names
+
+
+class _KeptRows:
+    """The particle rows of the kept garments, read from the source one row group at a time.
+
+    rows : the kept garments rows (source order; their shard / row_group / row_offset say where
+        the rows are in ``src``). ``read`` collects the (shard, row group) pairs decoded.
+    """
+
+    def __init__(self, src: Path, rows: list[dict]):
+        self.src = src
+        self.where = [(i, r["garment"], r["shard"], r["row_group"], r["row_offset"], r["n_particles"])
+                      for i, r in enumerate(rows) if r["shard"] is not None]
+        self.read: set[tuple[str, int]] = set()
+        self._opened: dict[str, tuple] = {}  # shard -> (ParquetFile, row-group starts)
+
+    def tables(self, progress: bool):
+        """Yield (row index, particle table) in source order (what ``write_dataset`` takes)."""
+        key, rows_of_group, start = None, None, 0
+        for i, gid, shard, group, offset, n in bar(self.where, desc="filter", unit="garment", enabled=progress):
+            if shard not in self._opened:
+                pf = pq.ParquetFile(self.src / shard)
+                self._opened[shard] = (pf, row_group_starts(pf))
+            pf, starts = self._opened[shard]
+            if (shard, group) != key:  # kept garments of a group are consecutive: decode it once
+                key, start = (shard, group), int(starts[group])
+                rows_of_group = pf.read_row_group(group)
+                self.read.add(key)
+            t = rows_of_group.slice(offset - start, n)
+            if t.num_rows != n or (n and t.column("garment")[0].as_py() != gid):
+                raise GPDataError(f"{self.src}: the manifest row of {gid!r} does not match {shard}")
+            yield i, t

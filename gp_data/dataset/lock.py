@@ -9,6 +9,7 @@ machines into one shared folder are not excluded there (docs/guarantees.md).
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import socket
@@ -38,8 +39,6 @@ class OutputLock:
         self.fd: int | None = None
 
     def acquire(self) -> OutputLock:
-        import fcntl
-
         while True:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             try:

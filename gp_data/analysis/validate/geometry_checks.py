@@ -299,7 +299,11 @@ def check_geometry(dataset_dir, state: ValidationState, sample: int = 20, seed: 
             failures.append({"kind": "recovery", "check": "recovery", "garment": g, "message": r["error"]})
         per.append(rec)
     seconds = time.perf_counter() - t0
+    return _geometry_summary(per, sample, seed, seconds), _recovery_summary(per), failures, per
 
+
+def _geometry_summary(per: list[dict], sample: int, seed: int, seconds: float) -> dict:
+    """The report's ``geometry``: garments checked, outline / surface sources, problem totals, worst values."""
     def total(key):
         return int(sum(x.get(key) or 0 for x in per))
 
@@ -307,7 +311,7 @@ def check_geometry(dataset_dir, state: ValidationState, sample: int = 20, seed: 
         vals = [x.get(key) for x in per if x.get(key) is not None]
         return float(max(vals)) if vals else None
 
-    geom = {
+    return {
         "garments": len(per),
         "sample": int(sample),
         "seed": int(seed),
@@ -324,14 +328,17 @@ def check_geometry(dataset_dir, state: ValidationState, sample: int = 20, seed: 
         "tolerance_cm": GEOM_TOL_CM,
         "seconds": seconds,
     }
+
+
+def _recovery_summary(per: list[dict]) -> dict:
+    """The report's ``recovery``: round-trip panel accuracy and IoU over the garments that recovered."""
     scores = [x["recovery"] for x in per if x.get("recovery") and "error" not in x["recovery"]]
-    recovery = {
+    return {
         "garments": len(scores),
         "panel_acc": float(np.mean([s["panel_count_ok"] for s in scores])) if scores else None,
         "panel_iou": float(np.mean([s["iou_mean"] for s in scores])) if scores else None,
         "errors": int(sum(1 for x in per if x.get("recovery") and "error" in x["recovery"])),
         "iou": distribution([s["iou_mean"] for s in scores], bins=20),
     }
-    return geom, recovery, failures, per
 
 
