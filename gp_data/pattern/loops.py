@@ -5,7 +5,9 @@ every step is vectorised over positions (Python loops run over panels or connect
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import shapely
@@ -61,9 +63,10 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     """Where a connected piece of off-ring outline particles enters the ring and in which order.
 
     The piece hangs from the ring segment (a, b) nearest to it (cheapest insertion of its nearest
-    particle); inside it, particles are ordered by their angle around the segment's midpoint, from
-    a's direction to b's: the order around a cut-off corner, and down one side of a dart or slit and
-    up the other (a piece star-shaped from the midpoint).
+    particle); inside it, a small piece (a cut-off corner) takes the shortest path from a to b, a larger
+    one (a dart or slit) the order of its angles around the segment's midpoint, from a's direction to
+    b's: down one side and up the other (a piece star-shaped from the midpoint; the shortest path
+    would zigzag across a slit narrower than the spacing).
 
     Returns (ring position after which it is inserted, (m,) order of ``pts``).
     """
@@ -77,6 +80,8 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
         cost.append(np.linalg.norm(a - q) + np.linalg.norm(q - b) - np.linalg.norm(a - b))
     at = int((r[j] - 1) % m) if cost[0] < cost[1] else int(r[j])
     a, b = ring_xy[at], ring_xy[(at + 1) % m]
+    if len(pts) <= _MAX_EXACT:
+        return at, _shortest_path(a, b, pts)
     c = 0.5 * (a + b)
     ua, w = a - c, pts - c
     cross = ua[0] * w[:, 1] - ua[1] * w[:, 0]
@@ -84,6 +89,23 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     if np.median(cross) < 0:  # measure the angle through the piece's side of the segment
         theta = -theta
     return at, np.argsort(np.mod(theta, 2 * np.pi), kind="stable")
+
+
+_MAX_EXACT = 6
+
+
+@lru_cache(maxsize=_MAX_EXACT)
+def _permutations(n: int) -> np.ndarray:
+    return np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
+
+
+def _shortest_path(a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(m,) order of the shortest path a -> all of pts -> b (exact, over all orders; m <= _MAX_EXACT)."""
+    perm = _permutations(len(pts))
+    q = pts[perm]  # (P, m, 2)
+    length = (np.linalg.norm(q[:, 0] - a, axis=1) + np.linalg.norm(q[:, -1] - b, axis=1)
+              + np.linalg.norm(np.diff(q, axis=1), axis=2).sum(axis=1))
+    return perm[int(np.argmin(length))]
 
 
 def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:
@@ -112,9 +134,33 @@ def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing
     return np.concatenate(members)[order]
 
 
+def untangle(lp: Loops, uv: np.ndarray, rounds: int = 3) -> Loops:
+    """Swap two neighbouring loop positions wherever that shortens the loop (a thin acute tip whose region
+    ring visits a particle of the far side first); non-overlapping swaps at once, a few rounds."""
+    idx = lp.idx.copy()
+    for _ in range(rounds):
+        prv, nxt = lp.prv, lp.nxt
+        n2 = nxt[nxt]
+        p = uv[idx]
+        i = np.arange(len(idx))
+        d_pi, d_nn, d_pn, d_in = (np.linalg.norm(p[x] - p[y], axis=1) for x, y in
+                                  ((prv, i), (nxt, n2), (prv, nxt), (i, n2)))
+        gain = d_pi + d_nn - d_pn - d_in  # (prv, i, nxt, n2) -> (prv, nxt, i, n2)
+        swap = gain > 1e-6 * np.maximum(np.linalg.norm(p[nxt] - p, axis=1), 1e-9)
+        swap &= np.diff(lp.start)[lp.loop] >= 4
+        swap &= ~swap[prv]  # a swap moves i and nxt: keep the first of overlapping ones
+        swap &= ~swap[prv[prv]] & ~swap[nxt]
+        if not swap.any():
+            break
+        a = np.flatnonzero(swap)
+        b = nxt[a]
+        idx[a], idx[b] = idx[b], idx[a].copy()
+    return Loops(idx, lp.loop, lp.start)
+
+
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
     """The outline loop of every recovered panel: its region's exterior ring completed with the
-    panel's boundary particles the ring missed (:func:`complete_loop`)."""
+    panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`."""
     tree = cKDTree(uv)
     loops = []
     for k, r in enumerate(regions):
@@ -122,8 +168,9 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
         missing = np.setdiff1d(np.flatnonzero(b & (labels == k)), ring)
         loops.append(complete_loop(ring, missing, uv, spacing))
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
-    return Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
-                 np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
+    lp = Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
+               np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
+    return untangle(lp, uv)
 
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
@@ -166,7 +213,7 @@ def seam_pairs(lp: Loops, uv: np.ndarray, xyz: np.ndarray, tol: float, spacing: 
     if len(pairs) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     a, c = pairs[:, 0], pairs[:, 1]
-    far = np.linalg.norm(uv[lp.idx[a]] - uv[lp.idx[c]], axis=1) > 3 * spacing
+    far = np.linalg.norm(uv[lp.idx[a]] - uv[lp.idx[c]], axis=1) > 2 * tol  # dart sides: apart in the pattern
     keep = (lp.loop[a] != lp.loop[c]) | far
     a, c = a[keep], c[keep]
     return np.r_[a, c].astype(np.int64), np.r_[c, a].astype(np.int64)
@@ -208,17 +255,34 @@ def transfer(v: np.ndarray, pa: np.ndarray, pb: np.ndarray, rounds: int = 3) -> 
     return v
 
 
+def seam_runs(lp: Loops, pa: np.ndarray, pb: np.ndarray):
+    """The seam pairs that belong to a seam rather than a touch: a pair is kept when a neighbour of each of
+    its positions also meets the other's loop (a draped corner resting on another panel is one point)."""
+    k = len(lp.start) - 1
+    codes = np.unique(pa * (k + 1) + lp.loop[pb])
+    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)  # noqa: E731 (position meets that loop)
+    la, lb = lp.loop[pa], lp.loop[pb]
+    keep = (has(lp.prv[pa], lb) | has(lp.nxt[pa], lb)) & (has(lp.prv[pb], la) | has(lp.nxt[pb], la))
+    return pa[keep], pb[keep]
+
+
 def loop_vertices(lp: Loops, uv: np.ndarray, xyz: np.ndarray, spacing: float, config, clean: bool):
-    """(L,) bool vertices of every loop (geometry, seam partner changes, transferred across seams) and the
-    seam pairs ``(pa, pb)`` (:func:`seam_pairs`)."""
+    """(L,) bool vertices of every loop and the seam pairs ``(pa, pb)`` (:func:`seam_pairs`).
+
+    Clean particles: the geometric vertices, transferred across seams (a stitch starts where its partner
+    edge has a corner or a spacing step). Noisy particles: also where the seam partner changes
+    (:func:`seam_vertices`), since the spacing steps are lost.
+    """
     geo = geometric_vertices(lp, uv, config, spacing_steps=clean)
     pa, pb = seam_pairs(lp, uv, xyz, config.coincide * spacing, spacing)
-    geo = transfer(geo, pa, pb)
-    seam = transfer(seam_vertices(lp, pa, pb), pa, pb) & ~geo
-    prv, nxt = lp.prv, lp.nxt
-    seam &= ~(geo[prv] | geo[nxt])  # one vertex seen twice (off by one particle): geometry wins
-    seam &= ~seam[prv]
-    v = geo | seam
+    sa, sb = seam_runs(lp, pa, pb)
+    v = transfer(geo, sa, sb)
+    if not clean:
+        prv, nxt = lp.prv, lp.nxt
+        seam = transfer(seam_vertices(lp, pa, pb), pa, pb) & ~v
+        seam &= ~(v[prv] | v[nxt])  # one vertex seen twice (off by one particle): geometry wins
+        seam &= ~seam[prv]
+        v = v | seam
     for k in range(len(lp.start) - 1):  # a smooth closed loop: split at its start and its farthest point
         a, c = lp.start[k], lp.start[k + 1]
         if c - a >= 3 and v[a:c].sum() < 2:

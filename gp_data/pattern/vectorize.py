@@ -70,8 +70,8 @@ class VectorizeConfig:
     min_panel_points : after denoising, clusters of fewer particles are dropped as noise
     """
 
-    corner_deg: float = 20.0
-    spike_deg: float = 5.0
+    corner_deg: float = 35.0
+    spike_deg: float = 8.0
     step_tol: float = 1e-3
     step_ratio: float = 3.0
     step_sure: float = 1e-2
