@@ -260,7 +260,7 @@ def seam_runs(lp: Loops, pa: np.ndarray, pb: np.ndarray):
     its positions also meets the other's loop (a draped corner resting on another panel is one point)."""
     k = len(lp.start) - 1
     codes = np.unique(pa * (k + 1) + lp.loop[pb])
-    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)  # noqa: E731 (position meets that loop)
+    has = lambda pos, loop: np.isin(pos * (k + 1) + loop, codes)
     la, lb = lp.loop[pa], lp.loop[pb]
     keep = (has(lp.prv[pa], lb) | has(lp.nxt[pa], lb)) & (has(lp.prv[pb], la) | has(lp.nxt[pb], la))
     return pa[keep], pb[keep]
