@@ -35,7 +35,7 @@ def _garments(data: Path, which: str) -> list[Path]:
 
 def run_one(data: Path, which: str, prefer: str, repeat: int) -> dict:
     """Benchmark one set in this process; returns a JSON-able dict."""
-    from gp_data.stages import ingest, meshio
+    from gp_data.stages import ingest, labels
 
     folders = _garments(data, which)
     if not folders:
@@ -49,7 +49,7 @@ def run_one(data: Path, which: str, prefer: str, repeat: int) -> dict:
             ingest.load_garment(f, prefer=prefer)
             per.setdefault(f.name, []).append(time.perf_counter() - t)
     wall = time.perf_counter() - t_all
-    sizes = {f.name: meshio.read_segmentation(f / f"{f.name}_sim_segmentation.txt").index.size for f in folders}
+    sizes = {f.name: labels.read_segmentation(f / f"{f.name}_sim_segmentation.txt").index.size for f in folders}
     biggest = max(folders, key=lambda f: sizes[f.name])
     tracemalloc.start()
     ingest.load_garment(biggest, prefer=prefer)

@@ -1,6 +1,7 @@
 """Builds on real clusters (Dask scheduler + workers, Ray head + node), byte-compared with a local build."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -10,11 +11,13 @@ import sys
 from pathlib import Path
 
 import cloudpickle
+import pyarrow.parquet as pq
 import pytest
 from clusters import free_port, listening_outside_loopback, start, stop, tool, wait_for
 from conftest import DATA
 from test_build import N_FIXTURES, assert_same_tree
 
+from gp_data.config import DEFAULT
 from gp_data.dataset.backends import run_tasks
 from gp_data.dataset.build import STAGING, build_dataset
 from gp_data.errors import GPDataError
@@ -70,28 +73,36 @@ def test_lost_task_without_handler_raises():
 
 
 # ----------------------------------------------------------------------------- Dask, the CLI users run
-def test_dask_cli_cluster_kill_worker_mid_build(local, tmp_path):
-    """`dask scheduler` + 2 `dask worker` on loopback; one worker is killed (nanny and all) mid-build."""
+@contextlib.contextmanager
+def dask_cluster(tmp_path: Path, workers: int = 2, threads: int = 1):
+    """`dask scheduler` + ``workers`` `dask worker` processes on loopback; yields (address, procs)."""
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     env = _env()
     procs = []
     try:
-        sched = start([tool("dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                       "--dashboard-address", "127.0.0.1:0"],
-                      tmp_path / "scheduler.log", env=env, cwd=tmp_path)
-        procs.append(sched)
-        for k in range(2):
+        procs.append(start([tool("dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                            "--dashboard-address", "127.0.0.1:0"],
+                           tmp_path / "scheduler.log", env=env, cwd=tmp_path))
+        for k in range(workers):
             procs.append(start([tool("dask"), "worker", addr, "--host", "127.0.0.1", "--nworkers", "1",
-                                "--nthreads", "1", "--dashboard-address", "127.0.0.1:0", "--name", f"w{k}"],
+                                "--nthreads", str(threads), "--dashboard-address", "127.0.0.1:0", "--name", f"w{k}"],
                                tmp_path / f"worker{k}.log", env=env, cwd=tmp_path))
         from distributed import Client
 
         with Client(addr, timeout="60s") as c:
-            c.wait_for_workers(2, timeout=120)
+            c.wait_for_workers(workers, timeout=120)
         bad = listening_outside_loopback([p.pid for p in procs])
         assert not bad, f"listening outside loopback: {bad}"
+        yield addr, procs
+    finally:
+        for p in reversed(procs):
+            stop(p)
 
+
+def test_dask_cli_cluster_kill_worker_mid_build(local, tmp_path):
+    """`dask scheduler` + 2 `dask worker` on loopback; one worker is killed (nanny and all) mid-build."""
+    with dask_cluster(tmp_path) as (addr, procs):
         out = tmp_path / "ds"
         build = subprocess.Popen([sys.executable, "-m", "gp_data.cli.main", "build", str(RAW), str(out),
                                   "--backend", "dask", "--scheduler", addr, "--quiet"],
@@ -106,9 +117,25 @@ def test_dask_cli_cluster_kill_worker_mid_build(local, tmp_path):
         assert killed_before_end, "the build finished before the worker could be killed"
         assert f"{N_FIXTURES} garments" in stdout
         assert_same_tree(local, out)
-    finally:
-        for p in reversed(procs):
-            stop(p)
+
+
+def test_dask_worker_threads_apply_the_time_budget(tmp_path):
+    """Dask runs tasks in worker threads (no SIGALRM there): a garment past garment_seconds still
+    fails as resource_limit, every garment has its row, and the worker goes on (2 threads, so
+    two garments' budgets run side by side in one process)."""
+    # 2 ms: far below what any garment of tests/data takes on any machine (see test_hostile)
+    config = DEFAULT.replace(garment_seconds=0.002)
+    with dask_cluster(tmp_path, workers=1, threads=2) as (addr, _):
+        s = build_dataset(RAW, tmp_path / "ds", config=config, backend="dask", scheduler=addr, progress=False,
+                          chunk_size=2)
+        rows = pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()
+        assert s.garments == N_FIXTURES == len(rows) == len({r["garment"] for r in rows})
+        assert {r["category"] for r in rows} == {"resource_limit"}
+        assert all("garment_seconds=0.002" in r["message"] for r in rows)
+        # the same worker then builds normally: no budget left behind in its threads or its rlimit
+        s = build_dataset(RAW, tmp_path / "ok", backend="dask", scheduler=addr, progress=False, chunk_size=2)
+        rows = pq.read_table(tmp_path / "ok" / "garments.parquet").to_pylist()
+        assert s.garments == N_FIXTURES and not any(r["category"] == "resource_limit" for r in rows)
 
 
 # ----------------------------------------------------------------------------- Ray, in a network namespace

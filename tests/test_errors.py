@@ -18,7 +18,7 @@ import broken_inputs as bi
 
 from gp_data.config import DEFAULT
 from gp_data.errors import CATEGORIES, GarmentError
-from gp_data.stages import ingest, meshio
+from gp_data.stages import ingest, labels, meshio
 
 
 # ----------------------------------------------------------------------------- corruptions
@@ -217,7 +217,7 @@ def quad_in_ply(g):
 def perturbed_uv(g):
     """Move the texture coordinate of interior vertices of one panel: the affine fit breaks."""
     box = meshio.read_obj(bi.path_of(g, "_boxmesh.obj"))
-    seg = meshio.read_segmentation(bi.path_of(g, "_sim_segmentation.txt"))
+    seg = labels.read_segmentation(bi.path_of(g, "_sim_segmentation.txt"))
     free = ~seg.is_stitch[box.uv_vertex]
     rows = np.flatnonzero(free)[[100, 200, 300]]
 
@@ -358,7 +358,7 @@ def test_panel_without_free_vertices_fails_the_fit_not_the_naming(tmp_path):
     stitches), and then fails the uv fit because no vertex gives exact local coordinates."""
     g = bi.copy_garment(tmp_path)
     seg_path = bi.path_of(g, "_sim_segmentation.txt")
-    seg = meshio.read_segmentation(seg_path)
+    seg = labels.read_segmentation(seg_path)
     garment = ingest.load_garment(g)
     m = garment.meshes[0]
     # a stitch label that this panel's seam vertices carry

@@ -22,7 +22,7 @@ from gp_data import geometry
 from gp_data.errors import CATEGORIES, GarmentError
 from gp_data.pattern import curves
 from gp_data.records import Garment
-from gp_data.stages import ingest, meshio
+from gp_data.stages import ingest, labels, meshio
 
 DATA = Path(__file__).resolve().parent / "data"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -43,7 +43,7 @@ def check_garment(g: Garment, folder: Path, box_suffix: str = "_boxmesh.obj") ->
     """All correspondence invariants of one meshed garment (raises AssertionError)."""
     name = folder.name
     box = meshio.read_mesh(folder / f"{name}{box_suffix}")
-    seg = meshio.read_segmentation(folder / f"{name}_sim_segmentation.txt")
+    seg = labels.read_segmentation(folder / f"{name}_sim_segmentation.txt")
     panel_names = [p.name for p in g.pattern.panels]
     assert g.meshes is not None and len(g.meshes) == len(g.pattern.panels)
     incidence = np.zeros((box.n_vertices, len(panel_names)), dtype=bool)

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from gp_data.errors import GarmentError
-from gp_data.stages import meshio
+from gp_data.stages import labels, meshio
 
 DATA = Path(__file__).resolve().parent / "data" / "sim"
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -141,7 +141,7 @@ def test_obj_non_finite(tmp_path):
 
 
 def test_missing_files(tmp_path):
-    for reader in (meshio.read_obj, meshio.read_ply, meshio.read_segmentation, meshio.read_vertex_labels):
+    for reader in (meshio.read_obj, meshio.read_ply, labels.read_segmentation, labels.read_vertex_labels):
         with pytest.raises(GarmentError) as info:
             reader(tmp_path / "nope")
         assert info.value.category == "missing_file"
@@ -226,7 +226,7 @@ def test_ply_extra_vertex_properties(tmp_path):
 # ----------------------------------------------------------------------------- segmentation / labels
 @pytest.mark.parametrize("name", NAMES)
 def test_read_segmentation(name):
-    seg = meshio.read_segmentation(f(name, "_sim_segmentation.txt"))
+    seg = labels.read_segmentation(f(name, "_sim_segmentation.txt"))
     lines = f(name, "_sim_segmentation.txt").read_text().splitlines()
     assert len(seg) == len(lines) == meshio.read_obj(f(name, "_boxmesh.obj")).n_vertices
     assert [seg.labels[i] for i in seg.index] == lines
@@ -238,27 +238,27 @@ def test_read_segmentation(name):
 
 def test_segmentation_multi_stitch_and_errors(tmp_path):
     p = write(tmp_path, "stitch_3,stitch_7\nstitch_0\npanel_a\npanel_a\n", "s.txt")
-    seg = meshio.read_segmentation(p)
+    seg = labels.read_segmentation(p)
     assert seg.stitches == ((3, 7), (0,), ()) and seg.index.tolist() == [0, 1, 2, 2]
     for text in ("panel_a\n\npanel_b\n", "stitch_x\n", "stitch_1,panel\n", ""):
         with pytest.raises(GarmentError) as info:
-            meshio.read_segmentation(write(tmp_path, text, "bad.txt"))
+            labels.read_segmentation(write(tmp_path, text, "bad.txt"))
         assert info.value.category == "segmentation_mismatch", text
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_read_vertex_labels(name):
-    labels = meshio.read_vertex_labels(f(name, "_vertex_labels.yaml"))
+    named = labels.read_vertex_labels(f(name, "_vertex_labels.yaml"))
     ref = yaml.safe_load(f(name, "_vertex_labels.yaml").read_text())
-    assert list(labels) == list(ref)
+    assert list(named) == list(ref)
     for k in ref:
-        assert labels[k].dtype == np.int64 and labels[k].tolist() == ref[k]
+        assert named[k].dtype == np.int64 and named[k].tolist() == ref[k]
 
 
 def test_vertex_labels_errors(tmp_path):
     for text in ("a: [1, 2\n", "- 1\n- 2\n", "a: [x, y]\n"):
         with pytest.raises(GarmentError) as info:
-            meshio.read_vertex_labels(write(tmp_path, text, "l.yaml"))
+            labels.read_vertex_labels(write(tmp_path, text, "l.yaml"))
         assert info.value.category == "mesh_parse_error", text
 
 
@@ -270,5 +270,5 @@ def test_large_box_mesh_ply_matches_obj():
     assert o.n_vertices == 64937
     assert np.array_equal(p.vertices, o.vertices.astype(np.float32).astype(np.float64))
     assert np.array_equal(p.faces, o.faces)
-    seg = meshio.read_segmentation(d / "rand_09VB18V7T2_sim_segmentation.txt")
+    seg = labels.read_segmentation(d / "rand_09VB18V7T2_sim_segmentation.txt")
     assert len(seg) == o.n_vertices and any(len(s) > 1 for s in seg.stitches)

@@ -25,7 +25,12 @@ Clusters are the ones users start themselves:
 """
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from joblib.externals.loky import get_reusable_executor
 
 from gp_data.errors import GPDataError
 
@@ -84,12 +89,6 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], on_done: OnDone, on_lost: On
 def _run_loky(fn, tasks, on_done, on_lost, jobs) -> None:
     """At most ``jobs`` tasks in flight, so the suspects of a broken pool are those few; a
     suspect is rerun alone (a pool of one), where a crash can only be its own."""
-    from collections import deque
-    from concurrent.futures import FIRST_COMPLETED, wait
-    from concurrent.futures.process import BrokenProcessPool
-
-    from joblib.externals.loky import get_reusable_executor
-
     queue, suspects = deque(range(len(tasks))), deque()
     attempts = [0] * len(tasks)
     while queue or suspects:

@@ -12,6 +12,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -25,6 +26,7 @@ import pyarrow as pa
 
 from gp_data.config import BuildConfig
 from gp_data.dataset import storage
+from gp_data.dataset.budget import exit_with_parent, garment_budget
 from gp_data.dataset.format import (
     columns,
     columns_table,
@@ -35,8 +37,9 @@ from gp_data.dataset.io import (
     sha256_file,
     write_json,
 )
-from gp_data.errors import GarmentError
+from gp_data.errors import GarmentError, classify
 from gp_data.pattern.table import pattern_entry
+from gp_data.stages.particles import GarmentResult, process_garment
 
 
 def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
@@ -75,8 +78,6 @@ def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
 
 
 def _peak_rss_mb() -> float:
-    import resource
-
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return kb / (1 << 20) if sys.platform == "darwin" else kb / 1024
 
@@ -102,10 +103,6 @@ def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> G
     ``process_garment`` never raises by contract; an exception (a bug, or the garment's time
     or memory budget) becomes a categorised failed row rather than a stopped build.
     """
-    from gp_data.dataset.budget import exit_with_parent, garment_budget
-    from gp_data.errors import classify
-    from gp_data.stages.particles import GarmentResult, process_garment
-
     exit_with_parent()
     with local_garment(raw_root, source) as folder:
         stamp = _stamp(raw_root, source)
@@ -134,8 +131,6 @@ def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> G
 
 def lost_garment_row(gid: str, source: str, raw_root: str, reason: str) -> GarmentOutput:
     """The failed row of a garment whose worker died every time it ran it (``worker_lost``)."""
-    from gp_data.stages.particles import GarmentResult
-
     r = GarmentResult(Path(source).name, "failed", "worker_lost",
                       f"the worker processing garment {gid!r} died every time ({reason}) [{source}]")
     row, _ = garment_row(gid, source, r)
@@ -211,8 +206,6 @@ def _outside_root(folder: Path, root: Path):
     not depend on what lies outside its input."""
     if not os.path.islink(folder):
         return None
-    from gp_data.stages.particles import GarmentResult
-
     real = os.path.realpath(folder)
     base = os.path.realpath(root)
     if not os.path.isdir(folder):

@@ -25,12 +25,14 @@ How gp_data uses a store (see docs/scale.md for why):
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import posixpath
 import shutil
 import tempfile
 from pathlib import Path
 
+from gp_data.dataset.io import sha256_file, write_bytes
 from gp_data.errors import GPDataError
 
 DATASET_JSON = "dataset.json"
@@ -194,10 +196,6 @@ def local_dataset(path) -> Path:
     verified cached copy of the data set at the URL (see the module docstring)."""
     if not is_url(path):
         return Path(path)
-    import json
-
-    from gp_data.dataset.io import sha256_file, write_bytes
-
     fs, root = filesystem(path)
     root = root.rstrip("/")
     try:

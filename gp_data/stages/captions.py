@@ -17,6 +17,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from gp_data.errors import GarmentError
 
@@ -258,8 +259,6 @@ def load_design(path: str | Path) -> dict | None:
     Returns None when the file does not exist. Raises ``GarmentError('bad_yaml')`` when it is
     not YAML or not a mapping.
     """
-    import yaml
-
     p = design_params_file(path)
     if not p.is_file():
         return None

@@ -34,7 +34,7 @@ from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
 from gp_data.pattern import curves, spec
 from gp_data.records import Garment, Panel, PanelMesh, Pattern, freeze
-from gp_data.stages import meshio
+from gp_data.stages import labels, meshio
 
 PREFER = ("obj", "ply")
 
@@ -203,7 +203,7 @@ def _check_pair(box: meshio.Mesh, sim: meshio.Mesh) -> None:
         )
 
 
-def _check_segmentation(seg: meshio.Segmentation, pattern: Pattern, n_vertices: int) -> np.ndarray:
+def _check_segmentation(seg: labels.Segmentation, pattern: Pattern, n_vertices: int) -> np.ndarray:
     """Validate the segmentation against pattern and mesh.
 
     Returns
@@ -238,7 +238,7 @@ def _check_segmentation(seg: meshio.Segmentation, pattern: Pattern, n_vertices: 
     return panel_of_label
 
 
-def _assign_panels(box: meshio.Mesh, seg: meshio.Segmentation, panel_of_label: np.ndarray,
+def _assign_panels(box: meshio.Mesh, seg: labels.Segmentation, panel_of_label: np.ndarray,
                    pattern: Pattern) -> np.ndarray:
     """Panel index of every face, from texture-chart components named by the segmentation.
 
@@ -518,13 +518,13 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
         if sim.format == "ply" and box.format == "ply":
             sim = meshio.reweld_like(sim, box)
         _check_pair(box, sim)
-    seg = meshio.read_segmentation(files["segmentation"])
+    seg = labels.read_segmentation(files["segmentation"])
     used.append(files["segmentation"])
     panel_of_label = _check_segmentation(seg, pattern, box.n_vertices)
     if check_labels and files["labels"] is not None:
         check_file(files["labels"], config, "vertex labels")
-        labels = meshio.read_vertex_labels(files["labels"])
-        for key, idx in labels.items():
+        named = labels.read_vertex_labels(files["labels"])
+        for key, idx in named.items():
             if idx.size and (idx.min() < 0 or idx.max() >= box.n_vertices):
                 raise GarmentError("segmentation_mismatch",
                                    f"vertex label {key!r} indexes outside 0..{box.n_vertices - 1}",

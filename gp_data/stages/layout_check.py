@@ -15,8 +15,10 @@ work on plain (m, 2) outlines, so validation can also run them on recovered patt
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.pattern import curves
 from gp_data.records import Layout, Pattern
 
 DISTANCE_TOL_CM = 1e-6
@@ -31,8 +33,6 @@ def packed_outlines(pattern: Pattern, layout: Layout, max_segment_cm: float | No
     list of (m_i, 2) float64, cm, in (u, v), the side offset included; ``max_segment_cm``
     defaults to ``DEFAULT.curve_max_segment_cm``.
     """
-    from gp_data.pattern import curves
-
     seg = DEFAULT.curve_max_segment_cm if max_segment_cm is None else max_segment_cm
     if len(layout.placements) != len(pattern.panels):
         raise ValueError(f"layout has {len(layout.placements)} placements for {len(pattern.panels)} panels")
@@ -40,8 +40,6 @@ def packed_outlines(pattern: Pattern, layout: Layout, max_segment_cm: float | No
 
 
 def _polygons(polygons):
-    import shapely
-
     return np.asarray([p if isinstance(p, shapely.Geometry) else shapely.Polygon(np.asarray(p, dtype=np.float64))
                        for p in polygons], dtype=object)
 
@@ -59,8 +57,6 @@ def packed_overlap(polygons, min_area_cm2: float = 1e-9) -> tuple[np.ndarray, np
     pairs : (k, 2) int64, i < j, sorted, panels whose interiors overlap (containment included)
     areas : (k,) float64, cm^2, the intersection areas
     """
-    import shapely
-
     g = _polygons(polygons)
     if len(g) < 2:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
@@ -82,8 +78,6 @@ def padded_pairs(polygons, padding_cm: float) -> tuple[np.ndarray, np.ndarray]:
     pairs : (k, 2) int64, i < j, sorted
     distances : (k,) float64, cm, their outline distances (0 when they intersect)
     """
-    import shapely
-
     g = _polygons(polygons)
     limit = 2.0 * padding_cm - DISTANCE_TOL_CM
     if len(g) < 2 or limit <= 0:

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gp_data import geometry
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
-from gp_data import geometry
 from gp_data.geometry import cross2
 from gp_data.grid import GroupGrid, first_per_group
 from gp_data.records import Garment, PanelMesh, Samples, freeze

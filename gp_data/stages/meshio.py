@@ -1,4 +1,5 @@
-"""Readers for GarmentCode mesh-side files: OBJ / PLY meshes, segmentation, vertex labels.
+"""Readers for GarmentCode mesh files: OBJ and PLY (the per-vertex label files are read by
+:mod:`gp_data.stages.labels`).
 
 All readers are vectorised over the whole file (no Python loop over vertices, texture
 coordinates or faces) and raise :class:`gp_data.errors.GarmentError` naming the file:
@@ -7,9 +8,7 @@ coordinates or faces) and raise :class:`gp_data.errors.GarmentError` naming the 
 * :func:`read_ply`  -- binary little-endian PLY with vertices split per (vertex, uv) pair
   (the GarmentCodeData release), welded back by identical position in order of first
   occurrence, which reproduces the OBJ vertex order (checked on the fixtures);
-* :func:`read_mesh` -- either, by suffix;
-* :func:`read_segmentation` -- ``*_sim_segmentation.txt``, one label per welded vertex;
-* :func:`read_vertex_labels` -- ``*_vertex_labels.yaml``.
+* :func:`read_mesh` -- either, by suffix.
 
 Both mesh readers return the same :class:`Mesh` layout: welded vertices, texture
 coordinates, and two face arrays (into the welded vertices and into the texture
@@ -64,7 +63,8 @@ def _err(category: str, message: str, path, field: str | None = None) -> Garment
     return GarmentError(category, message, file=str(path), field=field)
 
 
-def _read_bytes(path: Path, what: str) -> bytes:
+def read_input(path: Path, what: str) -> bytes:
+    """The bytes of an input file; ``missing_file`` (naming ``what``) when it is not a file."""
     if not path.is_file():
         raise _err("missing_file", f"{what} not found", path)
     return path.read_bytes()
@@ -214,7 +214,7 @@ def read_obj(path: str | Path) -> Mesh:
         texture coordinates, indices out of range); ``non_finite`` (NaN / inf coordinates).
     """
     path = Path(path)
-    data = _read_bytes(path, "mesh file")
+    data = read_input(path, "mesh file")
     if b"\r" in data:
         data = data.replace(b"\r", b"")
     if b"\t" in data:  # one separator byte, so line prefixes are "v ", "vt ", "f "
@@ -329,7 +329,7 @@ def read_ply_vertices(path: str | Path) -> dict[str, np.ndarray]:
     GarmentError : ``missing_file``; ``mesh_parse_error`` (bad header, truncated data); ``non_finite``.
     """
     path = Path(path)
-    data = _read_bytes(path, "PLY file")
+    data = read_input(path, "PLY file")
     body, fmt, elements = _parse_ply_header(data, path, ("ascii", "binary_little_endian", "binary_big_endian"))
     names = [e[0] for e in elements]
     if "vertex" not in names:
@@ -416,7 +416,23 @@ def read_ply(path: str | Path) -> Mesh:
         indices out of range); ``non_finite``.
     """
     path = Path(path)
-    data = _read_bytes(path, "mesh file")
+    data = read_input(path, "mesh file")
+    arrays = _ply_records(data, path)
+    pos32, uv, split_faces = _ply_mesh_fields(arrays.get("vertex"), arrays.get("face"), path)
+    weld, first = _weld_positions(pos32)
+    vertices = pos32[first].astype(np.float64)
+    faces = weld[split_faces]
+    face_uv = np.ascontiguousarray(split_faces)
+    used = np.zeros(pos32.shape[0], dtype=bool)
+    used[split_faces.ravel()] = True
+    uv_vertex = np.where(used, weld, -1)
+    freeze(vertices, uv, faces, face_uv, uv_vertex, pos32)
+    return Mesh(vertices, uv, faces, face_uv, uv_vertex, str(path), "ply", pos32)
+
+
+def _ply_records(data: bytes, path: Path) -> dict[str, np.ndarray]:
+    """The elements of a binary little-endian PLY as record arrays (name -> (count,) records);
+    a face list is read as a fixed-stride record of 3 indices (``_n`` holds its length)."""
     offset, _, elements = _parse_ply_header(data, path)
     arrays = {}
     for name, count, props in elements:
@@ -443,7 +459,12 @@ def read_ply(path: str | Path) -> Mesh:
         # Either trailing garbage, or (more likely) a face record that is not a triangle.
         raise _err("mesh_parse_error", f"file size {len(data)} != {offset} expected from the header "
                    "(non-triangle faces or trailing data)", path, "face")
-    vert, face = arrays.get("vertex"), arrays.get("face")
+    return arrays
+
+
+def _ply_mesh_fields(vert, face, path: Path):
+    """Checked split-vertex positions (n, 3) float32, texture coordinates (n, 2) float64 and
+    triangles (f, 3) int64 of a PLY's vertex and face records."""
     if vert is None or face is None or vert.size == 0 or face.size == 0:
         raise _err("mesh_parse_error", "PLY needs non-empty 'vertex' and 'face' elements", path, "header")
     names = vert.dtype.names
@@ -470,15 +491,7 @@ def read_ply(path: str | Path) -> Mesh:
         row = int(np.argmax(bad.any(axis=1)))
         raise _err("mesh_parse_error", f"face {row} references a vertex outside 0..{vert.size - 1}", path,
                    f"face {row}")
-    weld, first = _weld_positions(pos32)
-    vertices = pos32[first].astype(np.float64)
-    faces = weld[split_faces]
-    face_uv = np.ascontiguousarray(split_faces)
-    used = np.zeros(vert.size, dtype=bool)
-    used[split_faces.ravel()] = True
-    uv_vertex = np.where(used, weld, -1)
-    freeze(vertices, uv, faces, face_uv, uv_vertex, pos32)
-    return Mesh(vertices, uv, faces, face_uv, uv_vertex, str(path), "ply", pos32)
+    return pos32, uv, split_faces
 
 
 def reweld_like(mesh: Mesh, reference: Mesh) -> Mesh:
@@ -521,115 +534,3 @@ def read_mesh(path: str | Path) -> Mesh:
     if path.suffix.lower() == ".obj":
         return read_obj(path)
     raise _err("mesh_parse_error", f"unknown mesh format {path.suffix!r}", path)
-
-
-# ----------------------------------------------------------------------------- segmentation
-@dataclass(frozen=True)
-class Segmentation:
-    """Per-welded-vertex labels of ``*_sim_segmentation.txt``.
-
-    labels : tuple of str, the distinct lines in order of first appearance
-    index : (n,) int32, label of every welded vertex (index into ``labels``)
-    stitches : tuple (aligned with ``labels``) of tuple of int -- the stitch indices named by
-        a ``stitch_<k>[,stitch_<j>...]`` label, empty for a panel-name label
-    path : the file read
-    """
-
-    labels: tuple[str, ...]
-    index: np.ndarray
-    stitches: tuple[tuple[int, ...], ...]
-    path: str
-
-    def __len__(self) -> int:
-        return int(self.index.shape[0])
-
-    @property
-    def is_stitch(self) -> np.ndarray:
-        """(n,) bool, the welded vertex lies on a seam (label ``stitch_*``)."""
-        lab = np.array([len(s) > 0 for s in self.stitches], dtype=bool)
-        return lab[self.index]
-
-
-def read_segmentation(path: str | Path) -> Segmentation:
-    """Read ``*_sim_segmentation.txt``: one label per welded vertex, in OBJ vertex order.
-
-    A label is a panel name, ``stitch_<k>`` (k indexes ``pattern.stitches``), or a
-    comma-joined list of stitch labels where seams meet.
-
-    Raises
-    ------
-    GarmentError
-        ``missing_file``; ``segmentation_mismatch`` (empty lines, malformed stitch labels).
-    """
-    path = Path(path)
-    data = _read_bytes(path, "segmentation file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise _err("segmentation_mismatch", "segmentation file is not UTF-8 text", path) from None
-    lines = text.replace("\r", "").split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
-    if not lines:
-        raise _err("segmentation_mismatch", "segmentation file is empty", path)
-    # np.unique on the label strings keeps the work in C; labels are re-ordered by first use.
-    arr = np.array(lines)
-    uniq, first, inv = np.unique(arr, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty(order.size, dtype=np.int32)
-    rank[order] = np.arange(order.size, dtype=np.int32)
-    labels = tuple(str(uniq[k]).strip() for k in order)
-    stitches = []
-    for j, lab in enumerate(labels):
-        line = int(first[order[j]]) + 1
-        if not lab:
-            raise _err("segmentation_mismatch", "empty label", path, f"line {line}")
-        if lab.startswith("stitch_"):
-            try:
-                ids = tuple(int(p.strip()[len("stitch_"):]) for p in lab.split(","))
-                if any(not p.strip().startswith("stitch_") for p in lab.split(",")) or min(ids) < 0:
-                    raise ValueError
-            except ValueError:
-                raise _err("segmentation_mismatch", f"malformed stitch label {lab!r}", path, f"line {line}") from None
-            stitches.append(ids)
-        else:
-            stitches.append(())
-    index = rank[inv.reshape(-1)]
-    freeze(index)
-    return Segmentation(labels, index, tuple(stitches), str(path))
-
-
-def read_vertex_labels(path: str | Path) -> dict[str, np.ndarray]:
-    """Read ``*_vertex_labels.yaml``: label (armhole, collar, ...) -> welded vertex indices.
-
-    Returns
-    -------
-    dict str -> (k,) int64, in file order.
-
-    Raises
-    ------
-    GarmentError
-        ``missing_file``; ``mesh_parse_error`` (not YAML, or not a mapping of index lists).
-    """
-    import yaml
-
-    path = Path(path)
-    data = _read_bytes(path, "vertex label file")
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    try:
-        doc = yaml.load(data, Loader=loader)
-    except yaml.YAMLError as exc:
-        raise _err("mesh_parse_error", f"not valid YAML: {exc}", path) from None
-    if doc is None:
-        return {}
-    if not isinstance(doc, dict):
-        raise _err("mesh_parse_error", "vertex labels must be a mapping label -> index list", path)
-    out = {}
-    for key, val in doc.items():
-        try:
-            idx = np.asarray(val if val is not None else [], dtype=np.int64).reshape(-1)
-        except (TypeError, ValueError):
-            raise _err("mesh_parse_error", "vertex label indices must be integers", path, str(key)) from None
-        freeze(idx)
-        out[str(key)] = idx
-    return out

@@ -72,9 +72,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import shapely
 
 from gp_data.config import DEFAULT, BuildConfig
+from gp_data.pattern import curves, spec
 from gp_data.records import Layout, Pattern, Placement
+from gp_data.stages import tree
 
 PACK_SIMPLIFY_CM = 0.1
 """Douglas-Peucker tolerance of the packing proxy polygons (cm)."""
@@ -170,8 +173,6 @@ class _Packer:
     """Translations of the packing proxies of one garment; polygons moved with shapely.transform."""
 
     def __init__(self, proxies, clearance: float, max_steps: int):
-        import shapely
-
         self.shapely = shapely
         self.base = proxies  # (n,) Polygon at the initial placement
         self.n = len(proxies)
@@ -394,11 +395,6 @@ def pack_garment(pattern: Pattern, config: BuildConfig = DEFAULT) -> Layout:
     Layout, one :class:`Placement` per panel of ``pattern.panels`` (same order), the back
     offset included in the back placements' ``tx``.
     """
-    import shapely
-
-    from gp_data.pattern import curves, spec
-    from gp_data.stages import tree
-
     panels = pattern.panels
     n = len(panels)
     ptree = tree.load_tree()

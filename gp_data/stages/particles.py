@@ -20,8 +20,11 @@ import numpy as np
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.dataset.format import TABLE_LAYOUT, columns_table, particle_table
 from gp_data.dataset.writer import write_parquet
-from gp_data.errors import GarmentError
+from gp_data.errors import BudgetExceeded, GarmentError, classify
+from gp_data.pattern import curves
 from gp_data.records import Garment, Layout, Particles, Pattern, Samples
+from gp_data.stages import ingest, layout_check, lift, pack, remesh
+from gp_data.stages.captions import caption_from_file
 
 PANEL_COLUMNS = ("panel", "name", "side", "tree_path", "angle", "tx", "ty", "mirror", "area_cm2", "n_particles",
                  "fallback")
@@ -105,8 +108,6 @@ def assemble(garment: Garment, samples: Samples, layout: Layout) -> Particles:
 
 
 def panel_table(garment: Garment, samples: Samples, layout: Layout) -> dict:
-    from gp_data.pattern import curves
-
     counts = np.bincount(samples.panel, minlength=len(garment.pattern.panels))
     pls = layout.placements
     return {
@@ -134,8 +135,6 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
     layout : Layout
     particles : Particles
     """
-    from gp_data.stages import ingest, lift, pack, remesh
-
     garment = ingest.load_garment(folder, config)
     samples = remesh.remesh_garment(garment, config)
     samples = lift.lift_samples(garment, samples, config)
@@ -145,10 +144,6 @@ def garment_particles(folder: str | Path, config: BuildConfig = DEFAULT):
 
 def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_caption: bool = True) -> GarmentResult:
     """:func:`garment_particles` + filtering, with every failure turned into a result row."""
-    from gp_data.errors import BudgetExceeded, classify
-    from gp_data.stages import layout_check as gfilter
-    from gp_data.stages.ingest import drape_warnings
-
     folder = Path(folder)
     name = folder.name
     try:
@@ -161,8 +156,6 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
     caption, warnings = None, []
     if with_caption:
         try:
-            from gp_data.stages.captions import caption_from_file
-
             caption = caption_from_file(folder / f"{name}_design_params.yaml")
         except (BudgetExceeded, MemoryError):
             raise  # the garment's time or memory budget ran out here: the garment fails, not the caption
@@ -171,14 +164,14 @@ def process_garment(folder: str | Path, config: BuildConfig = DEFAULT, with_capt
             warnings.append(f"no caption: {type(exc).__name__}: {exc} [{folder / f'{name}_design_params.yaml'}]")
     try:
         garment, samples, layout, parts = garment_particles(folder, config)
-        status, category, message = gfilter.check_layout(garment.pattern, layout, config)
+        status, category, message = layout_check.check_layout(garment.pattern, layout, config)
     except Exception as exc:  # noqa: BLE001 -- bad input and bugs alike become a row, never stop a build
         category, message = classify(exc)
         if category == "internal_error":
             message = f"{traceback.format_exception_only(type(exc), exc)[-1].strip()} [{folder}]"
         return GarmentResult(name, "failed", category, message, input_hash=ihash, caption=caption,
                              warnings=tuple(warnings))
-    warnings.extend(drape_warnings(folder, garment))
+    warnings.extend(ingest.drape_warnings(folder, garment))
     return GarmentResult(
         name=name,
         status="ok" if status == "ok" else "filtered",

@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import triangle
 
 from gp_data import geometry
 from gp_data.config import DEFAULT, BuildConfig
@@ -112,8 +113,6 @@ def triangulate_outline(points: np.ndarray, max_area: float | None, min_angle: f
         boundary (the outline intersects itself), an unused outline point (duplicate),
         a triangle count off Euler's T = 2 I + B - 2, or a zero-area or flipped triangle.
     """
-    import triangle
-
     pts = np.ascontiguousarray(points, dtype=np.float64)
     b = pts.shape[0]
     if pts.ndim != 2 or pts.shape[1] != 2 or b < 3 or not np.isfinite(pts).all():

@@ -19,6 +19,7 @@ panels, per side:
 """
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from functools import cache
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from gp_data.errors import ConfigError
+from gp_data.resources import load_schema
 
 SIDES = ("front", "back")
 
@@ -102,10 +104,6 @@ def parse_tree(doc: dict, source: str = "panel_tree.json") -> PanelTree:
 
 @cache
 def _load_cached(path: str | None) -> PanelTree:
-    import json
-
-    from gp_data.resources import load_schema
-
     if path is None:
         return parse_tree(load_schema("panel_tree.json"))
     return parse_tree(json.loads(Path(path).read_text()), source=str(path))
