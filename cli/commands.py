@@ -1,4 +1,9 @@
-"""One thin click command per library entry point (parse, call, print a summary)."""
+"""One thin click command per library entry point (parse, call, print a summary).
+
+Each command imports its library module when it runs, not here: ``gpdata --help`` and a command's
+``--help`` must not pay for the pipeline, pyarrow or torch (the library modules import their hard
+dependencies at their top).
+"""
 from __future__ import annotations
 
 import sys

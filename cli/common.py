@@ -6,9 +6,11 @@ import json
 import os
 import pickle
 import sys
+from pathlib import Path
 
 import click
 
+from gp_data.dataset.storage import is_url
 from gp_data.errors import GPDataError, os_error_line
 
 
@@ -21,10 +23,6 @@ class PathOrURL(click.ParamType):
         self.exists = exists
 
     def convert(self, value, param, ctx):
-        from pathlib import Path
-
-        from gp_data.dataset.storage import is_url
-
         if isinstance(value, str) and is_url(value):
             return value
         p = Path(value)
