@@ -63,10 +63,9 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     """Where a connected piece of off-ring outline particles enters the ring and in which order.
 
     The piece hangs from the ring segment (a, b) nearest to it (cheapest insertion of its nearest
-    particle); inside it, a small piece (a cut-off corner) takes the shortest path from a to b, a larger
+    particle); inside it, a small piece (a cut-off corner, a short dart) takes the straightest path from a to b, a larger
     one (a dart or slit) the order of its angles around the segment's midpoint, from a's direction to
-    b's: down one side and up the other (a piece star-shaped from the midpoint; the shortest path
-    would zigzag across a slit narrower than the spacing).
+    b's: down one side and up the other (a piece star-shaped from the midpoint).
 
     Returns (ring position after which it is inserted, (m,) order of ``pts``).
     """
@@ -81,7 +80,7 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     at = int((r[j] - 1) % m) if cost[0] < cost[1] else int(r[j])
     a, b = ring_xy[at], ring_xy[(at + 1) % m]
     if len(pts) <= _MAX_EXACT:
-        return at, _shortest_path(a, b, pts)
+        return at, _straightest_path(ring_xy[(at - 1) % m], a, b, ring_xy[(at + 2) % m], pts, spacing)
     c = 0.5 * (a + b)
     ua, w = a - c, pts - c
     cross = ua[0] * w[:, 1] - ua[1] * w[:, 0]
@@ -91,7 +90,7 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     return at, np.argsort(np.mod(theta, 2 * np.pi), kind="stable")
 
 
-_MAX_EXACT = 6
+_MAX_EXACT = 8
 
 
 @lru_cache(maxsize=_MAX_EXACT)
@@ -99,13 +98,18 @@ def _permutations(n: int) -> np.ndarray:
     return np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
 
 
-def _shortest_path(a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """(m,) order of the shortest path a -> all of pts -> b (exact, over all orders; m <= _MAX_EXACT)."""
+def _straightest_path(a0, a, b, b1, pts: np.ndarray, spacing: float) -> np.ndarray:
+    """(m,) order of pts on the path a0 -> a -> pts -> b -> b1 with the least turning (radians, plus 0.1 x its
+    length in spacings to break ties), exact over all orders (m <= _MAX_EXACT). An outline runs straight
+    along its edges and turns at a few corners; a wrong order zigzags."""
     perm = _permutations(len(pts))
-    q = pts[perm]  # (P, m, 2)
-    length = (np.linalg.norm(q[:, 0] - a, axis=1) + np.linalg.norm(q[:, -1] - b, axis=1)
-              + np.linalg.norm(np.diff(q, axis=1), axis=2).sum(axis=1))
-    return perm[int(np.argmin(length))]
+    q = np.concatenate([np.broadcast_to(np.stack([a0, a]), (len(perm), 2, 2)), pts[perm],
+                        np.broadcast_to(np.stack([b, b1]), (len(perm), 2, 2))], axis=1)  # (P, m + 4, 2)
+    d = np.diff(q, axis=1)
+    u, w = d[:, :-1], d[:, 1:]
+    turn = np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=2))).sum(axis=1)
+    cost = turn + 0.1 * np.linalg.norm(d, axis=2).sum(axis=1) / spacing
+    return perm[int(np.argmin(cost))]
 
 
 def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:

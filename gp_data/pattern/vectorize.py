@@ -271,19 +271,27 @@ def _build_panels(lp, ed: _Edges, uv, xyz, labels, s, config: VectorizeConfig):
     return panels, offsets, panel_of
 
 
-def _stitches(lp, v, ed: _Edges, pa, pb, uv, xyz, panels, panel_of, config: VectorizeConfig):
-    """Stitches between the recovered edges (coincidence, or the rigid rule when nothing coincides)."""
+def _lengths(lp: L.Loops, ed: _Edges, uv: np.ndarray, edges: np.ndarray):
+    """(lengths (m,) cm as chord sums, loop positions of each edge) of the given edges."""
+    spans = [_positions(lp, a, sg) for a, sg in zip(ed.first[edges].tolist(), ed.segments[edges].tolist())]
+    p = uv[lp.idx]
+    ch = np.linalg.norm(p[lp.nxt] - p, axis=1)
+    return np.array([ch[x[:-1]].sum() for x in spans]).reshape(-1), spans
+
+
+def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool) -> np.ndarray:
+    """(s, 2) stitched edge pairs: coincidence, then (rigid placement) the rigid rule on the edges left."""
     pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
-    if len(np.unique(pa)) < config.rigid_share * len(lp.idx):
-        # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by
-        # segment counts, lengths and placed midpoints
+    if rigid:
         free = np.setdiff1d(np.arange(len(ed.first)), pairs.reshape(-1))
-        spans = [_positions(lp, a, sg) for a, sg in zip(ed.first[free].tolist(), ed.segments[free].tolist())]
-        p = uv[lp.idx]
-        ch = np.linalg.norm(p[lp.nxt] - p, axis=1)
-        length = np.array([ch[x[:-1]].sum() for x in spans])
+        length, spans = _lengths(lp, ed, uv, free)
         mid3 = xyz[lp.idx[[x[len(x) // 2] for x in spans]]] if spans else np.zeros((0, 3))
         pairs = np.vstack([pairs, free[rigid_pairs(ed.segments[free], length, mid3)]])
+    return pairs
+
+
+def _stitches(lp, ed: _Edges, pairs, xyz, panels, panel_of):
+    """Stitch records of the stitched edge pairs (panel names, edge indices, right_wrong)."""
     # edge index inside its panel: rank among the loop's edges
     head = np.r_[True, ed.loop[1:] != ed.loop[:-1]]
     rank = np.arange(len(ed.loop)) - np.flatnonzero(head)[np.cumsum(head) - 1]
@@ -324,8 +332,12 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     lp = L.panel_loops(regions, uv, b, labels, s)
     v, pa, pb = L.loop_vertices(lp, uv, xyz, s, config, clean=not noisy)
     ed = _edges(lp, v)
+    # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by segment
+    # counts, lengths and placed midpoints
+    rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx)
+    pairs = _edge_pairs(lp, v, ed, pa, pb, uv, xyz, rigid)
     panels, offsets, panel_of = _build_panels(lp, ed, uv, xyz, labels, s, config)
-    stitches = _stitches(lp, v, ed, pa, pb, uv, xyz, panels, panel_of, config)
+    stitches = _stitches(lp, ed, pairs, xyz, panels, panel_of)
     pat = Pattern(name, tuple(panels), stitches, "", 100.0)
     return RecoveredPattern(pat, np.asarray(offsets, dtype=np.float64).reshape(-1, 2), regions, float(s))
 
