@@ -396,37 +396,15 @@ def pack_garment(pattern: Pattern, config: BuildConfig = DEFAULT) -> Layout:
     offset included in the back placements' ``tx``.
     """
     panels = pattern.panels
-    n = len(panels)
-    ptree = tree.load_tree()
-    sides, nodes, paths, fallback, warnings = [], [], [], [], []
-    for p in panels:
-        side = spec.panel_side(p.name, float(p.translation[2]))
-        node = ptree.node_of(p.name)
-        path, fb = ptree.tree_path(p.name, side)
-        if fb:
-            warnings.append(f"panel {p.name!r} matches no rule of the panel tree; attached to {path}")
-        sides.append(side)
-        nodes.append(node)
-        paths.append(path)
-        fallback.append(fb)
-
+    sides, nodes, paths, fallback, warnings = _tree_places(pattern)
     outlines = [curves.panel_outline(p, config.curve_max_segment_cm)[0] for p in panels]
     init = [view_placement(p, s, polygon_centroid(o)) for p, s, o in zip(panels, sides, outlines)]
     placed = [o @ rigid_matrix(a, m).T + t for o, (a, m, t) in zip(outlines, init)]  # (m_i, 2) each
-    exact = shapely.polygons([shapely.linearrings(q) for q in placed])
-    proxies = shapely.simplify(exact, PACK_SIMPLIFY_CM, preserve_topology=False)
-    bad = ~shapely.is_valid(proxies) | (shapely.area(proxies) <= 0)  # rare: DP crossed or collapsed a ring
-    if bad.any():
-        proxies[bad] = shapely.simplify(exact[bad], PACK_SIMPLIFY_CM, preserve_topology=True)
-        bad = ~shapely.is_valid(proxies) | (shapely.area(proxies) <= 0)
-        proxies[bad] = exact[bad]
-    packer = _Packer(proxies, 2.0 * config.padding_cm + 2.0 * PACK_SIMPLIFY_CM, config.pack_steps)
-
+    packer = _Packer(_proxies(placed), 2.0 * config.padding_cm + 2.0 * PACK_SIMPLIFY_CM, config.pack_steps)
     forest = tree.panel_forest(pattern, sides, nodes, packer.centroid0)
-    overlap = False
-    ext = {}
+    overlap, ext = False, {}
     for s in tree.SIDES:
-        idx = np.array([i for i in range(n) if sides[i] == s], dtype=np.int64)
+        idx = np.array([i for i in range(len(panels)) if sides[i] == s], dtype=np.int64)
         if len(idx) == 0:
             continue
         _repel_side(packer, forest, forest.roots[s])
@@ -438,26 +416,10 @@ def pack_garment(pattern: Pattern, config: BuildConfig = DEFAULT) -> Layout:
             e = (e[0] + du, e[1] + du, e[2] + dv, e[3] + dv)
             warnings.append(f"{s} layout shifted by ({du:.3f}, {dv:.3f}) cm to fit the bbox")
         ext[s] = e
-        if len(packer.violations(idx, np.arange(n))):
+        if len(packer.violations(idx, np.arange(len(panels)))):
             overlap = True
-
-    offset = config.side_offset_cm if config.side_offset_cm != 0 else default_side_offset(config)
-    if "front" in ext and "back" in ext:
-        gap = 2.0 * config.padding_cm + FIT_MARGIN_CM
-        if offset > 0:
-            need = ext["front"][1] - ext["back"][0] + gap
-            if need > offset:
-                warnings.append(f"side offset enlarged from {offset:.3f} to {need:.3f} cm to keep the back layout "
-                                "clear of the front")
-                offset = need
-        else:
-            need = ext["front"][0] - ext["back"][1] - gap
-            if need < offset:
-                warnings.append(f"side offset enlarged from {offset:.3f} to {need:.3f} cm to keep the back layout "
-                                "clear of the front")
-                offset = need
+    offset = _side_offset(ext, config, warnings)
     overflow = max([_overflow(e, config.bbox) for e in ext.values()] + [0.0])
-
     placements = []
     for i, (angle, mirror, t) in enumerate(init):
         tx, ty = t + packer.offset[i]
@@ -466,3 +428,52 @@ def pack_garment(pattern: Pattern, config: BuildConfig = DEFAULT) -> Layout:
         placements.append(Placement(sides[i], float(angle), float(tx), float(ty), bool(mirror), paths[i], fallback[i]))
     return Layout(tuple(placements), bool(overlap), int(packer.steps), float(offset), float(max(overflow, 0.0)),
                   tuple(warnings))
+
+
+def _tree_places(pattern: Pattern):
+    """Side, panel-tree node, tree path and fallback flag of every panel, plus the warnings
+    for panels no rule of the panel tree matches."""
+    ptree = tree.load_tree()
+    sides, nodes, paths, fallback, warnings = [], [], [], [], []
+    for p in pattern.panels:
+        side = spec.panel_side(p.name, float(p.translation[2]))
+        path, fb = ptree.tree_path(p.name, side)
+        if fb:
+            warnings.append(f"panel {p.name!r} matches no rule of the panel tree; attached to {path}")
+        sides.append(side)
+        nodes.append(ptree.node_of(p.name))
+        paths.append(path)
+        fallback.append(fb)
+    return sides, nodes, paths, fallback, warnings
+
+
+def _proxies(placed: list[np.ndarray]):
+    """The packing proxies of the placed outlines: polygons simplified by PACK_SIMPLIFY_CM
+    (topology-preserving where the fast simplification breaks a ring, exact where both do)."""
+    exact = shapely.polygons([shapely.linearrings(q) for q in placed])
+    proxies = shapely.simplify(exact, PACK_SIMPLIFY_CM, preserve_topology=False)
+    bad = ~shapely.is_valid(proxies) | (shapely.area(proxies) <= 0)  # rare: DP crossed or collapsed a ring
+    if bad.any():
+        proxies[bad] = shapely.simplify(exact[bad], PACK_SIMPLIFY_CM, preserve_topology=True)
+        bad = ~shapely.is_valid(proxies) | (shapely.area(proxies) <= 0)
+        proxies[bad] = exact[bad]
+    return proxies
+
+
+def _side_offset(ext: dict, config: BuildConfig, warnings: list) -> float:
+    """The u offset (cm) of the back layout: the configured (or default) one, enlarged so the
+    back layout clears the front one (``ext``: side -> (u0, u1, v0, v1) extent)."""
+    offset = config.side_offset_cm if config.side_offset_cm != 0 else default_side_offset(config)
+    if "front" in ext and "back" in ext:
+        gap = 2.0 * config.padding_cm + FIT_MARGIN_CM
+        if offset > 0:
+            need = ext["front"][1] - ext["back"][0] + gap
+            enlarge = need > offset
+        else:
+            need = ext["front"][0] - ext["back"][1] - gap
+            enlarge = need < offset
+        if enlarge:
+            warnings.append(f"side offset enlarged from {offset:.3f} to {need:.3f} cm to keep the back layout "
+                            "clear of the front")
+            offset = need
+    return offset
