@@ -83,6 +83,8 @@ def _fmt(x, digits: int = 3) -> str:
     return _e(x)
 
 
+# matplotlib is imported where a figure is drawn, not at the top: it costs ~0.5 s, and validate
+# without --html (and the training loader, which runs validate's integrity pass) never draws
 def _png(fig) -> str:
     """A matplotlib figure -> ``data:image/png;base64,...`` (figure closed)."""
     import matplotlib.pyplot as plt

@@ -83,6 +83,7 @@ def draw_garment(uv, xyz, boundary, panel, path_png, title: str | None = None,
     -------
     Path of the written PNG.
     """
+    # matplotlib here, not at the top (~0.5 s): the report imports this module for scatter_upright only
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
