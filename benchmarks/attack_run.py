@@ -48,68 +48,16 @@ ADDRESS = {"shard", "row_offset", "row_group"}
 
 
 # ----------------------------------------------------------------------------- the corpus
-def _file_mutations() -> list:
-    """One make(tmp) per (input file of the draped shirt, way of spoiling it)."""
-    files = sorted(f.name[len(hi.SHIRT):] if f.name.startswith(hi.SHIRT) else "/" + f.name
-                   for f in (bi.DATA / "sim" / hi.SHIRT).iterdir())
-    ways = {
-        "empty": lambda p: p.write_bytes(b""),
-        "garbage": lambda p: p.write_bytes(bytes((i * 7919 + 13) % 256 for i in range(4096))),
-        "zeros": lambda p: p.write_bytes(bytes(4096)),
-        "halved": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]),
-        "utf16": lambda p: p.write_bytes(p.read_bytes().decode("latin-1").encode("utf-16")),
-    }
-    makes = []
-    for suffix in files:
-        for way, fn in ways.items():
-            def make(tmp, suffix=suffix, fn=fn):
-                g = hi._sim(tmp)
-                fn(g / suffix[1:] if suffix.startswith("/") else bi.path_of(g, suffix))
-                return g
-            make.__name__ = f"{way}{suffix.replace('/', '_').replace('.', '_')}"
-            makes.append(make)
-    return makes
+def _spoilings_that_build() -> list:
+    """The file spoilings of tests/hostile_inputs.py that are not in its CASES (they build ok: see why_ok)."""
+    return [hi.spoiled(sfx, way) for sfx in hi.shirt_files() for way in hi.SPOIL_WAYS
+            if (sfx, way) not in hi.SPOIL_FAILS]
 
 
-def _spec_mutations() -> list:
-    """Wrong types, empty collections and out-of-range references in the specification."""
-    def panel(d):
-        return bi.first_panel(d)
-
-    edits = {
-        "units_string": lambda d: d["properties"].__setitem__("units_in_meter", "100"),
-        "units_null": lambda d: d["properties"].__setitem__("units_in_meter", None),
-        "units_nan": lambda d: d["properties"].__setitem__("units_in_meter", float("nan")),
-        "units_missing": lambda d: d["properties"].pop("units_in_meter"),
-        "properties_list": lambda d: d.__setitem__("properties", []),
-        "pattern_null": lambda d: d.__setitem__("pattern", None),
-        "no_panels": lambda d: d["pattern"].__setitem__("panels", {}),
-        "panels_list": lambda d: d["pattern"].__setitem__("panels", []),
-        "stitches_dict": lambda d: d["pattern"].__setitem__("stitches", {}),
-        "vertices_empty": lambda d: panel(d).__setitem__("vertices", []),
-        "vertex_strings": lambda d: panel(d)["vertices"].__setitem__(0, ["a", "b"]),
-        "vertex_3d": lambda d: panel(d)["vertices"].__setitem__(0, [1.0, 2.0, 3.0]),
-        "edges_empty": lambda d: panel(d).__setitem__("edges", []),
-        "edge_endpoint_out_of_range": lambda d: panel(d)["edges"][0].__setitem__("endpoints", [0, 10**6]),
-        "edge_negative_endpoint": lambda d: panel(d)["edges"][0].__setitem__("endpoints", [-1, 0]),
-        "translation_short": lambda d: panel(d).__setitem__("translation", [1.0]),
-        "rotation_strings": lambda d: panel(d).__setitem__("rotation", ["x", "y", "z"]),
-        "stitch_edge_out_of_range": lambda d: d["pattern"]["stitches"][0][0].__setitem__("edge", 999),
-        "stitch_one_side": lambda d: d["pattern"]["stitches"].__setitem__(0, d["pattern"]["stitches"][0][:1]),
-        "top_level_list": lambda d: (d.clear(), d.__setitem__("x", [])),
-    }
-    makes = []
-    for name, fn in edits.items():
-        def make(tmp, fn=fn):
-            g = hi._sim(tmp)
-            bi.edit_spec(g, fn)
-            return g
-        make.__name__ = f"spec_{name}"
-        makes.append(make)
-
-    def spec_is_array(tmp):
+def _spec_edits_that_build() -> list:
+    def spec_units_missing(tmp):
         g = hi._sim(tmp)
-        bi.path_of(g, hi.SPEC).write_text("[1, 2, 3]")
+        bi.edit_spec(g, lambda d: d["properties"].pop("units_in_meter"))
         return g
 
     def spec_bom(tmp):
@@ -118,7 +66,7 @@ def _spec_mutations() -> list:
         p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
         return g
 
-    return makes + [spec_is_array, spec_bom]
+    return [spec_units_missing, spec_bom]
 
 
 def _heavy() -> list:
@@ -147,7 +95,7 @@ def _broken(corrupt):
 def corpus() -> list:
     """Every make(tmp) -> garment folder of the run, each a distinct kind."""
     makes = [c[0] for c in hi.CASES] + [_broken(c[0]) for c in te.CASES]
-    makes += _file_mutations() + _spec_mutations() + _heavy()
+    makes += _spoilings_that_build() + _spec_edits_that_build() + _heavy()
     names = [m.__name__ for m in makes]
     dup = [n for n, k in Counter(names).items() if k > 1]
     assert not dup, dup

@@ -309,3 +309,99 @@ CASES = [
     (segmentation_directory, "unreadable", "_sim_segmentation.txt", None, "ply"),
     (segmentation_huge_line, "input_too_large", "_sim_segmentation.txt", None, "ply"),
 ]
+
+
+# ----------------------------------------------------------------------------- generated spoilings
+# Each input file of the draped shirt spoiled one way: emptied, 4 KB of garbage, 4 KB of zeros,
+# halved, re-encoded as UTF-16. SPOIL_FAILS: (suffix, way) -> the category the garment must fail
+# with, naming that file; the other spoilings touch a file the build does not read (an OBJ beside
+# the PLY it reads, pattern.png, ...) or keep the content (a UTF-16 spec is valid JSON): see
+# benchmarks/attack_run.py, which builds all of them.
+SPOIL_WAYS = {
+    "empty": lambda p: p.write_bytes(b""),
+    "garbage": lambda p: p.write_bytes(bytes((i * 7919 + 13) % 256 for i in range(4096))),
+    "zeros": lambda p: p.write_bytes(bytes(4096)),
+    "halved": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]),
+    "utf16": lambda p: p.write_bytes(p.read_bytes().decode("latin-1").encode("utf-16")),
+}
+SPOIL_FAILS = {
+    **{("_boxmesh.ply", w): "mesh_parse_error" for w in SPOIL_WAYS},
+    **{("_sim.ply", w): "mesh_parse_error" for w in SPOIL_WAYS},
+    **{("_sim_segmentation.txt", w): "segmentation_mismatch" for w in SPOIL_WAYS},
+    ("_sim_segmentation.txt", "zeros"): "input_too_large",  # one 4 KB line (> MAX_SEGMENTATION_LINE)
+    **{(SPEC, w): "bad_json" for w in ("empty", "garbage", "zeros", "halved")},
+}
+
+
+def spoiled(suffix: str, way: str):
+    """make(tmp_path): the draped shirt with ``<name><suffix>`` (``/name``: a file without the
+    name prefix, e.g. ``/sim_props.yaml``) spoiled by ``SPOIL_WAYS[way]``."""
+    def make(tmp_path):
+        g = _sim(tmp_path)
+        SPOIL_WAYS[way](g / suffix[1:] if suffix.startswith("/") else bi.path_of(g, suffix))
+        return g
+    make.__name__ = f"{way}{suffix.replace('/', '_').replace('.', '_')}"
+    return make
+
+
+def shirt_files() -> list[str]:
+    """The shirt's files as suffixes (``_sim.ply``; ``/sim_props.yaml`` for one without the name prefix)."""
+    return sorted(f.name[len(SHIRT):] if f.name.startswith(SHIRT) else "/" + f.name
+                  for f in (bi.DATA / "sim" / SHIRT).iterdir())
+
+
+# Spec edits: wrong types, empty collections, out-of-range references. (name, edit, category,
+# field prefix or None); the first panel of the shirt is right_btorso.
+_P = "$.pattern.panels.right_btorso"
+SPEC_EDITS = [
+    ("units_string", lambda d: d["properties"].__setitem__("units_in_meter", "100"), "schema_violation",
+     "$.properties.units_in_meter"),
+    ("units_null", lambda d: d["properties"].__setitem__("units_in_meter", None), "schema_violation",
+     "$.properties.units_in_meter"),
+    ("units_nan", lambda d: d["properties"].__setitem__("units_in_meter", float("nan")), "non_finite",
+     "$.properties.units_in_meter"),
+    ("properties_list", lambda d: d.__setitem__("properties", []), "schema_violation", "$.properties"),
+    ("pattern_null", lambda d: d.__setitem__("pattern", None), "schema_violation", "$.pattern"),
+    ("no_panels", lambda d: d["pattern"].__setitem__("panels", {}), "schema_violation", "$.pattern.panels"),
+    ("panels_list", lambda d: d["pattern"].__setitem__("panels", []), "schema_violation", "$.pattern.panels"),
+    ("stitches_dict", lambda d: d["pattern"].__setitem__("stitches", {}), "schema_violation", "$.pattern.stitches"),
+    ("vertices_empty", lambda d: bi.first_panel(d).__setitem__("vertices", []), "schema_violation", f"{_P}.vertices"),
+    ("vertex_strings", lambda d: bi.first_panel(d)["vertices"].__setitem__(0, ["a", "b"]), "schema_violation",
+     f"{_P}.vertices[0]"),
+    ("vertex_3d", lambda d: bi.first_panel(d)["vertices"].__setitem__(0, [1.0, 2.0, 3.0]), "schema_violation",
+     f"{_P}.vertices[0]"),
+    ("edges_empty", lambda d: bi.first_panel(d).__setitem__("edges", []), "schema_violation", f"{_P}.edges"),
+    ("edge_endpoint_out_of_range", lambda d: bi.first_panel(d)["edges"][0].__setitem__("endpoints", [0, 10**6]),
+     "schema_violation", None),
+    ("edge_negative_endpoint", lambda d: bi.first_panel(d)["edges"][0].__setitem__("endpoints", [-1, 0]),
+     "schema_violation", f"{_P}.edges[0].endpoints[0]"),
+    ("translation_short", lambda d: bi.first_panel(d).__setitem__("translation", [1.0]), "schema_violation",
+     f"{_P}.translation"),
+    ("rotation_strings", lambda d: bi.first_panel(d).__setitem__("rotation", ["x", "y", "z"]), "schema_violation",
+     f"{_P}.rotation[0]"),
+    ("stitch_edge_out_of_range", lambda d: d["pattern"]["stitches"][0][0].__setitem__("edge", 999),
+     "schema_violation", None),
+    ("stitch_one_side", lambda d: d["pattern"]["stitches"].__setitem__(0, d["pattern"]["stitches"][0][:1]),
+     "schema_violation", "$.pattern.stitches[0]"),
+    ("top_level_without_pattern", lambda d: (d.clear(), d.__setitem__("x", [])), "schema_violation", "$"),
+]
+
+
+def spec_edited(name: str, fn):
+    def make(tmp_path):
+        g = _sim(tmp_path)
+        bi.edit_spec(g, fn)
+        return g
+    make.__name__ = f"spec_{name}"
+    return make
+
+
+def spec_is_array(tmp_path):
+    g = _sim(tmp_path)
+    bi.path_of(g, SPEC).write_text("[1, 2, 3]")
+    return g
+
+
+CASES += [(spoiled(sfx, way), cat, sfx, None, "ply") for (sfx, way), cat in SPOIL_FAILS.items()]
+CASES += [(spec_edited(n, fn), cat, SPEC, field, "ply") for n, fn, cat, field in SPEC_EDITS]
+CASES += [(spec_is_array, "schema_violation", SPEC, "$", "ply")]

@@ -262,7 +262,7 @@ def _check_sizes(files: dict, pattern: Pattern, config: BuildConfig) -> None:
                 raise GarmentError("input_too_large", f"mesh is {sizes[k]} bytes for {area:.0f} cm^2 of pattern "
                                    f"(max_mesh_bytes_per_cm2={config.max_mesh_bytes_per_cm2:g}): far denser than "
                                    "any GarmentCode mesh", file=files[k])
-    if "segmentation" in sizes and files["box"] is not None:
+    if "segmentation" in sizes and files["box"] is not None and sizes["box"] > 0:  # empty box: its parser says so
         _check_segmentation_size(files["segmentation"], sizes["segmentation"], sizes["box"])
 
 
