@@ -27,7 +27,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import torch
+try:
+    import torch
+except ImportError as e:  # pragma: no cover - exercised only without torch
+    raise ImportError("gp_data.analysis.metrics_torch needs PyTorch: install the training extra with "
+                      "`pip install gp_data[train]`") from e
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
