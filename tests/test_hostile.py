@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -26,6 +27,7 @@ from gp_data.config import DEFAULT
 from gp_data.dataset.build import build_dataset
 from gp_data.dataset.reader import read_garment, read_info
 from gp_data.errors import CATEGORIES, GarmentError
+from gp_data.pattern.table import read_patterns, read_stitches
 from gp_data.stages import ingest
 from gp_data.stages.particles import process_garment
 
@@ -163,8 +165,8 @@ ADDRESS = {"shard", "row_offset", "row_group"}  # where a garment's rows sit in 
 
 
 def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
-    """A good garment's row (every column but its address), particles, panels and split are the
-    same in a build of the good garments alone and in one mixed with hostile cases and with
+    """A good garment's row (every column but its address), particles, panels, pattern and split are
+    the same in a build of the good garments alone and in one mixed with hostile cases and with
     identical copies of every good garment sorting before it."""
     good = build_dataset(_good_raw(tmp_path / "good_raw"), tmp_path / "good_ds", progress=False)
     raw, ids = _mix_raw(tmp_path / "mix_raw", tmp_path / "outside")
@@ -189,6 +191,10 @@ def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
         assert {c: a[c] for c in a.keys() - ADDRESS} == {c: b[c] for c in b.keys() - ADDRESS}, name
         assert read_garment(tmp_path / "good_ds", name).equals(read_garment(tmp_path / "mix_ds", name))
         assert [p for p in panels_a if p["garment"] == name] == [p for p in panels_b if p["garment"] == name]
+        if a["status"] == "ok":  # its sewing pattern (tensor and stitches) too
+            pa_, pb = (read_patterns(tmp_path / d, name) for d in ("good_ds", "mix_ds"))
+            assert pa_["panel_names"] == pb["panel_names"] and np.array_equal(pa_["tensor"], pb["tensor"])
+            assert read_stitches(tmp_path / "good_ds", name).equals(read_stitches(tmp_path / "mix_ds", name))
         # the copy sorting first: same content, same split, its own row; the group is the data set's record
         twin = rows[twin_of[name]]
         assert (twin["input_hash"], twin["split"]) == (a["input_hash"], a["split"])
