@@ -72,8 +72,10 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
     ends_a, ends_b : (2, 3) float64 cm, (start, end) of each edge in 3D. GarmentCode joins a stitch's
     edges start-to-end unless it is flagged (start-to-start); the export may reverse either loop to
     restore GarmentCode's winding (``outward_*`` = :func:`gp_data.pattern.tensor.faces_outward`), which
-    flips that edge. (The sense was chosen by GarmentCode's mesher on the 12 drapes.)
+    flips that edge. Measured against the true flags of the stitches recovered correctly: 163/176 agree
+    on the 12 drapes, 278/285 on 15 gcd-specs; GarmentCode's box mesher meshes 11/12 recovered drapes with
+    this sense (5/12 with the opposite one).
     """
     (sa, ea), (sb, eb) = ends_a, ends_b
     same = np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb)
-    return not (bool(same) ^ (not outward_a) ^ (not outward_b))
+    return bool(same) ^ (not outward_a) ^ (not outward_b)
