@@ -32,6 +32,8 @@ def coincidence_pairs(lp: Loops, v: np.ndarray, edge_of: np.ndarray, segments: n
     a, c = codes // n_e, codes % n_e
     good = cnt >= 0.5 * np.maximum(segments[a] - 1, 1)
     a, c, cnt = a[good], c[good], cnt[good]
+    if len(a) == 0:
+        return np.zeros((0, 2), np.int64)
     order = np.lexsort((c, -cnt, a))  # per edge: most votes first, then the lower partner id
     a, c = a[order], c[order]
     first = np.r_[True, a[1:] != a[:-1]]
