@@ -159,3 +159,21 @@ def test_recovers_a_rigid_placement(tmp_path):
     s = _packed_scores(g, layout, rp)
     assert s["panel_acc"] == 1.0 and s["panel_iou"] > 0.98, s
     assert s["edge_acc"] >= 0.5 and s["stitch_acc"] >= 0.4 and s["stitches_pred"] > 0, s  # before: 0.44 / 0.04
+
+
+def test_coincidence_pairs_need_a_majority():
+    """Two 12-particle loops touching at one interior particle: no stitch (and no crash when no vote is left)."""
+    from gp_data.pattern.loops import Loops, edge_ids
+    from gp_data.pattern.seams import coincidence_pairs
+
+    lp = Loops(np.arange(24), np.repeat([0, 1], 12), np.array([0, 12, 24]))
+    v = np.zeros(24, bool)
+    v[[0, 6, 12, 18]] = True
+    edge_of, first = edge_ids(lp, v)
+    assert edge_of.tolist() == [0] * 6 + [1] * 6 + [2] * 6 + [3] * 6 and first.tolist() == [0, 6, 12, 18]
+    segments = np.full(4, 6)
+    one = coincidence_pairs(lp, v, edge_of, segments, np.array([1, 13]), np.array([13, 1]))
+    assert one.shape == (0, 2)
+    seam = np.arange(1, 6)  # every interior particle of edge 0 on edge 2 (reversed): a stitch
+    pairs = coincidence_pairs(lp, v, edge_of, segments, np.r_[seam, 18 - seam], np.r_[18 - seam, seam])
+    assert pairs.tolist() == [[0, 2]]
