@@ -59,7 +59,7 @@ def main() -> None:
     levels = [float(x) for x in a.levels.split(",")]
     rng = np.random.default_rng(a.seed)
     res = {lv: {"delaunay": [], "paper": [], "full": []} for lv in levels}
-    t_rec, t_exp, n_rec, fails = 0.0, 0.0, 0, {}
+    t_rec, t_exp, n_rec, fails, worst, cpu = 0.0, 0.0, 0, {}, (0.0, ""), []
     out_dir = Path(tempfile.mkdtemp(prefix="gp_recover_"))
     specs = []
     for f in folders:
@@ -75,21 +75,23 @@ def main() -> None:
             res[lv]["delaunay"].append(score_recovery(recover_panels(uv, b), truth))
             res[lv]["paper"].append(score_recovery(recover_panels(uv, b, config=RecoverConfig(boundary_rule="paper")),
                                                    truth))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 rp = recover_pattern(uv, xyz, b, name=g.name)
             except GarmentError as exc:
                 fails[exc.category] = fails.get(exc.category, 0) + 1
                 res[lv]["full"].append(score_pattern(frames_of(type(g.pattern)(g.name, (), ()), []), tframes))
                 continue
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             pframes = frames_of(rp.pattern, offset_frames(rp.offsets))
             res[lv]["full"].append(score_pattern(pframes, tframes))
             if lv == 0:
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 specs.append((f, write_specification(rp.pattern, out_dir / f"{g.name}_specification.json")))
+                cpu.append(c1 - c0 + time.process_time() - c2)  # recovery + export, CPU seconds
                 t_exp += time.perf_counter() - t2
                 t_rec += t1 - t0
+                worst = max(worst, (time.perf_counter() - t2 + t1 - t0, f"{g.name}, {len(uv)} particles"))
                 n_rec += 1
     table = {}
     print(f"{len(folders)} garments; noise sigma = level x the larger side of the packed (u, v) bounding box")
@@ -102,8 +104,10 @@ def main() -> None:
     if fails:
         print("recovery errors:", fails)
     if n_rec:
-        print(f"full recovery {1e3 * t_rec / n_rec:.0f} ms/garment, export {1e3 * t_exp / n_rec:.1f} ms/garment "
-              "(clean particles, one core, shared box: upper bounds)")
+        print(f"full recovery {1e3 * t_rec / n_rec:.0f} ms/garment, export {1e3 * t_exp / n_rec:.1f} ms/garment, "
+              f"worst recovery + export {1e3 * worst[0]:.0f} ms ({worst[1]}) (clean particles, wall clock on the shared "
+              f"box: upper bounds); CPU time recovery + export: median {1e3 * np.median(cpu):.0f} ms, worst "
+              f"{1e3 * max(cpu):.0f} ms (run with OMP_NUM_THREADS=1 for one core)")
     if a.mesher and specs:
         print(mesh_pairs(a.mesher, [(f / f"{f.name}_specification.json", o) for f, o in specs], "recovered"))
     if a.json:
