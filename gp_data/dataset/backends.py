@@ -30,8 +30,6 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from joblib.externals.loky import get_reusable_executor
-
 from gp_data.errors import GPDataError
 
 BACKENDS = ("loky", "dask", "ray")
@@ -89,6 +87,10 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], on_done: OnDone, on_lost: On
 def _run_loky(fn, tasks, on_done, on_lost, jobs) -> None:
     """At most ``jobs`` tasks in flight, so the suspects of a broken pool are those few; a
     suspect is rerun alone (a pool of one), where a crash can only be its own."""
+    # joblib (a hard dependency) is imported here, not at the top: importing it costs ~0.1-0.3 s,
+    # which every Dask / Ray worker and every in-process build would pay for nothing (docs/scale.md).
+    from joblib.externals.loky import get_reusable_executor
+
     queue, suspects = deque(range(len(tasks))), deque()
     attempts = [0] * len(tasks)
     while queue or suspects:
