@@ -20,6 +20,7 @@ from test_build import N_FIXTURES, assert_same_tree
 from gp_data.config import DEFAULT
 from gp_data.dataset.backends import run_tasks
 from gp_data.dataset.build import STAGING, build_dataset
+from gp_data.dataset.staging import process_chunk
 from gp_data.errors import GPDataError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -122,7 +123,8 @@ def test_dask_cli_cluster_kill_worker_mid_build(local, tmp_path):
 def test_dask_worker_threads_apply_the_time_budget(tmp_path):
     """Dask runs tasks in worker threads (no SIGALRM there): a garment past garment_seconds still
     fails as resource_limit, every garment has its row, and the worker goes on (2 threads, so
-    two garments' budgets run side by side in one process)."""
+    two garments' budgets run side by side in one process). A garment that vanished before the
+    remote worker reads it is a missing_file row."""
     # 2 ms: far below what any garment of tests/data takes on any machine (see test_hostile)
     config = DEFAULT.replace(garment_seconds=0.002)
     with dask_cluster(tmp_path, workers=1, threads=2) as (addr, _):
@@ -136,6 +138,17 @@ def test_dask_worker_threads_apply_the_time_budget(tmp_path):
         s = build_dataset(RAW, tmp_path / "ok", backend="dask", scheduler=addr, progress=False, chunk_size=2)
         rows = pq.read_table(tmp_path / "ok" / "garments.parquet").to_pylist()
         assert s.garments == N_FIXTURES and not any(r["category"] == "resource_limit" for r in rows)
+        # a garment folder that vanished before the remote worker reads it: a failed row with its
+        # category, its neighbour in the chunk built as usual
+        from distributed import Client
+
+        good = next(r["source"] for r in rows if r["status"] == "ok")
+        with Client(addr, timeout="60s") as c:
+            out = c.submit(process_chunk, 0, [("gone", "specs/gone"), ("good", good)], str(RAW), DEFAULT, None,
+                           "plan", pure=False).result(timeout=120)
+        got = {r.row["garment"]: r.row for r in out["results"]}
+        assert got["gone"]["status"] == "failed" and got["gone"]["category"] == "missing_file"
+        assert "specs/gone" in got["gone"]["message"] and got["good"]["status"] == "ok"
 
 
 # ----------------------------------------------------------------------------- Ray, in a network namespace
