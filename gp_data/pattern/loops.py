@@ -63,9 +63,9 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
     """Where a connected piece of off-ring outline particles enters the ring and in which order.
 
     The piece hangs from the ring segment (a, b) nearest to it (cheapest insertion of its nearest
-    particle); inside it, a small piece (a cut-off corner, a short dart) takes the straightest path from a to b, a larger
-    one (a dart or slit) the order of its angles around the segment's midpoint, from a's direction to
-    b's: down one side and up the other (a piece star-shaped from the midpoint).
+    particle); inside it, a small piece (a cut-off corner, a short dart) takes the straightest path from a
+    to b (:func:`_straightest_path`); a larger one (a long dart or slit) takes it through spread-out
+    anchors, and each other particle its place along the path segment nearest to it.
 
     Returns (ring position after which it is inserted, (m,) order of ``pts``).
     """
@@ -79,15 +79,23 @@ def _insertion(ring_xy: np.ndarray, pts: np.ndarray, spacing: float):
         cost.append(np.linalg.norm(a - q) + np.linalg.norm(q - b) - np.linalg.norm(a - b))
     at = int((r[j] - 1) % m) if cost[0] < cost[1] else int(r[j])
     a, b = ring_xy[at], ring_xy[(at + 1) % m]
+    a0, b1 = ring_xy[(at - 1) % m], ring_xy[(at + 2) % m]
     if len(pts) <= _MAX_EXACT:
-        return at, _straightest_path(ring_xy[(at - 1) % m], a, b, ring_xy[(at + 2) % m], pts, spacing)
-    c = 0.5 * (a + b)
-    ua, w = a - c, pts - c
-    cross = ua[0] * w[:, 1] - ua[1] * w[:, 0]
-    theta = np.arctan2(cross, w @ ua)
-    if np.median(cross) < 0:  # measure the angle through the piece's side of the segment
-        theta = -theta
-    return at, np.argsort(np.mod(theta, 2 * np.pi), kind="stable")
+        return at, _straightest_path(a0, a, b, b1, pts, spacing)
+    # a larger piece: the straightest path through _MAX_EXACT spread-out anchors, the other particles in order
+    # along the segment of that path nearest to them
+    anchors = [int(np.argmax(np.linalg.norm(pts - 0.5 * (a + b), axis=1)))]
+    dist = np.linalg.norm(pts - pts[anchors[0]], axis=1)
+    for _ in range(_MAX_EXACT - 1):  # farthest-point sampling (over anchors, not particles)
+        anchors.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[anchors[-1]], axis=1))
+    anchors = np.asarray(anchors)
+    path = np.vstack([a, pts[anchors[_straightest_path(a0, a, b, b1, pts[anchors], spacing)]], b])
+    s0, d = path[:-1], np.diff(path, axis=0)  # (k, 2) segments
+    t = np.clip(((pts[:, None] - s0[None]) * d[None]).sum(axis=2) / np.maximum((d * d).sum(axis=1), 1e-12), 0, 1)
+    gap = np.linalg.norm(pts[:, None] - (s0[None] + t[..., None] * d[None]), axis=2)  # (m, k)
+    seg = np.argmin(gap, axis=1)
+    return at, np.lexsort((t[np.arange(len(pts)), seg], seg))
 
 
 _MAX_EXACT = 8
