@@ -52,7 +52,7 @@ sys.path.insert(0, str(REPO / "tests"))
 def run(ds, budget: int, workers: int, epochs: int, seed: int = 0, shuffle_block: int = 0) -> tuple[float, float, int]:
     import torch
 
-    from gp_data.train.data import TokenBudgetBatchSampler, pad_collate
+    from gp_data.train.batching import TokenBudgetBatchSampler, pad_collate
 
     s = TokenBudgetBatchSampler(ds.lengths, budget, seed=seed, with_epoch=True, shuffle_block=shuffle_block,
                                 storage_key=ds.storage_key)

@@ -14,13 +14,8 @@ pytest_plugins = ["conftest_train"]  # the session data-set fixture (train_datas
 
 from gp_data.dataset.reader import read_info_fingerprint
 from gp_data.errors import GarmentError
-from gp_data.train.data import (
-    GarmentDataset,
-    Key,
-    Normalizer,
-    TokenBudgetBatchSampler,
-    pad_collate,
-)
+from gp_data.train.batching import Key, TokenBudgetBatchSampler, pad_collate
+from gp_data.train.data import GarmentDataset, Normalizer
 from gp_data.train.flow import FlowNoise
 
 

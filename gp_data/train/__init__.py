@@ -6,13 +6,15 @@ Needs the ``train`` extra (torch)::
 
 Modules
 -------
-config  : :class:`TrainConfig` (frozen, stored in every checkpoint), :class:`SampleConfig`, :class:`EditConfig`
-data    : :class:`GarmentDataset`, :class:`TokenBudgetBatchSampler`, :func:`pad_collate`, :class:`Normalizer`
+config  : :class:`RunConfig` (what every training run has), :class:`TrainConfig` (frozen, stored in every
+          checkpoint), :class:`SampleConfig`, :class:`EditConfig`
+data    : :class:`GarmentDataset`, :class:`Normalizer`; batching: :class:`TokenBudgetBatchSampler`, :func:`pad_collate`
 models  : :class:`GPF` (DiT over unordered particle sets), :func:`count_parameters`
 text    : text-encoder registry (``hash``, ``minilm``, ``clip``, ``none``)
 flow    : the one diffusion module: rectified-flow noise, loss, EMA, optimiser/schedule, the guided
           velocity (classifier-free guidance), the autocast rule, the Euler sampler
-train   : :func:`train` (library entry point), ``python -m gp_data.train.train`` (torchrun-ready)
+loop    : the one training loop of GPF and PPF (a :class:`Job` per model kind); checkpoint: its file format
+train   : :func:`train` (library entry point, GPF's job), ``python -m gp_data.train.train`` (torchrun-ready)
 sample  : :func:`sample`, :func:`interpolate`
 edit    : objective-guided editing (Algorithm 1); objectives: its projections and losses
 evaluate: generation metrics (``gpdata eval``)

@@ -29,9 +29,10 @@ import torch
 import torch.distributed as dist
 
 from gp_data.errors import ConfigError, GPDataError, os_error_line
+from gp_data.train.batching import Key, TokenBudgetBatchSampler, pad_collate
 from gp_data.train.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from gp_data.train.config import TrainConfig
-from gp_data.train.data import GarmentDataset, Key, TokenBudgetBatchSampler, pad_collate
+from gp_data.train.data import GarmentDataset
 from gp_data.train.flow import FlowNoise, bf16_autocast, flow_loss, use_autocast
 from gp_data.train.loop import Job, run
 from gp_data.train.models import build_model
