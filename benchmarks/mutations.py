@@ -60,6 +60,19 @@ MUTATIONS = {
                       "y = torch.cat([y[:, :5] + self.step_cm * grad[:, :5] / self.std", "paper step uphill"),
     "adam_blend_reversed": ("gp_data/train/edit.py", "x1g = (1.0 - t) * x1g + t * x1", "x1g = t * x1g + (1.0 - t) * x1",
                             "official blend weights swapped"),
+    "image_ignored": ("gp_data/train/image.py",
+                      "x = pictures.to(device) if encoder is None else encoder.encode(pictures, device)",
+                      "x = (0 * pictures).to(device) if encoder is None else encoder.encode(pictures, device)",
+                      "the model is shown blank pictures"),
+    "image_keep_ignored": ("gp_data/train/models.py", "m = keep.to(tok.device)[:, None].expand(B, tok.shape[1])",
+                           "m = torch.ones(B, tok.shape[1], dtype=torch.bool, device=tok.device)",
+                           "a dropped image stays visible"),
+    "image_attention_open": ("gp_data/train/models.py", "nn.init.zeros_(b.image_attn.proj.weight)", "pass",
+                             "the extra image cross-attention starts open"),
+    "back_view_is_front": ("gp_data/train/views.py", "        P = view_matrix(v)\n        q = p[:, 2:5] @ P",
+                           "        P = view_matrix(\"front\")\n        q = p[:, 2:5] @ P", "every view rendered from the front"),
+    "picture_frame_ignored": ("gp_data/train/views.py", 'if "gp_data:bounds" in text:\n        src', 'if False:\n        src',
+                              "a PNG's cm extent ignored"),
     "time_embedding_x1000": ("gp_data/train/models.py", "self.freq_dim, self.scale = freq_dim, float(scale)",
                              "self.freq_dim, self.scale = freq_dim, 1000.0", "t embedded as 1000·t"),
 }
@@ -74,6 +87,8 @@ def copy_repo(dst: Path) -> None:
             (dst / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / rel)
     (dst / "shared").mkdir(exist_ok=True)
+    if (dst / "cli").is_dir() and not (dst / "gp_data" / "cli").exists():  # gp_data.cli, as the install maps it
+        (dst / "gp_data" / "cli").symlink_to("../cli")
 
 
 def run_one(name: str, tests: list[str], timeout: int) -> dict:

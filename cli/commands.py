@@ -385,25 +385,31 @@ def train(dataset, config_file, out_dir, resume, steps, quiet):
 @click.option("--cfg-scale", default=1.0, show_default=True, help="Classifier-free guidance scale.")
 @click.option("--n-samples", default=1, show_default=True, help="Garments to sample.")
 @click.option("--seed", default=0, show_default=True, help="Noise seed.")
+@click.option("--image", "images", multiple=True, type=click.Path(exists=True),
+              help="Image condition of a run trained with one (image_encoder): a PNG per view of the run "
+                   "(front, then back; a silhouette or sketch for runs trained on those), or one particle "
+                   "file / data set whose garment is rendered. Repeat for several views.")
 @overwrite_option
 @quiet_option
 @library_errors
-def sample(run_dir, out, n_points, caption, steps, shift, cfg_scale, n_samples, seed, overwrite, quiet):
+def sample(run_dir, out, n_points, caption, steps, shift, cfg_scale, n_samples, seed, images, overwrite, quiet):
     """Sample garment particles from a trained run (Parquet in the shard schema + PLY).
 
-    Writes OUT/sample.parquet and OUT/sample_NNNNN.ply.
+    Writes OUT/sample.parquet and OUT/sample_NNNNN.ply (and OUT/condition_K.png, the pictures an
+    image-conditioned run was shown).
 
     \b
     Example:
       gpdata sample runs/tiny out/samples --n-points 1024 --caption "skirt" --n-samples 4
+      gpdata sample runs/img out/img --n-points 1024 --image front.png --image back.png
       gpdata show out/samples --png sample.png
     """
     from gp_data.train.config import SampleConfig
     from gp_data.train.sample import sample as draw
 
     r = draw(run_dir, n_points, SampleConfig(caption=caption, steps=steps, seed=seed, shift=shift, cfg_scale=cfg_scale,
-                                             n_samples=n_samples), out_dir=out, overwrite=overwrite,
-             progress=not quiet)
+                                             n_samples=n_samples, image=tuple(images) or None), out_dir=out,
+             overwrite=overwrite, progress=not quiet)
     click.echo(f"{n_samples} sample(s) of {n_points} particles -> {r.get('parquet', out)}")
 
 

@@ -18,6 +18,7 @@ from gp_data.analysis import metrics_torch as MT
 from gp_data.errors import ConfigError, GarmentError
 from gp_data.train import edit as E
 from gp_data.train import objectives as O
+from gp_data.train import views as V
 from gp_data.train.config import TrainConfig
 from gp_data.train.data import GarmentDataset
 from gp_data.train.sample import load_run, sample, write_ply
@@ -257,8 +258,8 @@ def test_silhouette_png_round_trip(tmp_path, garments):
     from scipy.spatial import cKDTree
 
     proj = O.Projection.view("front")(garments[-1])
-    info = E.write_silhouette(tmp_path / "s.png", proj, resolution=128, view="front")
-    pts, rinfo = E.read_silhouette(tmp_path / "s.png", 500, seed=1)
+    info = V.write_silhouette(tmp_path / "s.png", proj, resolution=128, view="front")
+    pts, rinfo = V.read_silhouette(tmp_path / "s.png", 500, seed=1)
     assert rinfo["bounds"] == pytest.approx(info["bounds"], abs=1e-5) and rinfo["view"] == "front"
     assert rinfo["pixels"] == info["pixels"] and pts.shape == (500, 2)
     left, right, bottom, top = info["bounds"]
@@ -273,10 +274,10 @@ def test_silhouette_png_round_trip(tmp_path, garments):
     rgba = np.zeros(m.shape + (4,), np.uint8)
     rgba[..., 3] = m * 255
     Image.fromarray(rgba, "RGBA").save(tmp_path / "a.png")
-    pa, _ainfo = E.read_silhouette(tmp_path / "a.png", 500, bounds=info["bounds"], seed=1)
+    pa, _ainfo = V.read_silhouette(tmp_path / "a.png", 500, bounds=info["bounds"], seed=1)
     np.testing.assert_allclose(pa, pts, atol=1e-5)  # bounds text holds 6 decimals
     with pytest.raises(GarmentError) as e:
-        E.read_silhouette(tmp_path / "a.png", 500)
+        V.read_silhouette(tmp_path / "a.png", 500)
     assert e.value.category == "schema_violation" and e.value.field == "gp_data:bounds"
 
 
@@ -297,7 +298,7 @@ def test_edit_from_files_writes_results_and_summary(tmp_path, run_dir, dataset, 
     assert E.read_ply_vertices(out / "observation.ply")["x"].shape == (len(garments[2]),)
 
     png = tmp_path / "sil.png"
-    E.write_silhouette(png, O.Projection.view("left")(garments[3]), resolution=96, view="left")
+    V.write_silhouette(png, O.Projection.view("left")(garments[3]), resolution=96, view="left")
     s2 = E.edit_from_files(run_dir, png, tmp_path / "sil", task="silhouette", n_points=96, stop_t=0.8, steps=12,
                            n_samples=2, baseline=False)
     assert s2["view"] == "left" and s2["objective_unguided"] is None and len(s2["objective"]) == 2

@@ -43,7 +43,8 @@ def pad_collate(items: list[dict]) -> dict:
     -------
     dict with ``particles`` (B, L, 6) float32 (zeros in padding), ``mask`` (B, L) bool (True = real),
     ``lengths`` (B,) int64, ``index`` (B,) int64, ``caption`` list of str, and when the items carry
-    flow noise ``x0`` (B, L, 6) float32 (zeros in padding), ``t`` (B,) float32, ``keep`` (B,) bool.
+    flow noise ``x0`` (B, L, 6) float32 (zeros in padding), ``t`` (B,) float32, ``keep`` (B,) bool,
+    and when the items carry pictures ``image`` (B, V, R, R) float32 and ``keep_image`` (B,) bool.
     """
     lengths = torch.tensor([len(it["particles"]) for it in items], dtype=torch.int64)
     B, L = len(items), int(lengths.max()) if items else 0
@@ -64,6 +65,9 @@ def pad_collate(items: list[dict]) -> dict:
         "index": torch.tensor([it["index"] for it in items], dtype=torch.int64),
         "caption": [it["caption"] for it in items],
     }
+    if items and "image" in items[0]:
+        out["image"] = torch.stack([it["image"] for it in items])
+        out["keep_image"] = torch.tensor([it["keep_image"] for it in items], dtype=torch.bool)
     if noise:
         out["x0"] = x0
         out["t"] = torch.tensor([it["t"] for it in items], dtype=torch.float32)

@@ -34,6 +34,10 @@ T_SAMPLERS = ("random", "stratified")
 """Time samplers of gp_data.train.flow.FlowNoise."""
 
 NORMS = ("rms", "layer")
+IMAGE_ENCODERS = ("none", "cnn", "vision", "auto")
+IMAGE_ATTENTION = ("extra", "shared")
+IMAGE_MODES = ("silhouette", "depth", "sketch")
+"""Renders of gp_data.train.views.render_views."""
 NULL_CAPTIONS = ("auto", "learned", "empty")
 PAD_TOKENS = ("auto", "batch", "max")
 
@@ -188,6 +192,31 @@ class TrainConfig(RunConfig):
     """Text tokens: ``max`` (always ``text_max_tokens`` tokens, all attended: CLIP's 77), ``batch``
     (padded to the batch's longest, padding masked) or ``auto`` (``max`` with CLIP, else ``batch``)."""
 
+    # --- image / sketch conditioning ------------------------------------------------------
+    image_encoder: str = "none"
+    """Image condition: ``none``; ``cnn`` (a small trainable CNN, part of the model); ``vision`` (a
+    frozen local CLIP / DINOv2-style vision model in transformers format at ``image_model_path``,
+    its tokens projected); ``auto`` (``vision`` when that folder exists, else ``cnn``). The images
+    are rendered from each garment's own particles (gp_data.train.views)."""
+    image_model_path: str | None = None
+    """Local folder of the vision model (or GP_DATA_VISION_PATH)."""
+    image_mode: str = "depth"
+    """What the images show: ``depth`` (shaded render), ``silhouette`` (mask) or ``sketch`` (outline
+    and visible seams/hems), gp_data.train.views.render_views."""
+    image_views: tuple = ("front", "back")
+    """Views rendered (names or azimuths); their tokens are averaged (the paper's multiview GPF)."""
+    image_resolution: int = 64
+    """Pixels per side of the rendered views (a multiple of 8; the vision model resizes to its own)."""
+    image_attention: str = "extra"
+    """``extra``: a second cross-attention per block for the image tokens (the paper, after
+    IP-adapter; output zero-initialised); ``shared``: image tokens join the text tokens in the one
+    cross-attention."""
+    image_dropout: float = 0.1
+    """Probability of dropping the image (classifier-free guidance), drawn independently of the caption's."""
+    init_from: str | None = None
+    """A run folder or checkpoint whose weights initialise the model (the paper fine-tunes its image
+    model from the text model); parameters it lacks (the image parts) keep their initialisation."""
+
     # --- rectified flow ----------------------------------------------------------------
     t_sampler: str = "random"
     """``random`` (i.i.d. per garment and epoch) or ``stratified`` (low-discrepancy over garment
@@ -222,6 +251,7 @@ class TrainConfig(RunConfig):
     """Also write the loss curves to ``RUN/tensorboard`` when the ``tensorboard`` package is importable."""
 
     _section = "train"
+    _tuples = ("betas", "image_views")
     _resumable = RunConfig._resumable | {"cache_dir", "rowgroup_cache_mb", "val_every", "val_garments",
                                          "tensorboard"}
 
@@ -243,6 +273,13 @@ class TrainConfig(RunConfig):
             raise ConfigError("text_max_tokens and hash_dim must be >= 1")
         if not 0.0 <= self.caption_dropout <= 1.0:
             raise ConfigError("caption_dropout must lie in [0, 1]")
+        if self.image_encoder not in IMAGE_ENCODERS or self.image_attention not in IMAGE_ATTENTION:
+            raise ConfigError(f"image_encoder must be one of {IMAGE_ENCODERS} and image_attention one of "
+                              f"{IMAGE_ATTENTION}")
+        if self.image_mode not in IMAGE_MODES or not self.image_views:
+            raise ConfigError(f"image_mode must be one of {IMAGE_MODES}, image_views not empty")
+        if self.image_resolution < 8 or self.image_resolution % 8 or not 0.0 <= self.image_dropout <= 1.0:
+            raise ConfigError("image_resolution must be a multiple of 8 (>= 8), image_dropout in [0, 1]")
         if self.pairing not in PAIRINGS:
             raise ConfigError(f"pairing must be one of {PAIRINGS}, got {self.pairing!r}")
         if self.t_sampler not in T_SAMPLERS:
@@ -297,6 +334,10 @@ class SampleConfig:
     checkpoint: str | None = None
     """Checkpoint file (name in RUN/checkpoints or a path); None = last.pt."""
     device: str = "cpu"
+    image: tuple | None = None
+    """Image condition of an image-conditioned run: one picture file per view of the run (PNG; a
+    silhouette or sketch for runs trained on those), or one particle file / data set whose garment
+    is rendered in the run's frame (gp_data.train.sample.condition_pictures). None: no image."""
 
     def __post_init__(self):
         if self.steps < 1 or self.shift <= 0 or self.n_samples < 1:

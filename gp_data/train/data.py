@@ -241,6 +241,10 @@ class GarmentDataset(torch.utils.data.Dataset):
         Refuse the data set unless it passes ``gpdata validate``'s integrity checks
         (:func:`verify_dataset`, once per process). False only for benchmarks of the reader.
 
+    images : :class:`gp_data.train.views.ImageFrame`, optional
+        Items also carry ``image`` (V, R, R) float32, the garment rendered in the frame's views, and
+        ``keep_image`` (False: dropped for classifier-free guidance, drawn with the noise).
+
     Items are dicts: ``particles`` (n, 6) float32 tensor, ``caption`` str ("" when none),
     ``index`` int, and with noise ``x0`` (n, 6) float32, ``t`` float, ``keep`` bool.
     """
@@ -462,8 +466,14 @@ class GarmentDataset(torch.utils.data.Dataset):
             i = int(key)
         x = self.read_model(i) if self.normalize_output else self.read(i)
         item = {"particles": torch.from_numpy(x), "caption": self.captions[i], "index": i}
+        if self.images is not None:  # the condition pictures, rendered from the garment's own particles
+            raw = self.normalizer.denormalize(x) if self.normalize_output else x
+            item["image"] = torch.from_numpy(self.images.render(raw))
+            item["keep_image"] = True
         if self.noise is not None and isinstance(key, Key):
             x0, t, keep = self.noise.draw(key.epoch, key.index, len(x), x1=x)
             item.update(x0=torch.from_numpy(x0), t=t, keep=keep,
                         caption=self.noise.caption(key.epoch, key.index, item["caption"]))
+            if self.images is not None:
+                item["keep_image"] = self.noise.keep_image(key.epoch, key.index)
         return item

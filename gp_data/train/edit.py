@@ -49,7 +49,7 @@ Observation files (:func:`load_observation`)
   channel, else luminance >= 128 (white garment on black). Pixels map to the view plane through
   ``bounds = (left, right, bottom, top)`` in cm — the outer edges of the image — taken from the
   ``bounds`` argument or the PNG text chunk ``gp_data:bounds`` ("left right bottom top"), which
-  :func:`write_silhouette` writes together with ``gp_data:view``. A 3D file (PLY / Parquet) is also
+  :func:`gp_data.train.views.write_silhouette` writes together with ``gp_data:view``. A 3D file (PLY / Parquet) is also
   accepted for ``silhouette``: its x, y, z are projected with the view.
 """
 from __future__ import annotations
@@ -63,16 +63,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gp_data.analysis.metrics import resample
 from gp_data.dataset.format import VALUE_COLUMNS
-from gp_data.dataset.io import atomic_write, write_bytes, write_text
+from gp_data.dataset.io import write_bytes, write_text
 from gp_data.dataset.reader import read_table, select_garment
 from gp_data.errors import ConfigError, GarmentError
+from gp_data.progress import bar
 from gp_data.stages.meshio import read_ply_vertices
 from gp_data.train.config import EditConfig
 from gp_data.train.flow import guided_velocity, time_grid
 from gp_data.train.objectives import Objective, Projection, view_matrix
-from gp_data.train.sample import as_run, condition, split_sample, write_samples
+from gp_data.train.sample import (
+    as_run,
+    condition,
+    prepare_out_dir,
+    split_sample,
+    write_samples,
+)
+from gp_data.train.views import read_png, read_silhouette, view_from_text
 
 
 # ----------------------------------------------------------------------------- tasks
@@ -117,7 +124,7 @@ def make_objective(task: str, observation: np.ndarray, view="front", loss: str |
     """The :class:`~gp_data.train.objectives.Objective` of a task.
 
     observation : (m, 3) cm for ``pointcloud`` / ``complete``, (m, 2) for ``pattern`` (u, v) and
-        ``silhouette`` (view-plane points, e.g. from :func:`read_silhouette`)
+        ``silhouette`` (view-plane points, e.g. from :func:`gp_data.train.views.read_silhouette`)
     view : the silhouette's view (see :func:`~gp_data.train.objectives.view_matrix`)
     loss : override the task's loss (``emd``, ``chamfer``, ``one_sided_chamfer``)
     """
@@ -126,166 +133,6 @@ def make_objective(task: str, observation: np.ndarray, view="front", loss: str |
     projection = proj() if proj else Projection.view(view)
     return Objective(loss or t.loss, observation, projection, method=method, seed=seed, sinkhorn=sinkhorn or {},
                      emd_p=emd_p)
-
-
-# ----------------------------------------------------------------------------- files: PNG
-def _pixel_size(bounds, shape):
-    left, right, bottom, top = bounds
-    h, w = shape
-    return (right - left) / w, (top - bottom) / h
-
-
-def _parse_bounds(text, path) -> tuple[float, float, float, float]:
-    try:
-        b = tuple(float(x) for x in str(text).replace(",", " ").split())
-    except ValueError:
-        b = ()
-    if len(b) != 4 or not all(math.isfinite(x) for x in b) or not (b[0] < b[1] and b[2] < b[3]):
-        raise GarmentError("schema_violation", f"bounds must be 'left right bottom top' (cm) with left < right, "
-                           f"bottom < top; got {text!r}", file=str(path), field="gp_data:bounds")
-    return b
-
-
-def read_silhouette(path: str | Path, n_points: int, bounds=None, seed: int = 0) -> tuple[np.ndarray, dict]:
-    """Points sampled uniformly from a silhouette mask PNG, in view-plane cm.
-
-    Parameters
-    ----------
-    path : PNG (see the module notes for the foreground rule)
-    n_points : number of points: foreground pixels drawn without replacement when there are
-        enough (all of them plus repeats otherwise), each jittered uniformly inside its pixel
-    bounds : (left, right, bottom, top) cm of the image's outer edges; default: the PNG text
-        chunk ``gp_data:bounds``
-    seed : jitter / selection seed
-
-    Returns
-    -------
-    points : (n_points, 2) float64 cm (image right, image up)
-    info : ``bounds``, ``view`` (the ``gp_data:view`` chunk or None), ``size`` (h, w), ``pixels``
-        (foreground count), ``pixel_cm`` (width, height of a pixel)
-    """
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise GarmentError("missing_file", "silhouette PNG not found", file=str(path))
-    try:
-        with Image.open(path) as im:
-            im.load()
-            text = dict(getattr(im, "text", {}) or {})
-            bands = im.getbands()
-            if "A" in bands and im.getextrema()[bands.index("A")][0] != im.getextrema()[bands.index("A")][1]:
-                mask = np.asarray(im.getchannel("A")) >= 128
-            else:
-                mask = np.asarray(im.convert("L")) >= 128
-    except (UnidentifiedImageError, OSError) as e:
-        raise GarmentError("schema_violation", f"not a readable PNG: {e}", file=str(path)) from None
-    if bounds is None:
-        if "gp_data:bounds" not in text:
-            raise GarmentError("schema_violation", "the PNG has no gp_data:bounds text chunk; pass its extent "
-                               "in cm: bounds=(left, right, bottom, top) (gpdata edit --bounds L,R,B,T)", file=str(path),
-                               field="gp_data:bounds")
-        bounds = _parse_bounds(text["gp_data:bounds"], path)
-    else:
-        bounds = _parse_bounds(" ".join(str(float(x)) for x in bounds), path)
-    rows, cols = np.nonzero(mask)
-    if len(rows) == 0:
-        raise GarmentError("schema_violation", "the silhouette mask is empty (no foreground pixel)", file=str(path))
-    if n_points < 1:
-        raise ConfigError("n_points must be >= 1")
-    rng = np.random.default_rng(seed)
-    sel = resample(np.arange(len(rows), dtype=np.float64)[:, None], n_points, rng)[:, 0].astype(np.int64)
-    sx, sy = _pixel_size(bounds, mask.shape)
-    jitter = rng.random((n_points, 2))
-    x = bounds[0] + (cols[sel] + jitter[:, 0]) * sx
-    y = bounds[3] - (rows[sel] + jitter[:, 1]) * sy  # row 0 is the top of the image
-    view = text.get("gp_data:view")
-    return np.stack([x, y], axis=1), {"bounds": list(bounds), "view": view, "size": list(mask.shape),
-                                      "pixels": len(rows), "pixel_cm": [sx, sy]}
-
-
-def silhouette_mask(points: np.ndarray, bounds, size: tuple[int, int], radius_px: float) -> np.ndarray:
-    """(h, w) bool mask: pixels within ``radius_px`` of a view-plane point (cm), rows from the top."""
-    from scipy import ndimage
-
-    p = np.asarray(points, dtype=np.float64)
-    h, w = size
-    sx, sy = _pixel_size(bounds, size)
-    c = np.floor((p[:, 0] - bounds[0]) / sx).astype(np.int64)
-    r = np.floor((bounds[3] - p[:, 1]) / sy).astype(np.int64)
-    ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-    mask = np.zeros((h, w), dtype=bool)
-    mask[r[ok], c[ok]] = True
-    k = math.ceil(radius_px)
-    if k > 0:
-        yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-        mask = ndimage.binary_dilation(mask, structure=(xx * xx + yy * yy) <= radius_px * radius_px)
-    return mask
-
-
-def write_silhouette(path: str | Path, points: np.ndarray, bounds=None, resolution: int = 256,
-                     radius_cm: float | None = None, margin: float = 0.05, view=None) -> dict:
-    """Render view-plane points (cm) as a silhouette mask PNG with its scale in text chunks.
-
-    Parameters
-    ----------
-    points : (n, 2) cm, e.g. ``Projection.view("front")(particles)``
-    bounds : (left, right, bottom, top) cm; default the points' box grown by ``margin`` × its size
-        and widened to square pixels
-    resolution : pixels along the longer side
-    radius_cm : splat radius; default 1.5 × the median nearest-neighbour spacing of the points
-        (closes the gaps between particles)
-    view : recorded as ``gp_data:view`` (a view name, or the 6 numbers of P row by row)
-
-    Returns
-    -------
-    dict: ``path``, ``bounds``, ``size`` (h, w), ``pixels`` (foreground count)
-    """
-    from PIL import Image
-    from PIL.PngImagePlugin import PngInfo
-    from scipy.spatial import cKDTree
-
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
-        raise ConfigError(f"points must be (n >= 2, 2), got {p.shape}")
-    lo, hi = p.min(0), p.max(0)
-    if bounds is None:
-        ext = float(max(hi - lo)) or 1.0
-        lo, hi = lo - margin * ext, hi + margin * ext
-        size_cm = hi - lo
-        px = max(size_cm) / resolution
-        w, h = max(1, math.ceil(size_cm[0] / px)), max(1, math.ceil(size_cm[1] / px))
-        cx, cy = (lo + hi) / 2
-        bounds = (cx - w * px / 2, cx + w * px / 2, cy - h * px / 2, cy + h * px / 2)
-    else:
-        bounds = _parse_bounds(" ".join(str(float(x)) for x in bounds), path)
-        px = max(bounds[1] - bounds[0], bounds[3] - bounds[2]) / resolution
-        w = max(1, round((bounds[1] - bounds[0]) / px))
-        h = max(1, round((bounds[3] - bounds[2]) / px))
-    if radius_cm is None:
-        d, _ = cKDTree(p).query(p, k=2)
-        radius_cm = 1.5 * float(np.median(d[:, 1]))
-    sx, _ = _pixel_size(bounds, (h, w))
-    mask = silhouette_mask(p, bounds, (h, w), radius_cm / sx)
-    info = PngInfo()
-    info.add_text("gp_data:bounds", " ".join(f"{x:.6f}" for x in bounds))
-    if view is not None:
-        info.add_text("gp_data:view", view if isinstance(view, str)
-                      else " ".join(f"{x:.9g}" for x in view_matrix(view).reshape(-1)))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path) as tmp:
-        Image.fromarray((mask * 255).astype(np.uint8), mode="L").save(tmp, format="PNG", pnginfo=info)
-    return {"path": str(path), "bounds": list(bounds), "size": [h, w], "pixels": int(mask.sum())}
-
-
-def _view_from_text(text: str | None):
-    if text is None:
-        return None
-    parts = text.split()
-    if len(parts) == 1:
-        return parts[0]
-    return np.array([float(x) for x in parts]).reshape(3, 2)
 
 
 # ----------------------------------------------------------------------------- files: any observation
@@ -465,8 +312,6 @@ def guided_sample(run, objective: Objective, config: EditConfig | None = None, p
     trace, guided = [], 0
     rng_steps = range(sc.steps)
     if progress:
-        from gp_data.progress import bar
-
         rng_steps = bar(rng_steps, desc=f"edit {objective.loss}", unit="step")
     for i in rng_steps:
         t, t_next = float(ts[i]), float(ts[i + 1])
@@ -553,18 +398,13 @@ def edit_from_files(run_dir: str | Path, observation_path: str | Path, out_dir: 
     run_dir = Path(run_dir)
     out = Path(out_dir)
     get_task(task)
-    from gp_data.train.sample import prepare_out_dir
-
     prepare_out_dir(out, overwrite)
     run = as_run(run_dir, cfg.sampler)
     view = cfg.view
     if task == "silhouette" and view is None and Path(observation_path).suffix.lower() == ".png":
-        from PIL import Image
-
         try:
-            with Image.open(observation_path) as im:
-                view = _view_from_text(dict(getattr(im, "text", {}) or {}).get("gp_data:view"))
-        except OSError:
+            view = view_from_text(read_png(observation_path)[1].get("gp_data:view"))
+        except GarmentError:
             view = None  # read_silhouette reports the unreadable file
     view = "front" if view is None else view
     pts, info = load_observation(task, observation_path, n_points, view=view, bounds=cfg.bounds,

@@ -38,10 +38,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
+from gp_data.analysis import metrics
 from gp_data.dataset.format import VALUE_COLUMNS
 from gp_data.dataset.reader import garment_runs, read_table
 from gp_data.errors import ConfigError, GarmentError
+from gp_data.progress import bar
+from gp_data.stages.meshio import read_ply_vertices
+from gp_data.train.data import GarmentDataset
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +77,6 @@ def _parquet_sets(path: Path, stem_prefix: bool = False) -> list[tuple[str, np.n
 
 
 def _ply_set(path: Path) -> tuple[str, np.ndarray]:
-    from gp_data.stages.meshio import read_ply_vertices
-
     v = read_ply_vertices(path)
     missing = [c for c in ("x", "y", "z") if c not in v]
     if missing:
@@ -86,9 +90,6 @@ def _ply_set(path: Path) -> tuple[str, np.ndarray]:
 
 
 def _is_particle_parquet(path: Path) -> bool:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     try:
         names = set(pq.read_schema(path).names)
     except (OSError, pa.ArrowException):  # unreadable: not a particle file (reported if nothing else is found)
@@ -117,8 +118,6 @@ def load_sets(source: str | Path, split: str = "all", max_sets: int | None = Non
         raise GarmentError("missing_file", "evaluation source not found", file=str(p))
     sets: list[tuple[str, np.ndarray]] = []
     if p.is_dir() and (p / "dataset.json").exists():
-        from gp_data.train.data import GarmentDataset
-
         ds = GarmentDataset(p, split=split, normalize=False)
         if len(ds) == 0:
             raise ConfigError(f"no {split}-split garments in {p}" + ("" if split == "all" else
@@ -128,8 +127,6 @@ def load_sets(source: str | Path, split: str = "all", max_sets: int | None = Non
             idx = np.sort(np.random.default_rng(seed).choice(len(idx), size=max_sets, replace=False))
         it = idx.tolist()
         if progress:
-            from gp_data.progress import bar
-
             it = bar(it, desc="read", unit="garment")
         return [(ds.names[i], ds.read(i).astype(np.float64)) for i in it]
     if p.is_dir():
@@ -176,6 +173,7 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
     figures (``n_panels`` also as ``n_panels_median`` and a histogram ``n_panels_hist``),
     ``garments_with_boundary`` (share with any boundary particle).
     """
+    # ~0.5 s to import, for the pattern metric only
     from gp_data.pattern.recover import DEFAULT_RECOVER, recover_triangles
 
     cfg = config or DEFAULT_RECOVER
@@ -183,8 +181,6 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
     skipped = 0
     it = sets
     if progress:
-        from gp_data.progress import bar
-
         it = bar(sets, desc="recover", unit="garment")
     for _, p in it:  # loop over garments
         uv, b = p[:, 0:2], p[:, 5]
@@ -241,8 +237,6 @@ def evaluate_sets(generated, reference, n_points: int | None = None, seed: int =
     convention: the figure Table 1 prints), ``one_nna`` (%), ``convention``, ``n_generated``,
     ``n_reference``, ``n_points``, ``pattern`` {``generated``, ``reference``}, ``seconds``.
     """
-    from gp_data.analysis import metrics
-
     if convention not in CONVENTIONS:
         raise ValueError(f"convention must be one of {sorted(CONVENTIONS)}, got {convention!r}")
     conv = CONVENTIONS[convention]

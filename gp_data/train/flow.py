@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
 
 from gp_data.stages.captions import sample_caption
 from gp_data.train.config import PAIRINGS, T_SAMPLERS, SampleConfig
@@ -60,6 +62,7 @@ class FlowNoise:
     ot_jitter: float = 0.0
     t_sampler: str = "random"
     caption_subsets: bool = False
+    image_dropout: float = 0.0
 
     def __post_init__(self):
         if self.pairing not in PAIRINGS or self.t_sampler not in T_SAMPLERS:
@@ -81,6 +84,14 @@ class FlowNoise:
             return caption
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, epoch, index, 0xCA]))
         return sample_caption(caption, rng)
+
+    def keep_image(self, epoch: int, index: int) -> bool:
+        """Whether the garment's image condition is kept at (epoch, index): dropped with probability
+        ``image_dropout``, from a stream of its own (the caption's draw is unchanged by it)."""
+        if self.image_dropout <= 0:
+            return True
+        return bool(np.random.default_rng(np.random.SeedSequence([self.seed, epoch, index, 0x1A])).random()
+                    >= self.image_dropout)
 
     def draw(self, epoch: int, index: int, n: int, x1: np.ndarray | None = None) -> tuple[np.ndarray, float, bool]:
         """Returns x0 (n, 6) float32 ~ N(0, I), t in (0, 1) logit-normal, keep-caption flag.
@@ -109,9 +120,6 @@ class FlowNoise:
                 raise ValueError("pairing='ot' needs the garment's particles")
             if n > OT_MAX_POINTS:
                 raise ValueError(f"pairing='ot' supports at most {OT_MAX_POINTS} particles, got {n}")
-            from scipy.optimize import linear_sum_assignment
-            from scipy.spatial.distance import cdist
-
             _, col = linear_sum_assignment(cdist(x1, x0, "sqeuclidean"))  # rows come back as arange(n)
             x0 = np.ascontiguousarray(x0[col])
             if self.ot_jitter > 0:
@@ -169,11 +177,13 @@ def per_garment_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
     return err.sum(-1) / n
 
 
-def flow_loss(model, batch: dict, context=None, context_mask=None, keep=None) -> torch.Tensor:
-    """Per-garment rectified-flow loss (B,) on a :func:`~gp_data.train.data.pad_collate` batch with noise."""
+def flow_loss(model, batch: dict, context=None, context_mask=None, keep=None, image=None) -> torch.Tensor:
+    """Per-garment rectified-flow loss (B,) on a :func:`~gp_data.train.batching.pad_collate` batch
+    with noise; ``image`` is the model's image condition (:func:`gp_data.train.image.model_image`)."""
     x1, x0, t, mask = batch["particles"], batch["x0"], batch["t"], batch["mask"]
     xt = interpolate(x0, x1, t)
-    pred = model(xt, t, mask, context, context_mask, keep)
+    pred = model(xt, t, mask, context, context_mask, keep) if image is None else \
+        model(xt, t, mask, context, context_mask, keep, image=image)
     return per_garment_loss(pred, x1 - x0, mask)
 
 
@@ -290,7 +300,7 @@ def time_grid(steps: int, shift: float = 1.0) -> np.ndarray:
 @torch.no_grad()
 def guided_velocity(model, x: torch.Tensor, t, mask: torch.Tensor, context=None, context_mask=None,
                     keep: torch.Tensor | None = None, cfg_scale: float = 1.0, autocast: bool = False,
-                    uncond: tuple | None = None) -> torch.Tensor:
+                    uncond: tuple | None = None, image: tuple | None = None) -> torch.Tensor:
     """v_θ(X, t; c) with classifier-free guidance v = v_u + s · (v_c − v_u): the one velocity of
     sampling and editing (float32, (B, L, C)).
 
@@ -303,32 +313,42 @@ def guided_velocity(model, x: torch.Tensor, t, mask: torch.Tensor, context=None,
     autocast : bf16 autocast (:func:`use_autocast`)
     uncond : (tokens, mask) of the unconditional pass, e.g. the empty caption's encoding for a
         model without a null token; default: the same tokens with ``keep`` False (the null token)
+    image : (pixels or features (B, V, ...), keep (B,) bool) of a model with an image condition;
+        the unconditional pass drops it (keep False) together with the caption
     """
     B = x.shape[0]
     tt = t if isinstance(t, torch.Tensor) else torch.full((B,), float(t), device=x.device, dtype=torch.float32)
     keep_c = torch.ones(B, dtype=torch.bool, device=x.device) if keep is None else keep.to(x.device)
-    use_cfg = cfg_scale != 1.0 and context is not None and bool(keep_c.any())
+    img = {} if image is None else {"image": image}
+    has_cond = (context is not None and bool(keep_c.any())) or (image is not None and bool(image[1].any()))
+    use_cfg = cfg_scale != 1.0 and has_cond
     with bf16_autocast(x.device, autocast):
         if not use_cfg:
-            return model(x, tt, mask, context, context_mask, keep_c).float()
-        if uncond is None:
+            return model(x, tt, mask, context, context_mask, keep_c, **img).float()
+        img_u = {} if image is None else {"image": (image[0], torch.zeros_like(image[1]))}
+        if context is None:
+            ctx_u, cmask_u, keep_u = None, None, keep_c
+        elif uncond is None:
             ctx_u, cmask_u, keep_u = context, context_mask, torch.zeros_like(keep_c)
         else:
             ctx_u, cmask_u, keep_u = uncond[0], uncond[1], torch.ones_like(keep_c)
-        if ctx_u.shape[1] == context.shape[1]:  # one batched pass
+        if context is not None and ctx_u.shape[1] == context.shape[1]:  # one batched pass
+            two = {} if image is None else {"image": (torch.cat([image[0], image[0]]),
+                                                      torch.cat([image[1], img_u["image"][1]]))}
             v = model(torch.cat([x, x]), torch.cat([tt, tt]), torch.cat([mask, mask]), torch.cat([context, ctx_u]),
-                      torch.cat([context_mask, cmask_u]), torch.cat([keep_c, keep_u])).float()
+                      torch.cat([context_mask, cmask_u]), torch.cat([keep_c, keep_u]), **two).float()
             v_c, v_u = v[:B], v[B:]
         else:
-            v_c = model(x, tt, mask, context, context_mask, keep_c).float()
-            v_u = model(x, tt, mask, ctx_u, cmask_u, keep_u).float()
+            v_c = model(x, tt, mask, context, context_mask, keep_c, **img).float()
+            v_u = model(x, tt, mask, ctx_u, cmask_u, keep_u, **img_u).float()
     return v_u + cfg_scale * (v_c - v_u)
 
 
 @torch.no_grad()
 def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, context_mask=None,
                  steps: int = 100, shift: float = 1.0, cfg_scale: float = 1.0, record: tuple[int, ...] = (),
-                 autocast: bool = False, keep: torch.Tensor | None = None, uncond: tuple | None = None, on_step=None):
+                 autocast: bool = False, keep: torch.Tensor | None = None, uncond: tuple | None = None, on_step=None,
+                 image: tuple | None = None):
     """Integrate dX/dt = v(X, t) from t = 0 (x0, noise) to t = 1 with Euler steps.
 
     Generic over the state's shape: (B, L, C) with a (B, L) mask, any conditioning the model takes.
@@ -337,7 +357,7 @@ def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, cont
     Parameters
     ----------
     x0 : (B, L, C) noise; mask : (B, L) bool
-    context, context_mask, keep, cfg_scale, autocast, uncond : as :func:`guided_velocity`
+    context, context_mask, keep, cfg_scale, autocast, uncond, image : as :func:`guided_velocity`
     record : step indices (0..steps) whose states are also returned (for particle assignment)
     on_step : called with no argument after each Euler step (progress bars), or None
 
@@ -351,7 +371,8 @@ def euler_sample(model, x0: torch.Tensor, mask: torch.Tensor, context=None, cont
     if 0 in record:
         states[0] = x.clone()
     for i in range(steps):
-        v = guided_velocity(model, x, float(ts[i]), mask, context, context_mask, keep, cfg_scale, autocast, uncond)
+        v = guided_velocity(model, x, float(ts[i]), mask, context, context_mask, keep, cfg_scale, autocast, uncond,
+                            image)
         x = x + float(ts[i + 1] - ts[i]) * v
         if i + 1 in record:
             states[i + 1] = x.clone()

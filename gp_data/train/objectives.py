@@ -229,9 +229,7 @@ class Objective:
         if (m == n) if self.loss == "emd" else (m <= n):
             return self.target
         if n not in self._resampled:
-            from gp_data.analysis.metrics import resample
-
-            self._resampled[n] = resample(self.target, n, np.random.default_rng(self.seed))
+            self._resampled[n] = metrics.resample(self.target, n, np.random.default_rng(self.seed))
         return self._resampled[n]
 
     def _target_tensor(self, n: int, like: torch.Tensor) -> torch.Tensor:
@@ -285,8 +283,6 @@ class Objective:
 
         EMD: exact assignment up to ``EMD_EXACT_MAX`` points (cm); Chamfer: squared, mean (cm²).
         """
-        from gp_data.analysis import metrics
-
         pts = self.projection(np.asarray(particles, dtype=np.float64))
         if self.loss == "one_sided_chamfer":
             return metrics.one_sided_chamfer(self.target_for(len(pts)), pts)

@@ -34,29 +34,44 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from gp_data.dataset.format import arrow_schema, particle_table
 from gp_data.dataset.io import atomic_write, write_bytes
+from gp_data.dataset.reader import read_particles
 from gp_data.errors import ConfigError
+from gp_data.progress import bar
 from gp_data.train.checkpoint import load_checkpoint
 from gp_data.train.config import SampleConfig, TrainConfig
 from gp_data.train.data import Normalizer
 from gp_data.train.flow import euler_sample, restore_model, use_autocast
+from gp_data.train.image import get_image_encoder, model_image
 from gp_data.train.models import build_model
 from gp_data.train.text import condition as text_condition
 from gp_data.train.text import get_encoder
+from gp_data.train.views import ImageFrame, read_image, write_png
 
 
 # ----------------------------------------------------------------------------- run loading
 @dataclass
 class Run:
+    """A trained model ready to sample: config, normaliser, text encoder, and for an image-conditioned
+    run the frame its pictures are rendered in and its frozen vision encoder (None for ``cnn``)."""
+
     model: torch.nn.Module
     config: TrainConfig
     normalizer: Normalizer
     encoder: object
     step: int
     device: torch.device
+    image_frame: ImageFrame | None = None
+    image_encoder: object = None
 
     @property
     def autocast(self) -> bool:
@@ -75,10 +90,38 @@ def load_run(run_dir: str | Path, checkpoint: str | None = None, use_ema: bool =
     run_dir = Path(run_dir)
     ck = load_checkpoint(checkpoint_path(run_dir, checkpoint))
     cfg = TrainConfig.from_dict(ck["config"])
-    model = build_model(cfg, text_dim=int(ck["text_dim"]))
+    kind = str(ck.get("image_kind", "none"))
+    model = build_model(cfg, text_dim=int(ck["text_dim"]), image_kind=kind, image_dim=int(ck.get("image_dim", 0)))
     dev = restore_model(model, ck, use_ema, device)
     encoder = get_encoder(cfg.text_encoder, cfg)
-    return Run(model, cfg, Normalizer.from_dict(ck["normalizer"]), encoder, int(ck["step"]), dev)
+    frame = ImageFrame.from_dict(ck["image_frame"]) if ck.get("image_frame") else None
+    return Run(model, cfg, Normalizer.from_dict(ck["normalizer"]), encoder, int(ck["step"]), dev, frame,
+               get_image_encoder(cfg) if kind == "vision" else None)
+
+
+def condition_pictures(run: Run, image) -> np.ndarray | None:
+    """The image condition (V, R, R) float32 of ``run`` from ``image``: None; an array of that shape;
+    one particle file or data set (its first garment, or ``path::garment``) rendered in the run's
+    frame; or one picture file per view of the run (:func:`gp_data.train.views.read_image`)."""
+    if image is None:
+        return None
+    frame = run.image_frame
+    if frame is None:
+        raise ConfigError("this run was trained without an image condition (image_encoder 'none')")
+    if isinstance(image, np.ndarray):
+        if image.shape != (len(frame.views), frame.resolution, frame.resolution):
+            raise ConfigError(f"image condition must be {(len(frame.views), frame.resolution, frame.resolution)}, "
+                              f"got {image.shape}")
+        return image.astype(np.float32)
+    files = [str(f) for f in ([image] if isinstance(image, (str, Path)) else image)]
+    if len(files) == 1 and Path(files[0].split("::")[0]).suffix.lower() != ".png":
+        src, _, garment = files[0].partition("::")
+        p = read_particles(src, garment or None)
+        return frame.render(np.column_stack([p.uv, p.xyz, p.boundary]))
+    if len(files) != len(frame.views):
+        raise ConfigError(f"the run's image condition has {len(frame.views)} views {list(frame.views)}: give one "
+                          f"picture per view, or one particle file to render, not {len(files)}")
+    return np.stack([read_image(f, frame, k) for k, f in enumerate(files)])
 
 
 def as_run(run, config: SampleConfig | None = None) -> Run:
@@ -104,16 +147,22 @@ def condition(run: Run, captions: list[str | None]) -> tuple:
 
 
 def integrate(run: Run, x0: torch.Tensor, mask: torch.Tensor, captions, config: SampleConfig, record=(),
-              on_step=None):
-    """Euler-integrate noise ``x0`` (B, L, 6) to model-space samples with ``config``'s steps, shift and guidance."""
+              on_step=None, pictures: np.ndarray | None = None):
+    """Euler-integrate noise ``x0`` (B, L, 6) to model-space samples with ``config``'s steps, shift and
+    guidance; ``pictures`` (V, R, R) is the image condition of every row (None: no image)."""
     (tokens, tmask, keep), uncond = condition(run, captions)
+    image = None
+    if pictures is not None:
+        B = x0.shape[0]
+        batch = torch.from_numpy(pictures)[None].expand(B, *pictures.shape)
+        image = model_image(run.image_encoder, batch, torch.ones(B, dtype=torch.bool), run.device)
     return euler_sample(run.model, x0, mask, tokens, tmask, steps=config.steps, shift=config.shift,
                         cfg_scale=config.cfg_scale, record=record, autocast=run.autocast, keep=keep, uncond=uncond,
-                        on_step=on_step)
+                        on_step=on_step, image=image)
 
 
 # ----------------------------------------------------------------------------- writers
-OUTPUT_SUFFIXES = (".parquet", ".ply", ".json")  # what sample / interpolate / edit write into a folder
+OUTPUT_SUFFIXES = (".parquet", ".ply", ".json", ".png")  # what sample / interpolate / edit write into a folder
 
 
 def prepare_out_dir(out: Path, overwrite: bool) -> None:
@@ -145,8 +194,6 @@ def prepare_out_dir(out: Path, overwrite: bool) -> None:
 
 def _write_parquet(path: Path, names: list[str], particles: list[np.ndarray]) -> Path:
     """Samples in the particle schema (panel -1: unknown), one row group per sample."""
-    import pyarrow.parquet as pq
-
     schema = arrow_schema("particles")
     with atomic_write(path) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as w:
         for name, p in zip(names, particles):
@@ -226,15 +273,19 @@ def sample(run_dir: str | Path, n_points: int, config: SampleConfig | None = Non
     g = torch.Generator().manual_seed(int(cfg.seed))
     x0 = torch.randn(cfg.n_samples, n_points, 6, generator=g).to(run.device)
     mask = torch.ones(cfg.n_samples, n_points, dtype=torch.bool, device=run.device)
-    from gp_data.progress import bar
-
+    pictures = condition_pictures(run, cfg.image)
     with bar(total=cfg.steps, desc="sample", unit="step", enabled=progress) as b:
-        x1, _ = integrate(run, x0, mask, captions, cfg, on_step=b.update)
+        x1, _ = integrate(run, x0, mask, captions, cfg, on_step=b.update, pictures=pictures)
     p = run.normalizer.denormalize(x1.float().cpu().numpy())
     out = split_sample(p)
     if write:
+        folder = Path(out_dir) if out_dir is not None else run_dir / "samples"
         names = [f"{name}_{k:05d}" for k in range(cfg.n_samples)]
-        out.update(write_samples(out_dir if out_dir is not None else run_dir / "samples", name, names, list(p)))
+        out.update(write_samples(folder, name, names, list(p)))
+        if pictures is not None:  # what the model was shown, in its frame (reusable as --image)
+            f = run.image_frame
+            out["condition"] = [str(write_png(folder / f"condition_{k}.png", pictures[k], f.bounds[k], f.views[k]))
+                                for k in range(len(f.views))]
     return out
 
 
@@ -251,9 +302,6 @@ def assign_particles(A: list[np.ndarray], B: list[np.ndarray], dense_limit: int 
     A, B : lists of K states, (N_a, C) and (N_b, C). Returns matched index arrays (rows into a,
     cols into b; min(N_a, N_b) pairs) and the mean matched cost.
     """
-    from scipy.optimize import linear_sum_assignment
-    from scipy.spatial.distance import cdist
-
     na, nb = len(A[0]), len(B[0])
     if na * nb <= dense_limit:
         cost = np.zeros((na, nb), dtype=np.float64)
@@ -262,10 +310,6 @@ def assign_particles(A: list[np.ndarray], B: list[np.ndarray], dense_limit: int 
                 cost[s:s + 512] += cdist(a[s:s + 512], b)
         r, c = linear_sum_assignment(cost)
         return r, c, float(cost[r, c].mean())
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
-    from scipy.spatial import cKDTree
-
     fa, fb = np.concatenate(A, axis=1), np.concatenate(B, axis=1)
     ta, tb = cKDTree(fa), cKDTree(fb)
     while True:
@@ -342,14 +386,10 @@ def interpolate(run_dir: str | Path, n_points: tuple[int, int], config: SampleCo
     # Pairs: matched ones first, then the larger side's unmatched particles with their nearest partner.
     if na >= nb:
         extra = np.setdiff1d(np.arange(na), r)
-        from scipy.spatial import cKDTree
-
         _, partner = cKDTree(np.concatenate(sb, 1)).query(np.concatenate(sa, 1)[extra], k=1)
         ia, ib = np.concatenate([r, extra]), np.concatenate([c, np.asarray(partner, np.int64).reshape(-1)])
     else:
         extra = np.setdiff1d(np.arange(nb), c)
-        from scipy.spatial import cKDTree
-
         _, partner = cKDTree(np.concatenate(sa, 1)).query(np.concatenate(sb, 1)[extra], k=1)
         ia, ib = np.concatenate([r, np.asarray(partner, np.int64).reshape(-1)]), np.concatenate([c, extra])
     m = len(r)

@@ -30,6 +30,7 @@ from collections.abc import Callable
 import torch
 
 from gp_data.errors import ConfigError
+from gp_data.train.config import TrainConfig
 
 _REGISTRY: dict[str, Callable[..., TextEncoder]] = {}
 _WORD = re.compile(r"[a-z0-9]+")
@@ -54,8 +55,6 @@ def get_encoder(name: str, config=None) -> TextEncoder:
     if name not in _REGISTRY:
         raise ConfigError(f"unknown text encoder {name!r}; registered: {available_encoders()}")
     if config is None:
-        from gp_data.train.config import TrainConfig
-
         config = TrainConfig(text_encoder=name)
     return _REGISTRY[name](config)
 

@@ -34,14 +34,15 @@ from gp_data.train.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from gp_data.train.config import TrainConfig
 from gp_data.train.data import GarmentDataset
 from gp_data.train.flow import FlowNoise, bf16_autocast, flow_loss, use_autocast
+from gp_data.train.image import get_image_encoder, image_frame, image_kind, model_image
 from gp_data.train.loop import Job, run
 from gp_data.train.models import build_model
 from gp_data.train.ppf_config import PPFConfig, load_config
 from gp_data.train.ppf_train import PPFJob
 from gp_data.train.text import condition, get_encoder
 
-__all__ = ["CHECKPOINT_FORMAT", "GPFJob", "as_config", "load_checkpoint", "main", "summary_line", "train",
-           "validation_items", "validation_loss"]
+__all__ = ["CHECKPOINT_FORMAT", "GPFJob", "as_config", "init_weights", "load_checkpoint", "main", "summary_line",
+           "train"]
 
 log = logging.getLogger(__name__)
 
@@ -59,47 +60,10 @@ def as_config(config) -> TrainConfig | PPFConfig:
     return load_config(config)
 
 
-# ----------------------------------------------------------------------------- validation
-def validation_items(dataset_dir, cfg: TrainConfig) -> list[dict]:
-    """Fixed validation items: up to ``val_garments`` garments of the ``val`` split (a seeded subset)
-    with their flow noise, time and caption drawn once (epoch 0 of seed + 1, no caption dropout), so
-    :func:`validation_loss` measures the same problem at every step. [] when the split is empty."""
-    if cfg.val_every <= 0:
-        return []
-    noise = FlowNoise.from_config(cfg.replace(seed=cfg.seed + 1, caption_dropout=0.0))
-    ds = GarmentDataset(dataset_dir, split="val", max_points=cfg.max_points, rowgroup_cache_mb=cfg.rowgroup_cache_mb,
-                        noise=noise)
-    idx = np.arange(len(ds))
-    if len(idx) > cfg.val_garments:
-        idx = np.sort(np.random.default_rng(cfg.seed).choice(len(idx), cfg.val_garments, replace=False))
-    return [ds[Key(int(i), 0)] for i in idx]
-
-
-@torch.no_grad()
-def validation_loss(model, items: list[dict], encoder, cfg: TrainConfig, dev, use_amp: bool) -> float:
-    """Mean per-garment flow loss of ``model`` on :func:`validation_items`, in batches of
-    ``batch_particles`` padded particles."""
-    was_training = model.training
-    model.eval()
-    total, start = 0.0, 0
-    while start < len(items):
-        stop = start + 1
-        while stop < len(items) and (stop + 1 - start) * max(len(it["particles"]) for it in items[start:stop + 1]) \
-                <= cfg.batch_particles:
-            stop += 1
-        batch = pad_collate(items[start:stop])
-        b = {k: batch[k].to(dev) for k in ("particles", "x0", "t", "mask")}
-        tokens, tmask, keep = condition(encoder, cfg.null_mode, batch["caption"], batch["keep"], dev)
-        with bf16_autocast(dev, use_amp):
-            total += float(flow_loss(model, b, tokens, tmask, keep).sum())
-        start = stop
-    model.train(was_training)
-    return total / max(1, len(items))
-
-
 # ----------------------------------------------------------------------------- GPF job
 class GPFJob(Job):
-    """GPF's part of the shared loop: garments in token-budget batches, text-conditioned flow loss."""
+    """GPF's part of the shared loop: garments in token-budget batches, the flow loss conditioned on
+    text and, with ``image_encoder`` set, on pictures rendered from each garment's particles."""
 
     kind = "gpf"
 
@@ -107,22 +71,27 @@ class GPFJob(Job):
         self.cfg, self.tensorboard = cfg, cfg.tensorboard
         self.encoder = get_encoder(cfg.text_encoder, cfg)
         self.text_dim = 0 if cfg.text_encoder == "none" else self.encoder.dim
+        self.image_kind, self.image_encoder = image_kind(cfg), get_image_encoder(cfg)
+        self.image_dim = 0 if self.image_encoder is None else self.image_encoder.dim
+        self.frame = None
         self.val_items: list[dict] = []
         self.dev, self.use_amp, self.sampler = torch.device("cpu"), False, None
 
+    def _dataset(self, dataset_dir, split: str, noise: FlowNoise) -> GarmentDataset:
+        cfg = self.cfg
+        ds = GarmentDataset(dataset_dir, split=split, max_points=cfg.max_points, rowgroup_cache_mb=cfg.rowgroup_cache_mb,
+                            noise=noise, cache_dir=cfg.cache_dir if split == cfg.split else None)
+        ds.images = self.frame = image_frame(cfg, ds.normalizer)
+        return ds
+
     def open_data(self, dataset_dir, rank, world, dev, ck):
         cfg = self.cfg
-
-        def open_dataset():
-            return GarmentDataset(dataset_dir, split=cfg.split, max_points=cfg.max_points, cache_dir=cfg.cache_dir,
-                                  rowgroup_cache_mb=cfg.rowgroup_cache_mb, noise=FlowNoise.from_config(cfg))
-
         if world > 1 and cfg.cache_dir:  # rank 0 builds the flat cache, the others then open it
-            ds = open_dataset() if rank == 0 else None
+            ds = self._dataset(dataset_dir, cfg.split, FlowNoise.from_config(cfg)) if rank == 0 else None
             dist.barrier()
-            ds = ds or open_dataset()
+            ds = ds or self._dataset(dataset_dir, cfg.split, FlowNoise.from_config(cfg))
         else:
-            ds = open_dataset()
+            ds = self._dataset(dataset_dir, cfg.split, FlowNoise.from_config(cfg))
         if len(ds) < world:
             raise ConfigError(f"split {cfg.split!r} of {dataset_dir} has {len(ds)} usable garments, "
                               f"fewer than {world} processes")
@@ -135,22 +104,30 @@ class GPFJob(Job):
                                              num_workers=cfg.num_workers, pin_memory=dev.type == "cuda",
                                              persistent_workers=cfg.num_workers > 0)
         self.dev, self.use_amp, self.n_skipped = dev, use_autocast(dev, cfg.mixed_precision), ds.n_skipped
-        self.val_items = validation_items(dataset_dir, cfg) if rank == 0 else []
+        self.val_items = self.validation_items(dataset_dir) if rank == 0 else []
         return ds, self.sampler, loader
 
     def build_model(self):
-        return build_model(self.cfg, text_dim=self.text_dim)
+        model = build_model(self.cfg, text_dim=self.text_dim, image_kind=self.image_kind, image_dim=self.image_dim)
+        if self.cfg.init_from:
+            init_weights(model, self.cfg.init_from)
+        return model
 
     def inputs(self, batch, dev):
         b = {k: batch[k].to(dev, non_blocking=k != "t") for k in ("particles", "x0", "t", "mask")}
-        return b, condition(self.encoder, self.cfg.null_mode, batch["caption"], batch["keep"], dev)
+        image = None
+        if "image" in batch:
+            image = model_image(self.image_encoder, batch["image"], batch["keep_image"], dev)
+        return b, condition(self.encoder, self.cfg.null_mode, batch["caption"], batch["keep"], dev), image
 
     def loss(self, net, inputs):
-        b, (tokens, tmask, keep) = inputs
-        return flow_loss(net, b, tokens, tmask, keep)
+        b, (tokens, tmask, keep), image = inputs
+        return flow_loss(net, b, tokens, tmask, keep, image=image)
 
     def checkpoint_fields(self, ds):
-        return {"normalizer": ds.normalizer.to_dict(), "text_dim": self.text_dim}
+        extra = {} if self.frame is None else {"image_kind": self.image_kind, "image_dim": self.image_dim,
+                                               "image_frame": self.frame.to_dict()}
+        return {"normalizer": ds.normalizer.to_dict(), "text_dim": self.text_dim, **extra}
 
     def validation_due(self, step, end):
         return self.cfg.val_every > 0 and (step % self.cfg.val_every == 0 or step == end)
@@ -158,12 +135,60 @@ class GPFJob(Job):
     def log_fields(self, model, global_batch, due):
         rec = {"particles": int(self.sampler.lengths[global_batch].sum())}
         if due and self.val_items:
-            rec["val_loss"] = validation_loss(model, self.val_items, self.encoder, self.cfg, self.dev, self.use_amp)
+            rec["val_loss"] = self.validation_loss(model)
         return rec
 
     def describe(self, model, ds, world):
         return (f"GPF {self.cfg.dims}: {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters, "
                 f"{len(ds)} garments ({ds.n_skipped} skipped above max_points={self.cfg.max_points}), world {world}")
+
+    # --- validation ----------------------------------------------------------------------
+    def validation_items(self, dataset_dir) -> list[dict]:
+        """Fixed validation items: up to ``val_garments`` garments of the ``val`` split (a seeded
+        subset) with their flow noise, time and caption drawn once (epoch 0 of seed + 1, no caption
+        or image dropout), so :meth:`validation_loss` measures the same problem at every step. []
+        when the split is empty."""
+        cfg = self.cfg
+        if cfg.val_every <= 0:
+            return []
+        ds = self._dataset(dataset_dir, "val", FlowNoise.from_config(
+            cfg.replace(seed=cfg.seed + 1, caption_dropout=0.0, image_dropout=0.0)))
+        idx = np.arange(len(ds))
+        if len(idx) > cfg.val_garments:
+            idx = np.sort(np.random.default_rng(cfg.seed).choice(len(idx), cfg.val_garments, replace=False))
+        return [ds[Key(int(i), 0)] for i in idx]
+
+    @torch.no_grad()
+    def validation_loss(self, model) -> float:
+        """Mean per-garment flow loss of ``model`` on :meth:`validation_items`, in batches of
+        ``batch_particles`` padded particles."""
+        items, was_training = self.val_items, model.training
+        model.eval()
+        total, start = 0.0, 0
+        while start < len(items):
+            stop = start + 1
+            while stop < len(items) and (stop + 1 - start) * max(len(it["particles"]) for it in items[start:stop + 1]) \
+                    <= self.cfg.batch_particles:
+                stop += 1
+            with bf16_autocast(self.dev, self.use_amp):
+                total += float(self.loss(model, self.inputs(pad_collate(items[start:stop]), self.dev)).sum())
+            start = stop
+        model.train(was_training)
+        return total / max(1, len(items))
+
+
+def init_weights(model: torch.nn.Module, source: str | Path) -> None:
+    """Load the weights of a run folder or checkpoint ``source`` into ``model`` where names and
+    shapes agree (the paper initialises its image model from the text model); the rest keep their
+    initialisation. Raises when nothing matches."""
+    p = Path(source)
+    ck = load_checkpoint(p / "checkpoints" / "last.pt" if p.is_dir() else p)
+    own = model.state_dict()
+    take = {k: v for k, v in ck["model"].items() if k in own and own[k].shape == v.shape}
+    if not take:
+        raise ConfigError(f"init_from {source}: no parameter of that checkpoint fits this model")
+    model.load_state_dict(take, strict=False)
+    log.info("initialised %d of %d tensors from %s (%d new)", len(take), len(own), source, len(own) - len(take))
 
 
 def train(dataset_dir: str | Path, config, out_dir: str | Path, resume: bool = False,
