@@ -168,6 +168,28 @@ def test_repair_makes_a_skewed_narrow_dart_isosceles(tmp_path):
     assert _boxmesh(after)["status"] == "ok"
 
 
+def test_repair_drops_a_dangling_last_edge():
+    """The overfit's last mesher failure: a sampled circle-skirt panel (rand_R88D5W5AG0's skirt_back,
+    4 edges, 2 arcs) with a fifth edge copied from the other skirt panel's hem arc, so its loop misses
+    by ~27 cm; the repair drops that edge (spreading the error would flatten the panel), and a
+    loop that closes within a few cm is left alone."""
+    from gp_data.train.ppf_sample import repair_tensor
+
+    raw = _tensor("rand_R88D5W5AG0")
+    assert int((raw[3, 1:, VALID] > 0.5).sum()) == 4 and raw[3, 1:5, 6].tolist() == [1.0, 0.0, 1.0, 0.0]
+    bad = raw.copy()
+    bad[3, 5] = raw[4, 3]  # the front's hem arc as a fifth edge
+    bad[3, 5, DX] = (27.3, -3.9)
+    fixed, rep = repair_tensor(bad)
+    assert rep["trailing_edges_dropped"] == 1 and rep["max_closure_cm"] > 25
+    np.testing.assert_allclose(fixed[3], raw[3], atol=1e-4)
+    assert [len(p.edges) for p in decode_pattern(fixed).panels] == [len(p.edges) for p in decode_pattern(raw).panels]
+    slightly = raw.copy()
+    slightly[3, 2, DX] += (2.0, 1.0)  # 2.2 cm open: closed by spreading, no edge dropped
+    fixed, rep = repair_tensor(slightly)
+    assert rep["trailing_edges_dropped"] == 0 and int((fixed[3, 1:, VALID] > 0.5).sum()) == 4
+
+
 def test_repair_merges_zero_length_edges():
     from gp_data.train.ppf_sample import repair_tensor
 

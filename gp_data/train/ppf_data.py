@@ -47,7 +47,9 @@ import torch
 
 from gp_data.dataset.reader import read_garments, read_info
 from gp_data.errors import ConfigError, GarmentError
-from gp_data.pattern.tensor import VALID
+from gp_data.pattern.spec import load_pattern
+from gp_data.pattern.table import read_patterns
+from gp_data.pattern.tensor import E_MAX, M_MAX, VALID, D, encode_pattern
 from gp_data.train.data import GarmentDataset, Key
 from gp_data.train.flow import seeded_generator
 
@@ -80,13 +82,9 @@ def pattern_tensors(root: str | Path, names: list[str]) -> np.ndarray:
     stored, encoded from each garment's source specification (``dataset.json`` input_root +
     garments.parquet ``source``).
     """
-    from gp_data.pattern.tensor import E_MAX, M_MAX, D
-
     root = Path(root)
     manifest = read_info(root)
     if "patterns" in manifest:
-        from gp_data.pattern.table import read_patterns
-
         d = read_patterns(root)
         row = {g: k for k, g in enumerate(d["garment"])}
         missing = [n for n in names if n not in row]
@@ -94,9 +92,6 @@ def pattern_tensors(root: str | Path, names: list[str]) -> np.ndarray:
             raise GarmentError("schema_violation", f"no pattern tensor for {missing[:3]}",
                                file=str(root / "patterns.parquet"), field="garment")
         return np.array(d["tensor"][[row[n] for n in names]], dtype=np.float32).reshape(-1, M_MAX, E_MAX + 1, D)
-    from gp_data.pattern.spec import load_pattern
-    from gp_data.pattern.tensor import encode_pattern
-
     g = read_garments(root, columns=["garment", "source"])
     source = dict(zip(g.column("garment").to_pylist(), g.column("source").to_pylist()))
     out = np.zeros((len(names), M_MAX, E_MAX + 1, D), np.float32)

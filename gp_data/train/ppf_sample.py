@@ -5,20 +5,25 @@ conditioned on each garment's particles (``regression`` runs take one forward pa
 :func:`repair_tensor` fixes what the decoder needs and a sampled tensor may violate; :func:`patterns_from_particles`
 decodes, writes ``<garment>_specification.json`` (GarmentCode's format) and ``<garment>_pattern.png``.
 
-Repairs (on the raw tensor, before :func:`gp_data.pattern.tensor.decode_pattern`)
--------------------------------------------------------------------------------
-* panels with fewer than 3 valid edges are dropped (no outline);
+Repairs (on the raw tensor, before :func:`gp_data.pattern.tensor.decode_pattern`), in order
+-------------------------------------------------------------------------------------------
+* zero-length edges are merged into the next edge;
+* panels with fewer than 3 valid edges are dropped (no outline); a dangling last edge (the loop
+  misses by > 10 % of the perimeter and closes 3× better without it) is dropped;
 * closed loops: the displacements of a panel's edges must sum to 0. The decoder would put the whole
   closure error on the last edge; we subtract it from every edge in proportion to its length, so
   the outline keeps its shape;
-* simple outlines: a sampled curve can loop over its panel's outline; the curved edges of a panel
-  whose outline intersects itself are made straight (its corners stay where they were sampled);
 * stitches in equal-count pairs: every stitch-flagged edge must have exactly one partner. Flagged
   edges are paired greedily, closest first (the decoder's rule), by the distance of their stitch
-  tags (cm) and edge lengths (cm, × ``length_weight``: a seam's two edges are about equally long;
-  on the 4-garment overfit at step 1000, Stitch Acc 0.79 with tags alone, 0.86 with weight 1,
-  docs/ppf.md); each pair's two tags are set to their mean (so the decoder finds the same pairs)
-  and an edge left without a partner loses its flag (each seam joins two edges).
+  tags (cm) and edge lengths (cm, × ``length_weight``: a seam's two edges are about equally long);
+  each pair's two tags are set to their mean (so the decoder finds the same pairs) and an edge
+  left without a partner loses its flag (each seam joins two edges);
+* darts (a seam joining two consecutive edges of one panel) are made isosceles, apex on the
+  mouth's bisector: a skewed narrow dart is what GarmentCode's box mesher rejects;
+* simple outlines: the edges of a panel whose outline crosses or touches itself are made straight
+  (its corners stay where they were sampled).
+
+Figures and the reasons behind each rule: docs/ppf.md.
 """
 from __future__ import annotations
 
@@ -167,16 +172,18 @@ def repair_tensor(tensor: np.ndarray, length_weight: float = 1.0, min_edge_cm: f
 
     Returns
     -------
-    repaired copy (float32) and a report: ``panels_dropped``, ``edges_merged``, ``max_closure_cm``
-    (before repair), ``stitch_pairs``, ``stitch_flags_cleared``, ``darts``, ``panels_straightened``.
+    repaired copy (float32) and a report: ``panels_dropped``, ``edges_merged``,
+    ``trailing_edges_dropped``, ``max_closure_cm`` (before repair), ``stitch_pairs``,
+    ``stitch_flags_cleared``, ``darts``, ``panels_straightened``.
     """
     x = np.array(tensor, dtype=np.float64)
     merged = _merge_short_edges(x, min_edge_cm)
-    dropped, closure = _close_loops(x)
+    dropped, trailing, closure = _close_loops(x)
     pairs, cleared = _pair_seams(x, length_weight)
     darts = _symmetric_darts(x, pairs)
     straightened = _straighten_crossing_panels(x, touch_cm)
-    return x.astype(np.float32), {"panels_dropped": dropped, "edges_merged": merged, "max_closure_cm": closure,
+    return x.astype(np.float32), {"panels_dropped": dropped, "edges_merged": merged, "trailing_edges_dropped": trailing,
+                                  "max_closure_cm": closure,
                                   "stitch_pairs": len(pairs), "stitch_flags_cleared": cleared, "darts": darts,
                                   "panels_straightened": straightened}
 
@@ -202,10 +209,19 @@ def _merge_short_edges(x: np.ndarray, min_edge_cm: float) -> int:
     return n
 
 
-def _close_loops(x: np.ndarray) -> tuple[int, float]:
+def _close_loops(x: np.ndarray, open_share: float = 0.1) -> tuple[int, int, float]:
     """Drop panels with fewer than 3 valid edges; spread each panel's closure error Σ dx over its edges
-    in proportion to their lengths (in place). Returns (panels dropped, largest closure error in cm)."""
-    dropped, closure = 0, 0.0
+    in proportion to their lengths (in place).
+
+    A sampled panel sometimes has one edge too many at the end of its loop (the last valid row of
+    another panel's kind, e.g. a skirt's second hem arc): its loop then misses closing by a good part
+    of the perimeter, and spreading that error wrecks the outline. When the closure error exceeds
+    ``open_share`` of the perimeter and the loop without its last edge closes at least 3× better
+    (with >= 3 edges left), that edge is dropped first.
+
+    Returns (panels dropped, trailing edges dropped, largest closure error in cm before repair).
+    """
+    dropped, trailing, closure = 0, 0, 0.0
     for i in np.flatnonzero(x[:, 0, VALID] > 0.5):  # a loop over panels
         rows = x[i, 1:]
         ev = np.flatnonzero(rows[:, VALID] > 0.5)
@@ -217,8 +233,13 @@ def _close_loops(x: np.ndarray) -> tuple[int, float]:
         r = dx.sum(axis=0)
         closure = max(closure, float(np.hypot(*r)))
         length = np.hypot(dx[:, 0], dx[:, 1])
+        if len(ev) > 3 and np.hypot(*r) > open_share * length.sum() and 3 * np.hypot(*(r - dx[-1])) < np.hypot(*r):
+            rows[ev[-1]] = 0.0
+            ev, dx, r = ev[:-1], dx[:-1], r - dx[-1]
+            trailing += 1
+        length = np.hypot(dx[:, 0], dx[:, 1])
         rows[ev, DX] = dx - r[None] * (length / max(length.sum(), 1e-12))[:, None]
-    return dropped, closure
+    return dropped, trailing, closure
 
 
 def _pair_seams(x: np.ndarray, length_weight: float) -> tuple[list, int]:
