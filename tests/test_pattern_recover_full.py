@@ -177,3 +177,25 @@ def test_coincidence_pairs_need_a_majority():
     seam = np.arange(1, 6)  # every interior particle of edge 0 on edge 2 (reversed): a stitch
     pairs = coincidence_pairs(lp, v, edge_of, segments, np.r_[seam, 18 - seam], np.r_[18 - seam, seam])
     assert pairs.tolist() == [[0, 2]]
+
+
+@pytest.mark.parametrize("folder", ["specs/rand_00YONAPXZE", "sim/rand_OOBCHDEW8C"])
+def test_loops_hold_every_boundary_particle_once(folder):
+    """Completed loops: each recovered panel's loop visits every boundary particle of its cluster exactly once, and
+    every true pattern vertex is on a loop."""
+    from scipy.spatial import cKDTree
+
+    from gp_data.pattern.loops import panel_loops
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
+
+    g, _, layout, parts = garment_particles(DATA / folder)
+    uv, xyz = parts.uv.astype(np.float64), parts.xyz.astype(np.float64)
+    uv, labels, regions, s, _ = _panels(uv, xyz, parts.boundary, DEFAULT_VECTORIZE)
+    lp = panel_loops(regions, uv, parts.boundary, labels, s)
+    assert len(np.unique(lp.idx)) == len(lp.idx)
+    for k in range(len(regions)):
+        want = np.flatnonzero(parts.boundary & (labels == k))
+        assert np.array_equal(np.sort(lp.idx[lp.loop == k]), want)
+    vertices = np.concatenate([pl.apply(p.vertices) for p, pl in zip(g.pattern.panels, layout.placements)])
+    d, j = cKDTree(uv).query(vertices)
+    assert d.max() < 1e-3 and np.isin(j, lp.idx).all()

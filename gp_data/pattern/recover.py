@@ -30,6 +30,10 @@ Implementation (all vectorised; Python loops only over the few clusters):
      (a boundary particle and one of its two nearest boundary particles) with a triangle
      holding an interior particle: the material is on that segment's other side. Darts,
      concave corners and concave hems open up, corners and strips stay;
+   * ``"material"`` (the full recovery's, :mod:`gp_data.pattern.vectorize`): drop an
+     all-boundary triangle whose centroid lies on the outer side of most of its vertices'
+     material directions (:func:`_outside_material`): also opens darts and slits narrower than
+     the spacing, and keeps acute corner tips that ``"outline"`` cuts off;
 4. a panel's region = union of its kept triangles (``shapely.coverage_union_all``).
 
 Panel Acc / IoU of each boundary rule on the real garments: docs/measurements.md.
@@ -69,7 +73,7 @@ class RecoverConfig:
     cluster_factor : radius of the clustering graph, × s. Must exceed the largest gap inside
         a panel (measured: <= 2.14 s) and stay below the gap between packed panels (>= 4.14 s).
     max_edge_factor : triangles with an edge longer than this × s are dropped.
-    boundary_rule : "outline" (default), "long" or "paper" (see the module docstring).
+    boundary_rule : "outline" (default), "long", "paper" or "material" (see the module docstring).
     boundary_edge_factor : with ``boundary_rule="long"``, an all-boundary triangle whose
         longest edge exceeds this × s is dropped.
     min_points : clusters with fewer particles are dropped (DBSCAN noise).
