@@ -11,7 +11,9 @@ root, so permission errors are real). Checks and prints:
   particles, panel rows and splits equal those of the good-only build;
 - each heavy case (``units_in_meter`` 0.01 and 1) fails with a category, and how fast
   (``process_garment`` in this process);
-- two concurrent builds into one folder: the second refuses at once naming the holder.
+- two concurrent builds into one folder: the second refuses at once naming the holder;
+- tests/test_tamper.py's tampered data sets through the CLI: ``gpdata validate`` and ``gpdata train``
+  refuse every one (train in one line), ``--resume`` after a changed shard refuses; no traceback.
 
 Usage::
 
@@ -24,6 +26,7 @@ Figures go to docs/guarantees.md. Timings are upper bounds on a shared machine.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -256,10 +259,47 @@ def kinds_by_row(ids: list[str], goods: list[Path], kinds: list[str]) -> list[st
     return out
 
 
+def tamper_run(tmp: Path) -> bool:
+    """tests/test_tamper.py's tamperings through the CLI: ``gpdata validate`` and ``gpdata train`` both
+    refuse each, train in one line, neither with a traceback; ``--resume`` after a changed shard refuses."""
+    import test_tamper as tt
+
+    base = tmp / "tamper_base"
+    bcfg = tmp / "build_config.json"  # the build of tests/test_tamper.py: both splits, small garments
+    bcfg.write_text(json.dumps({"split_seed": 1, "max_particles": 256}))
+    r = gpdata("build", bi.DATA, base, "--quiet", "--config", bcfg)
+    cfg = tmp / "tiny.json"
+    cfg.write_text(json.dumps({"train": {**tt.TINY.to_dict(), "steps": 1}}))
+    bad, t0 = [], time.perf_counter()
+    for tamper in tt.TAMPERINGS:
+        ds = tmp / "tamper" / tamper.__name__
+        shutil.copytree(base, ds)
+        tamper(ds)
+        v = gpdata("validate", ds, "--sample", "0", "--quiet")
+        t = gpdata("train", ds, "--config", cfg, "--out", tmp / "runs" / tamper.__name__, "--quiet")
+        lines = t.stderr.strip().splitlines()
+        tb = "Traceback" in v.stdout + v.stderr + t.stdout + t.stderr
+        if v.returncode != 1 or t.returncode != 1 or len(lines) != 1 or tb:
+            bad.append((tamper.__name__, v.returncode, t.returncode, lines[-1:] if lines else None, tb))
+    print(f"tampered data sets: {len(tt.TAMPERINGS)} kinds; validate and train refuse "
+          f"{len(tt.TAMPERINGS) - len(bad)} (train in one line, no traceback); {time.perf_counter() - t0:.0f} s; "
+          f"exceptions: {bad or 'none'}")
+    ds, run = tmp / "resume_ds", tmp / "runs" / "resume"
+    shutil.copytree(base, ds)
+    first = gpdata("train", ds, "--config", cfg, "--out", run, "--quiet")
+    tt.flip_shard_byte(ds)  # dataset.json unchanged: only the shard's bytes tell
+    again = gpdata("train", ds, "--config", cfg, "--out", run, "--resume", "--steps", "2", "--quiet")
+    ok_resume = first.returncode == 0 and again.returncode == 1 and "Traceback" not in again.stderr
+    print(f"resume after a changed shard: first run exit {first.returncode}, resume exit {again.returncode}: "
+          f"{again.stderr.strip().splitlines()[-1:]}")
+    return r.returncode == 0 and not bad and ok_resume
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--good", type=int, default=42, help="good real garments to mix in (default 42)")
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--no-tamper", action="store_true", help="skip the tampered data sets (gpdata train, ~5 min)")
     args = ap.parse_args()
     tmp = args.keep or Path(tempfile.mkdtemp(prefix="gp_attack_"))
     goods = good_sources(args.good)
@@ -318,6 +358,8 @@ def main() -> int:
     good = (not unexplained and not missing and not extra and not twice and not cats.get("internal_error") and not tb and not diffs
             and r_mix.returncode == 0 and c["second_rc"] == 1 and f"pid {c['first_pid']}" in c["second_stderr"]
             and not c["traceback"] and v.returncode == 0)
+    if not args.no_tamper:
+        good &= tamper_run(tmp)
     print("ATTACK RUN", "HOLDS" if good else "FAILS")
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
