@@ -50,7 +50,7 @@
    the outline at ``config.curve_max_segment_cm`` simplified (Douglas-Peucker) to within
    ``PACK_SIMPLIFY_CM``; the packer keeps proxies ``2·padding + 2·PACK_SIMPLIFY_CM`` apart, so
    the real outlines are at least ``2·padding`` apart. Polygons are moved with
-   ``shapely.transform``, never rebuilt from the pattern.
+   translated copies of their coordinates, never rebuilt from the pattern.
 
    A side that then leaves ``config.bbox`` but fits in it is translated by the smallest shift
    that brings it inside (:func:`fit_shift`, with a warning): the layout is unchanged, only
@@ -96,12 +96,16 @@ TURN_PENALTY = 3.0
 """A push turned by θ from the centre direction costs (1 + TURN_PENALTY·(1 − cos θ)) per cm."""
 
 
+_TURN = np.arange(N_DIRECTIONS) * (2.0 * math.pi / N_DIRECTIONS)
+_COS, _SIN = np.cos(_TURN), np.sin(_TURN)
+_WEIGHTS = 1.0 + TURN_PENALTY * (1.0 - _COS)
+
+
 def _candidates(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(K, 2) unit directions, the centre direction first, and their (K,) cost weights."""
-    theta = np.arange(N_DIRECTIONS) * (2.0 * math.pi / N_DIRECTIONS)
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = _COS, _SIN
     dirs = np.stack([c * direction[0] - s * direction[1], s * direction[0] + c * direction[1]], axis=1)
-    return dirs, 1.0 + TURN_PENALTY * (1.0 - c)
+    return dirs, _WEIGHTS.copy()
 
 
 # ----------------------------------------------------------------------------- initial placement
@@ -170,7 +174,7 @@ def view_placement(panel, side: str, center_local: np.ndarray) -> tuple[float, b
 
 # ----------------------------------------------------------------------------- repulsion
 class _Packer:
-    """Translations of the packing proxies of one garment; polygons moved with shapely.transform."""
+    """Translations of the packing proxies of one garment; polygons moved by translating their coordinates."""
 
     def __init__(self, proxies, clearance: float, max_steps: int):
         self.shapely = shapely
@@ -185,13 +189,27 @@ class _Packer:
         self.centroid0 = shapely.get_coordinates(shapely.centroid(proxies))
         self.offset = np.zeros((self.n, 2))
         self.steps = 0
+        # proxies at the offsets they were last built for (NaN: never): a panel is rebuilt only
+        # after it moved (building a geometry costs more than the GEOS predicates on it)
+        self._at = np.full((self.n, 2), np.nan)
+        self._geom = self.base.copy()
 
     # -- geometry at the current offsets
-    def geoms(self, idx: np.ndarray, extra: np.ndarray | None = None):
-        """Proxies ``idx`` (k,) at their offsets (+ ``extra`` (k, 2) cm), one vectorised transform."""
-        off = self.offset[idx] if extra is None else self.offset[idx] + extra
-        rep = np.repeat(off, self.counts[idx], axis=0)
-        return self.shapely.transform(self.base[idx], lambda c: c + rep)
+    def moved(self, idx: np.ndarray, off: np.ndarray):
+        """Proxies ``idx`` (k,) translated by ``off`` (k, 2) cm: new polygons with the base
+        coordinates plus the offsets (the arithmetic of ``shapely.transform``, without its
+        per-call checks)."""
+        xy = self.coords[self.coord_index(idx)] + np.repeat(off, self.counts[idx], axis=0)
+        return self.shapely.set_coordinates(self.base[idx], xy)
+
+    def geoms(self, idx: np.ndarray):
+        """Proxies ``idx`` (k,) at their current offsets (built again only for panels that moved)."""
+        stale = (self._at[idx] != self.offset[idx]).any(axis=1)
+        if stale.any():
+            todo = np.unique(idx[stale])
+            self._geom[todo] = self.moved(todo, self.offset[todo])
+            self._at[todo] = self.offset[todo]
+        return self._geom[idx]
 
     def coord_index(self, members: np.ndarray) -> np.ndarray:
         """Rows of ``self.coords`` holding the coordinates of panels ``members``, in order."""
@@ -214,9 +232,8 @@ class _Packer:
         pa, pb = members[a[keep]], members[b[keep]]
         keep = unit_of[pa] != unit_of[pb]
         pairs = np.stack([pa[keep], pb[keep]], axis=1)
-        lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-        pairs = np.unique(np.stack([lo, hi], axis=1), axis=0)
-        return pairs
+        key = np.unique(np.minimum(pairs[:, 0], pairs[:, 1]) * self.n + np.maximum(pairs[:, 0], pairs[:, 1]))
+        return np.stack([key // self.n, key % self.n], axis=1)  # sorted as (lo, hi) rows
 
     def separation(self, ua: np.ndarray, ub: np.ndarray, dirs: np.ndarray, weights: np.ndarray):
         """Cheapest push of unit ``ub`` away from unit ``ua`` over candidate directions.
@@ -231,18 +248,8 @@ class _Packer:
         -------
         (direction (2,), t) ; t == 0.0 when the units are already clear.
         """
-        c = self.clearance
-        xa = self.coords[self.coord_index(ua)] + np.repeat(self.offset[ua], self.counts[ua], axis=0)
-        xb = self.coords[self.coord_index(ub)] + np.repeat(self.offset[ub], self.counts[ub], axis=0)
-        cuts_a = np.concatenate([[0], np.cumsum(self.counts[ua])[:-1]])
-        cuts_b = np.concatenate([[0], np.cumsum(self.counts[ub])[:-1]])
-        perps = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
-        pa, pb = xa @ dirs.T, xb @ dirs.T  # (m, K) projections on each direction
-        wa, wb = xa @ perps.T, xb @ perps.T
-        amax = np.maximum.reduceat(pa, cuts_a)  # (|ua|, K)
-        bmin = np.minimum.reduceat(pb, cuts_b)
-        wamin, wamax = np.minimum.reduceat(wa, cuts_a), np.maximum.reduceat(wa, cuts_a)
-        wbmin, wbmax = np.minimum.reduceat(wb, cuts_b), np.maximum.reduceat(wb, cuts_b)
+        c, n_dirs = self.clearance, len(dirs)
+        (amax, wamin, wamax), (bmin, wbmin, wbmax) = self.extents(ua, dirs, np.maximum), self.extents(ub, dirs, np.minimum)
         # panel pairs that can meet while ub slides along dirs[k]: their perpendicular bands overlap
         band = (wamin[:, None, :] - c <= wbmax[None, :, :]) & (wbmin[None, :, :] <= wamax[:, None, :] + c)
         ia, ib, kk = np.nonzero(band)
@@ -250,49 +257,36 @@ class _Packer:
             return dirs[0], 0.0
         # distances now, per panel pair: clear already? Else, as an outline distance changes by at
         # most |t| when one outline moves by t, no push shorter than c - min distance can clear.
-        key = ia * len(ub) + ib
-        ukey = np.unique(key)
+        key = ia * len(ub) + ib  # non-decreasing (np.nonzero's order): its distinct values are sorted
+        ukey = key[np.concatenate([[True], key[1:] != key[:-1]])]
         d0 = self.shapely.distance(self.geoms(ua[ukey // len(ub)]), self.geoms(ub[ukey % len(ub)]))
         if (d0 > c).all():
             return dirs[0], 0.0
         lo0 = max(c - float(d0.min()) - 1e-9, 0.0)
-        ga = self.geoms(ua[ia])
-        gb0 = self.base[ub[ib]]
         # past t_hi every such pair is separated along its direction by more than the clearance
-        reach = amax[ia, kk] - bmin[ib, kk]
-        t_hi = np.full(len(dirs), 0.0)
-        np.maximum.at(t_hi, kk, reach)
+        t_hi = np.zeros(n_dirs)
+        np.maximum.at(t_hi, kk, amax[ia, kk] - bmin[ib, kk])
         t_hi = np.maximum(t_hi + c + 1e-6, lo0 + BISECT_TOL_CM)
-        counts_b = self.counts[ub[ib]]
-        off0 = self.offset[ub[ib]]
-        dk = dirs[kk]
+        ga, pb = self.geoms(ua[ia]), ub[ib]
+        xy_b = self.coords[self.coord_index(pb)]  # each pair's moving proxy, at offset 0
+        pair_row = np.repeat(np.arange(len(pb)), self.counts[pb])
+        off0, dk = self.offset[pb], dirs[kk]
 
-        def blocked(t_k: np.ndarray, sel: np.ndarray) -> np.ndarray:
-            """Per direction: some pair still within the clearance after pushing by t_k."""
-            off = off0[sel] + dk[sel] * t_k[kk[sel], None]
-            rep = np.repeat(off, counts_b[sel], axis=0)
-            gb = self.shapely.transform(gb0[sel], lambda x: x + rep)
-            hit = self.shapely.dwithin(ga[sel], gb, c)
-            return np.bincount(kk[sel], weights=hit, minlength=len(dirs)) > 0
+        def blocked(t_k: np.ndarray) -> np.ndarray:
+            """(K,) bool: some pair of direction k still within the clearance after pushing by t_k[k]."""
+            gb = self.shapely.set_coordinates(self.base[pb], xy_b + (off0 + dk * t_k[kk, None])[pair_row])
+            hit = self.shapely.dwithin(ga, gb, c)
+            return np.bincount(kk, weights=hit, minlength=n_dirs) > 0
 
-        lo, hi = np.full(len(dirs), lo0), t_hi
-        alive = np.ones(len(dirs), dtype=bool)
-        # first probe just past the lower bound: a push along the contact normal clears there
-        probe = np.minimum(lo0 + 0.5 * BISECT_TOL_CM, hi)
-        while True:
-            best = np.min(np.where(alive, hi * weights, np.inf))
-            alive &= lo * weights <= best  # cannot beat the best feasible push any more
-            open_ = alive & (hi - lo > BISECT_TOL_CM)
-            if not open_.any():
-                break
-            mid = 0.5 * (lo + hi) if probe is None else probe
-            probe = None
-            sel = open_[kk]
-            b = blocked(mid, sel)
-            lo = np.where(open_ & b, mid, lo)
-            hi = np.where(open_ & ~b, mid, hi)
-        k = int(np.argmin(np.where(alive, hi * weights, np.inf)))
-        return dirs[k], float(hi[k])
+        return _bisect(dirs, weights, lo0, t_hi, blocked)
+
+    def extents(self, unit: np.ndarray, dirs: np.ndarray, along):
+        """Per panel of ``unit`` and direction (|unit|, K): ``along`` (np.maximum / np.minimum) of
+        the projections on ``dirs`` (K, 2), and the min and max of the projections on their normals."""
+        xy = self.coords[self.coord_index(unit)] + np.repeat(self.offset[unit], self.counts[unit], axis=0)
+        cuts = np.concatenate([[0], np.cumsum(self.counts[unit])[:-1]])
+        w = xy @ np.stack([-dirs[:, 1], dirs[:, 0]], axis=1).T
+        return along.reduceat(xy @ dirs.T, cuts), np.minimum.reduceat(w, cuts), np.maximum.reduceat(w, cuts)
 
     def resolve(self, units: list[np.ndarray], fixed: int | None) -> bool:
         """Push ``units`` (each an array of panel indices, moved as one) apart; unit ``fixed``
@@ -312,8 +306,8 @@ class _Packer:
             swap = pu[:, 0] > pu[:, 1]  # orient every panel pair as (lower unit, higher unit)
             pairs = np.where(swap[:, None], pairs[:, ::-1], pairs)
             pu = np.sort(pu, axis=1)
-            upairs = np.unique(pu, axis=0)
-            for ka, kb in upairs:  # Gauss-Seidel: each push sees the previous ones
+            ukey = np.unique(pu[:, 0] * len(units) + pu[:, 1])
+            for ka, kb in zip((ukey // len(units)).tolist(), (ukey % len(units)).tolist()):  # Gauss-Seidel: each push sees the previous ones
                 ua, ub = units[ka], units[kb]
                 # the direction between the centres of the panels that overlap (not of the whole units)
                 sel = (pu[:, 0] == ka) & (pu[:, 1] == kb)
@@ -336,6 +330,33 @@ class _Packer:
                     self.offset[ua] -= 0.5 * t * direction
                     self.offset[ub] += 0.5 * t * direction
         return False
+
+
+def _bisect(dirs: np.ndarray, weights: np.ndarray, lo0: float, t_hi: np.ndarray, blocked):
+    """The cheapest clearing push over directions ``dirs`` (K, 2), bisected together.
+
+    ``blocked(t)`` (K,) -> (K,) bool says which directions are still blocked at pushes ``t``;
+    every direction starts in [lo0, t_hi[k]] (t_hi clears). A direction whose lower bound already
+    costs more (``weights`` (K,)) than another's feasible push is dropped. Returns
+    (direction (2,), push cm), the push never short of clearing, within BISECT_TOL_CM.
+    """
+    lo, hi = np.full(len(dirs), lo0), t_hi
+    alive = np.ones(len(dirs), dtype=bool)
+    # first probe just past the lower bound: a push along the contact normal clears there
+    probe = np.minimum(lo0 + 0.5 * BISECT_TOL_CM, hi)
+    while True:
+        best = np.min(np.where(alive, hi * weights, np.inf))
+        alive &= lo * weights <= best  # cannot beat the best feasible push any more
+        open_ = alive & (hi - lo > BISECT_TOL_CM)
+        if not open_.any():
+            break
+        mid = 0.5 * (lo + hi) if probe is None else probe
+        probe = None
+        b = blocked(mid)
+        lo = np.where(open_ & b, mid, lo)
+        hi = np.where(open_ & ~b, mid, hi)
+    k = int(np.argmin(np.where(alive, hi * weights, np.inf)))
+    return dirs[k], float(hi[k])
 
 
 # ----------------------------------------------------------------------------- entry point
