@@ -253,6 +253,76 @@ def design_params_file(path: str | Path) -> Path:
     return p
 
 
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # C parser: ~10x faster on 700-line files
+_TAG = "tag:yaml.org,2002:"
+_SCALAR_TAGS = frozenset(_TAG + t for t in ("str", "int", "float", "bool", "null"))
+
+
+class _NotPlain(Exception):
+    """A document the plain construction does not handle (anchor, alias, other tag, complex key)."""
+
+
+def load_yaml(data: bytes):
+    """``yaml.load(data, CSafeLoader)`` (``safe_load`` with the C parser), faster on plain documents.
+
+    Most of the cost of a design file is PyYAML composing a node per value and constructing
+    through its generic machinery. A document made only of mappings, sequences and str / int /
+    float / bool / null scalars, with scalar keys and no anchors, is built straight from the
+    parser's events instead: tags resolved by the loader's own resolver, each scalar by PyYAML's
+    own constructor of its tag, so the values are the same. Any other document, and any error,
+    goes through ``yaml.load`` whole (so errors are PyYAML's own).
+    """
+    loader = _LOADER(data)
+    try:
+        loader.get_event()  # stream start
+        if loader.check_event(yaml.StreamEndEvent):
+            return None
+        loader.get_event()  # document start
+        doc = _plain(loader)
+        loader.get_event()  # document end
+        if not loader.check_event(yaml.StreamEndEvent):
+            raise _NotPlain  # several documents: yaml.load says so
+        return doc
+    except (_NotPlain, yaml.YAMLError, ValueError, KeyError, TypeError, AttributeError):
+        pass  # anything unusual: PyYAML's own result or error, below
+    finally:
+        loader.dispose()
+    return yaml.load(data, Loader=_LOADER)
+
+
+def _plain(loader):
+    """The value of the next node of ``loader``'s event stream (see :func:`load_yaml`)."""
+    ev = loader.get_event()
+    if isinstance(ev, yaml.AliasEvent) or ev.anchor is not None:
+        raise _NotPlain
+    tag = ev.tag
+    if isinstance(ev, yaml.ScalarEvent):
+        if tag is None or tag == "!":
+            tag = loader.resolve(yaml.ScalarNode, ev.value, ev.implicit)
+        if tag not in _SCALAR_TAGS:
+            raise _NotPlain
+        return loader.yaml_constructors[tag](loader, yaml.ScalarNode(tag, ev.value))
+    implicit = tag is None or tag == "!"
+    if isinstance(ev, yaml.SequenceStartEvent) and implicit \
+            and loader.resolve(yaml.SequenceNode, None, ev.implicit) == _TAG + "seq":
+        out = []
+        while not loader.check_event(yaml.SequenceEndEvent):
+            out.append(_plain(loader))
+        loader.get_event()
+        return out
+    if isinstance(ev, yaml.MappingStartEvent) and implicit \
+            and loader.resolve(yaml.MappingNode, None, ev.implicit) == _TAG + "map":
+        out = {}
+        while not loader.check_event(yaml.MappingEndEvent):
+            if not loader.check_event(yaml.ScalarEvent):
+                raise _NotPlain
+            key = _plain(loader)
+            out[key] = _plain(loader)
+        loader.get_event()
+        return out
+    raise _NotPlain
+
+
 def load_design(path: str | Path) -> dict | None:
     """The ``design`` mapping of a design-parameter file (or a garment folder).
 
@@ -262,9 +332,8 @@ def load_design(path: str | Path) -> dict | None:
     p = design_params_file(path)
     if not p.is_file():
         return None
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # C loader: ~10x faster on 700-line files
     try:
-        doc = yaml.load(p.read_bytes(), Loader=loader)
+        doc = load_yaml(p.read_bytes())
     except yaml.YAMLError as exc:
         raise GarmentError("bad_yaml", f"design parameters are not valid YAML: {exc}", file=p) from None
     if doc is None:
