@@ -14,22 +14,11 @@ It prints the curve (step, loss, Chamfer of the EMA and the raw weights, squared
 and writes it to ``OUT/overfit.csv``. The exit status is 0 when the final Chamfer distance is at
 least 10× below the untrained one.
 
-Defaults: 128 particles per garment, depth 2 / width 64 / 4 heads, ``repeat=4`` (every step
-trains on 4 draws of each garment, each with its own noise and time), ``pairing="ot"``, AdamW
-lr 6e-3, 100 warm-up steps, cosine decay over 16000 steps, EMA 0.995, no caption dropout, 1 torch
-thread. Measured on the shared 2-core box (4 garments of 125-128 particles):
-
-    step    train (min)   Chamfer EMA (cm)   ratio   squared (cm^2)
-        0        0             8.34             -        239.0
-     2000        3.0           1.86            4.5x       10.2
-     4000        6.2           1.54            5.4x        7.4
-     8000       12.4           1.09            7.7x        4.5
-    12000       18.6           0.83           10.1x        3.6
-    16000       24.1           0.72           11.6x        2.8
-
-Memorising is compute-bound here. A dozen recipe changes (docs/training.md) move the 4000-step
-result by at most ~0.2 cm. Only more (garment, noise, t) samples per unit of time help: repeats,
-and a shallower model that fits more of them.
+Defaults: 128 particles per garment, depth 2 / width 64 / 4 heads, the paper's block (RMSNorm, SwiGLU,
+t in [0, 1]) and keyword-subset captions, ``repeat=4`` (every step trains on 4 draws of each garment,
+each with its own noise and time), ``pairing="ot"``, AdamW lr 6e-3, 100 warm-up steps, cosine decay
+over ``--steps``, EMA 0.995, no caption dropout, 1 torch thread. The measured curves are in
+docs/training.md ("The overfitting check").
 """
 from __future__ import annotations
 

@@ -410,7 +410,3 @@ class EditConfig:
 
 
 SAMPLE_FIELDS = frozenset(f.name for f in dataclasses.fields(SampleConfig))
-
-
-RESUMABLE_FIELDS = TrainConfig._resumable
-"""GPF fields that may change on resume (RunConfig._resumable and the data-loading ones)."""
