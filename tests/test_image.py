@@ -64,6 +64,13 @@ def test_renders_of_real_garments(garments):
         assert (k <= s).all() and 0 < k.sum() < s.sum()
         outline = (s[0] > 0) & ~ndimage.binary_erosion(s[0] > 0, border_value=0)
         assert (k[0][outline] == 1).all()
+    # moved to the wearer's left (+x), a garment appears right of centre from the front, left from the back
+    moved = G[0].copy()
+    moved[:, 2] += 15.0
+    cols = np.arange(64)
+    s = sil.render(moved)
+    front, back = (float((s[k].sum(0) * cols).sum() / s[k].sum()) for k in range(2))
+    assert front > 32 + 5 and back < 32 - 5, (front, back)
     # the garments differ in their pictures: each is its own best match
     S = [sil.render(g)[0] for g in G]
     for i in range(len(S)):
