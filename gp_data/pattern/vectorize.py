@@ -146,25 +146,8 @@ def denoise_uv(uv: np.ndarray, xyz: np.ndarray, k: int = 48, rounds: int = 2):
 
 # ----------------------------------------------------------------------------- main
 def _check(uv, xyz, boundary):
-    uv = np.asarray(uv, dtype=np.float64)
-    xyz = np.asarray(xyz, dtype=np.float64)
-    b = np.asarray(boundary)
-    if uv.ndim != 2 or uv.shape[1] != 2 or xyz.shape != (len(uv), 3) or b.shape != (len(uv),):
-        raise GarmentError("bad_particles", f"expected uv (n, 2), xyz (n, 3), boundary (n,); got {uv.shape}, "
-                           f"{xyz.shape}, {b.shape}")
-    if not (np.isfinite(uv).all() and np.isfinite(xyz).all()):
-        raise GarmentError("non_finite", "particles hold NaN or inf", field="u, v, x, y, z")
-    b = b.astype(bool)
-    if len(uv) < 10:
-        raise GarmentError("bad_particles", f"{len(uv)} particles: too few to recover a pattern")
-    if not b.any() or b.all():
-        raise GarmentError("bad_particles", "no boundary flags (every particle has the same boundary value): the "
-                           "outline cannot be recovered", field="boundary")
-    return uv, xyz, b
-
-
-# ----------------------------------------------------------------------------- main
-def _check(uv, xyz, boundary):
+    """The particles as float64 arrays and a bool boundary mask, or a categorised error (bad shapes,
+    NaN/inf, fewer than 10 particles, no boundary flags)."""
     uv = np.asarray(uv, dtype=np.float64)
     xyz = np.asarray(xyz, dtype=np.float64)
     b = np.asarray(boundary)
