@@ -10,7 +10,23 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from gp_data.errors import ConfigError
+
+
+def read_config_file(path: str | Path, what: str = "config"):
+    """The document a JSON or YAML (``.yaml``/``.yml``) config file holds (an empty YAML file: ``{}``).
+
+    The one reader of config files (build, GPF and PPF configs). Raises ConfigError naming the file
+    when it cannot be read or parsed.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+        return (yaml.safe_load(text) or {}) if p.suffix in (".yaml", ".yml") else json.loads(text)
+    except (OSError, ValueError, yaml.YAMLError) as exc:  # unreadable, bad JSON (a ValueError), bad YAML
+        raise ConfigError(f"cannot read {what} {p}: {exc}") from None
 
 
 class ConfigFile:
@@ -46,19 +62,9 @@ class ConfigFile:
         """Read a JSON or YAML file (its ``_section`` part if it has one), then apply non-None overrides."""
         d: dict = {}
         if path is not None:
-            p = Path(path)
-            try:
-                text = p.read_text()
-                if p.suffix in (".yaml", ".yml"):
-                    import yaml
-
-                    d = yaml.safe_load(text) or {}
-                else:
-                    d = json.loads(text)
-            except Exception as exc:  # OSError, json.JSONDecodeError, yaml.YAMLError
-                raise ConfigError(f"cannot read {cls._section} config {p}: {exc}") from None
+            d = read_config_file(path, what=f"{cls._section} config")
             if not isinstance(d, dict):
-                raise ConfigError(f"{cls._section} config {p} must hold an object")
+                raise ConfigError(f"{cls._section} config {path} must hold an object")
             d = d.get(cls._section, d)
         d.update({k: v for k, v in overrides.items() if v is not None})
         return cls.from_dict(d)

@@ -5,10 +5,10 @@ without the training extra.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from gp_data.config import read_config_file
 from gp_data.errors import ConfigError
 from gp_data.train.config import RunConfig, TrainConfig
 
@@ -63,20 +63,7 @@ def config_kind(path: str | Path | None) -> str:
     """``"ppf"`` when a config file holds a ``ppf`` section (or ``"kind": "ppf"``), else ``"gpf"``."""
     if path is None:
         return "gpf"
-    p = Path(path)
-    try:
-        text = p.read_text()
-        if p.suffix in (".yaml", ".yml"):
-            import yaml
-
-            try:
-                d = yaml.safe_load(text)
-            except yaml.YAMLError as exc:
-                raise ValueError(str(exc)) from None
-        else:
-            d = json.loads(text)
-    except (OSError, ValueError) as exc:  # unreadable file, bad JSON / YAML
-        raise ConfigError(f"cannot read config {p}: {exc}") from None
+    d = read_config_file(path)
     return "ppf" if isinstance(d, dict) and (d.get("kind") == "ppf" or "ppf" in d) else "gpf"
 
 
