@@ -7,6 +7,8 @@ pairs) print nothing while real work still shows its rate and ETA.
 """
 from __future__ import annotations
 
+from tqdm import tqdm
+
 DELAY_S = 1.0
 
 
@@ -22,7 +24,5 @@ def bar(iterable=None, *, total: int | None = None, desc: str = "", unit: str = 
     enabled : False disables it entirely (``--quiet``)
     initial : steps already done (a resumed job)
     """
-    from tqdm import tqdm
-
     return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled, initial=initial,
                 dynamic_ncols=True, delay=DELAY_S)
