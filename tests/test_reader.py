@@ -169,5 +169,7 @@ def test_build_is_byte_identical_to_the_reference():
     """benchmarks/build_identity.py: the real garments build to the stored bytes."""
     script = DATA.parent.parent / "benchmarks" / "build_identity.py"
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, check=False)
+    if r.returncode == 3:  # the reference's library versions are not the installed ones: bytes not comparable
+        pytest.skip(r.stdout.strip().splitlines()[-1])
     assert r.returncode == 0, (r.stdout + r.stderr + "\nIf the new bytes are intended (a new column or table), "
                                "store them: python benchmarks/build_identity.py --update")
