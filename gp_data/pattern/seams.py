@@ -6,11 +6,16 @@ Two rules, chosen by the 3D side (docs/patterns.md):
   A's interior particles coincide in 3D with B's and vice versa;
 * rigid placement (GarmentCode's box placement keeps panels apart, so nothing coincides): gp_data samples
   both edges of a stitch with the same number of segments, so edges are paired among those with equal
-  segment counts and similar lengths, nearest placed midpoints first (a greedy global assignment).
+  segment counts, by the distance of their placed samples with z (the front/back separation) scaled down,
+  in a global one-to-one assignment.
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from gp_data.pattern.loops import Loops
 
@@ -44,28 +49,68 @@ def coincidence_pairs(lp: Loops, v: np.ndarray, edge_of: np.ndarray, segments: n
     return np.stack([mutual, best[mutual]], axis=1).astype(np.int64)
 
 
-def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, mid3: np.ndarray,
-                max_length_ratio: float = 0.5) -> np.ndarray:
-    """(s, 2) int64 edge pairs for a rigidly placed garment: among edges of equal segment counts and a
-    relative length difference under ``max_length_ratio``, pairs are taken by increasing placed-midpoint
-    distance x (1 + length difference), each edge in at most one stitch.
+def loop_adjacency(loop: np.ndarray) -> np.ndarray:
+    """(e, e) bool: edges consecutive on their loop (a loop's last edge and its first included).
 
-    segments : (e,) int64; lengths : (e,) float64 cm; mid3 : (e, 3) float64 cm, placed edge midpoints
+    loop : (e,) int64, the loop of each edge, edges listed in loop order (loops contiguous)
     """
-    a, c = np.triu_indices(len(segments), k=1)
-    rel = np.abs(lengths[a] - lengths[c]) / np.maximum(np.maximum(lengths[a], lengths[c]), 1e-9)
-    ok = (segments[a] == segments[c]) & (rel < max_length_ratio)
-    a, c = a[ok], c[ok]
-    cost = np.linalg.norm(mid3[a] - mid3[c], axis=1) * (1.0 + rel[ok])
-    order = np.argsort(cost, kind="stable")
-    used = np.zeros(len(segments), dtype=bool)
-    out = []
-    for i in order.tolist():  # greedy over candidate edge pairs (edges, not particles)
-        x, y = a[i], c[i]
+    idx = np.arange(len(loop))
+    head = np.r_[True, loop[1:] != loop[:-1]]
+    tail = np.r_[loop[1:] != loop[:-1], True]
+    first = np.flatnonzero(head)[np.cumsum(head) - 1]
+    nxt = np.where(tail, first, idx + 1)
+    adj = np.zeros((len(loop), len(loop)), dtype=bool)
+    adj[idx, nxt] = adj[nxt, idx] = True
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, outward: np.ndarray,
+                loop: np.ndarray, adjacent: np.ndarray, z_weight: float = 0.3,
+                dart_length: float = 0.02) -> np.ndarray:
+    """(s, 2) int64 edge pairs for a rigidly placed garment, each edge in at most one stitch.
+
+    GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
+    the other panels near where they attach (in x, y). The cost of a candidate pair is the mean distance of
+    the two edges' aligned samples (best of both orientations) with z scaled by ``z_weight``: measured on the
+    true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``) it finds 0.90 of the stitches
+    with this assignment, vs 0.61 for placed-midpoint distance in 3D. Candidates: edges of equal segment
+    count (gp_data samples both sides of a seam with the same count, whatever their lengths: gathers), on
+    different loops, or on one loop only as a dart (adjacent edges of equal length, relative difference under
+    ``dart_length``, whose outward normals oppose: every same-panel stitch of the gcd-specs is one). The
+    assignment: scipy's ``linear_sum_assignment`` on the symmetric cost, its mutual pairs kept, then the
+    edges left paired greedily by increasing cost (a symmetric assignment may return longer cycles).
+
+    segments : (e,) int64; lengths : (e,) float64 cm
+    samples : (e, k, 3) float64 cm, each edge's placed points at k equal arc-length fractions, start to end
+    outward : (e, 3) float64, each edge's outward in-plane unit normal in 3D (at its middle)
+    loop : (e,) int64, the loop (panel) of each edge; adjacent : (e, e) bool, edges consecutive on a loop
+    """
+    e = len(segments)
+    if e < 2:
+        return np.zeros((0, 2), np.int64)
+    w = np.array([1.0, 1.0, z_weight])
+    d = samples[:, None] - samples[None]  # (e, e, k, 3): tens of edges per garment
+    fwd = np.linalg.norm(d * w, axis=-1).mean(-1)
+    rev = np.linalg.norm((samples[:, None] - samples[None][:, :, ::-1]) * w, axis=-1).mean(-1)
+    cost = np.minimum(fwd, rev)
+    rel = np.abs(lengths[:, None] - lengths[None]) / np.maximum(np.maximum(lengths[:, None], lengths[None]), 1e-9)
+    dart = adjacent & (rel < dart_length) & (outward @ outward.T < -0.5)
+    ok = (segments[:, None] == segments[None]) & ~np.eye(e, dtype=bool) & ((loop[:, None] != loop[None]) | dart)
+    c = np.where(ok, cost, 1e9)
+    np.fill_diagonal(c, 1e8)
+    r, s = linear_sum_assignment(c)
+    keep = (r < s) & (s[s] == r) & ok[r, s]
+    out = [(int(x), int(y)) for x, y in zip(r[keep], s[keep])]
+    used = np.zeros(e, dtype=bool)
+    used[r[keep]] = used[s[keep]] = True
+    a, b = np.nonzero(np.triu(ok & ~used[:, None] & ~used[None], k=1))
+    for i in np.argsort(cost[a, b], kind="stable").tolist():  # greedy over the candidate pairs left (edges)
+        x, y = int(a[i]), int(b[i])
         if not (used[x] or used[y]):
             used[x] = used[y] = True
             out.append((x, y))
-    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+    return np.asarray(sorted(out), dtype=np.int64).reshape(-1, 2)
 
 
 def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward_b: bool) -> bool:
@@ -81,3 +126,86 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
     (sa, ea), (sb, eb) = ends_a, ends_b
     same = np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb)
     return bool(same) ^ (not outward_a) ^ (not outward_b)
+
+
+def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np.ndarray, xyz: np.ndarray,
+                 free: np.ndarray, z_weight: float = 0.3, min_cover: float = 0.7) -> np.ndarray:
+    """Loop positions where a rigidly placed edge should split because its stitch partner changes.
+
+    A strip (a waistband, a cuff) is sewn along one side to several edges of other panels; that side is one
+    tangent-continuous, evenly sampled run of particles, so neither corners nor spacing steps split it.
+    Each interior particle of a free edge takes as partner the edge of the nearest free boundary particle
+    on another loop (3D distance with z scaled by ``z_weight``, the cue of :func:`rigid_pairs`); when some
+    of the partners' runs along the edge, in order, are two or more distinct edges whose segment counts add
+    up exactly to the edge's (gp_data gives both sides of a seam the same count), each run lying in the
+    stretch its count assigns it, covering at least ``min_cover`` of its interior particles and more than
+    any single partner of equal count, and each of those partners sees this edge as its own particles'
+    nearest (a majority), the edge is split after each of those partners' counts.
+
+    lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
+    each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched
+
+    Returns
+    -------
+    (q,) int64 loop positions to make vertices
+    """
+    pos = np.flatnonzero((edge_of >= 0) & free[np.maximum(edge_of, 0)])
+    if len(pos) < 2:
+        return np.zeros(0, np.int64)
+    w = np.array([1.0, 1.0, z_weight])
+    p = xyz[lp.idx[pos]] * w
+    lo = lp.loop[pos]
+    partner = np.full(len(lp.idx), -1, dtype=np.int64)
+    for q in np.unique(lo).tolist():  # one tree per loop, of the other loops' particles (Python loop over panels)
+        mine, rest = lo == q, np.flatnonzero(lo != q)
+        if len(rest):
+            _, j = cKDTree(p[rest]).query(p[mine])
+            partner[pos[mine]] = edge_of[pos[rest[j]]]
+    m = np.diff(lp.start)
+
+    def interior(e: int) -> np.ndarray:  # an edge's interior loop positions, in order (wrapping in its loop)
+        k0 = lp.loop[first[e]]
+        return lp.start[k0] + (first[e] - lp.start[k0] + np.arange(1, max(int(segments[e]), 2))) % m[k0]
+
+    out = []
+    for e in np.flatnonzero(free).tolist():  # Python loop over edges (their partner runs are short)
+        n = int(segments[e])
+        if n < 3:
+            continue
+        seq = partner[interior(e)]
+        seq = seq[seq >= 0]
+        if len(seq) == 0:
+            continue
+        head = np.r_[True, seq[1:] != seq[:-1]]
+        at = np.flatnonzero(head)
+        runs, size = seq[head], np.diff(np.r_[at, len(seq)])
+        mid = 1 + at + 0.5 * (size - 1)  # each run's middle, in segments from the edge's start
+        chain = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
+        if chain is None or len(chain) < 2 or size[chain].sum() < min_cover * (n - 1):
+            continue
+        if any(np.mean(partner[interior(int(r))] == e) < 0.25 for r in runs[chain]):
+            continue  # each partner must see this edge as its own nearest too
+        k0 = lp.loop[first[e]]
+        cut = np.cumsum(segments[runs[chain]])[:-1]
+        out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
+    return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
+
+
+def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: np.ndarray, n: int):
+    """Indices into ``runs`` (in order, distinct edges) whose segment counts add up to ``n`` and each of whose
+    runs has its middle inside the stretch of the edge its count assigns it, covering the most particles;
+    None when no such chain exists. One run alone (a single partner of equal count) is a chain too: then the
+    edge is not split. A short run of another edge (a dart side next to the partners, seen from a gap) is left
+    out this way. runs, size, mid : (r,) partner edge, run length and run middle (segments from the edge's
+    start) of each run (r <= 8: at most 2^8 subsets)."""
+    best, best_cover = None, -1
+    for r in range(1, len(runs) + 1):
+        for sub in itertools.combinations(range(len(runs)), r):
+            idx = np.asarray(sub)
+            cnt = segments[runs[idx]]
+            if cnt.sum() != n or len(np.unique(runs[idx])) != r or size[idx].sum() <= best_cover:
+                continue
+            hi = np.cumsum(cnt)
+            if ((mid[idx] > hi - cnt) & (mid[idx] < hi)).all():
+                best, best_cover = idx, int(size[idx].sum())
+    return best

@@ -9,8 +9,8 @@ Beyond the paper's Delaunay baseline (:mod:`gp_data.pattern.recover`, panel regi
 2. edges: loops split at corners, at spacing steps (gp_data samples each edge evenly) and where
    the seam partner changes; each piece fitted as a line, quadratic, circle arc or cubic
    (:mod:`gp_data.pattern.fitting`);
-3. stitches: by 3D coincidence, or for a rigid placement by segment counts, lengths and placed
-   midpoints (:mod:`gp_data.pattern.seams`);
+3. stitches: by 3D coincidence, or for a rigid placement by segment counts and the distance of the
+   edges' placed samples with z scaled down, in a global assignment (:mod:`gp_data.pattern.seams`);
 4. placement: a rigid fit (Kabsch) of each panel's local 2D particles, (x, y, 0), to their 3D positions.
 
 The panel-local frame is the packed (u, v) frame shifted to the loop start, so recovered outlines
@@ -35,7 +35,7 @@ from gp_data.pattern.recover import (
     recover_panels,
     recover_triangles,
 )
-from gp_data.pattern.seams import coincidence_pairs, right_wrong, rigid_pairs
+from gp_data.pattern.seams import chain_splits, coincidence_pairs, loop_adjacency, right_wrong, rigid_pairs
 from gp_data.pattern.tensor import faces_outward, write_specification
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
@@ -63,7 +63,7 @@ class VectorizeConfig:
     coincide : boundary particles closer than this x s in 3D are on the same seam point
     rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
         the 3D side is taken as a rigid placement and the edges nothing coincides with are paired by
-        segment counts (:func:`gp_data.pattern.seams.rigid_pairs`)
+        segment counts and placed samples (:func:`gp_data.pattern.seams.rigid_pairs`)
     fit_tol : a curve model is accepted when its worst deviation is under this x s
     denoise : "auto" (denoise (u, v) when it is noisy, see :func:`denoise_uv`), "on" or "off"
     denoise_k : 3D neighbours of the local affine fits
@@ -262,14 +262,43 @@ def _lengths(lp: L.Loops, ed: _Edges, uv: np.ndarray, edges: np.ndarray):
     return np.array([ch[x[:-1]].sum() for x in spans]).reshape(-1), spans
 
 
+def _rigid_inputs(lp: L.Loops, ed: _Edges, uv, xyz, edges: np.ndarray, k: int = 9):
+    """What :func:`gp_data.pattern.seams.rigid_pairs` needs of the given edges.
+
+    Returns lengths (m,) cm (chord sums), samples (m, k, 3) cm (placed points at k equal arc-length fractions:
+    gp_data samples each edge evenly, so a position's index along the edge is its arc-length fraction) and
+    outward (m, 3) (the outward in-plane normal at the edge's middle, loops being counter-clockwise in (u, v),
+    mapped to 3D by the loop's least-squares linear map (u, v) -> xyz: exact for a rigid placement).
+    """
+    length, spans = _lengths(lp, ed, uv, edges)
+    n_loops = len(lp.start) - 1
+    maps = np.zeros((n_loops, 2, 3))
+    for q in np.unique(ed.loop[edges]).tolist():  # one small least-squares fit per loop
+        ids = lp.idx[lp.start[q]:lp.start[q + 1]]
+        a, c = uv[ids] - uv[ids].mean(axis=0), xyz[ids] - xyz[ids].mean(axis=0)
+        maps[q] = np.linalg.lstsq(a, c, rcond=None)[0]
+    samples, outward = np.zeros((len(edges), k, 3)), np.zeros((len(edges), 3))
+    t = np.linspace(0.0, 1.0, k)
+    for j, (e, x) in enumerate(zip(edges.tolist(), spans)):
+        p3 = xyz[lp.idx[x]]
+        f = t * (len(x) - 1)
+        samples[j] = np.stack([np.interp(f, np.arange(len(x)), p3[:, c]) for c in range(3)], axis=1)
+        m = (len(x) - 1) / 2
+        tan = uv[lp.idx[x[int(np.ceil(m + 0.5))]]] - uv[lp.idx[x[int(np.floor(m - 0.5))]]]
+        o = np.array([tan[1], -tan[0]]) @ maps[ed.loop[e]]
+        outward[j] = o / max(np.linalg.norm(o), 1e-12)
+    return length, samples, outward
+
+
 def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool) -> np.ndarray:
     """(s, 2) stitched edge pairs: coincidence, then (rigid placement) the rigid rule on the edges left."""
     pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
     if rigid:
         free = np.setdiff1d(np.arange(len(ed.first)), pairs.reshape(-1))
-        length, spans = _lengths(lp, ed, uv, free)
-        mid3 = xyz[lp.idx[[x[len(x) // 2] for x in spans]]] if spans else np.zeros((0, 3))
-        pairs = np.vstack([pairs, free[rigid_pairs(ed.segments[free], length, mid3)]])
+        length, samples, outward = _rigid_inputs(lp, ed, uv, xyz, free)
+        adj = loop_adjacency(ed.loop)[np.ix_(free, free)]
+        got = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj)
+        pairs = np.vstack([pairs, free[got]])
     return pairs
 
 
@@ -316,8 +345,16 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     v, pa, pb = L.loop_vertices(lp, uv, xyz, s, config, clean=not noisy)
     ed = _edges(lp, v)
     # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by segment
-    # counts, lengths and placed midpoints
+    # counts and placed samples
     rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx)
+    if rigid:  # strips sewn to several edges split where their partner changes (collinear, equal spacing)
+        free = np.ones(len(ed.first), dtype=bool)
+        free[coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb).reshape(-1)] = False
+        cuts = chain_splits(lp, ed.edge_of, ed.first, ed.segments, xyz, free)
+        if len(cuts):
+            v = v.copy()
+            v[cuts] = True
+            ed = _edges(lp, v)
     pairs = _edge_pairs(lp, v, ed, pa, pb, uv, xyz, rigid)
     panels, offsets, panel_of = _build_panels(lp, ed, uv, xyz, labels, s, config)
     stitches = _stitches(lp, ed, pairs, xyz, panels, panel_of)
