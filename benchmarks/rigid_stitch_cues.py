@@ -41,41 +41,24 @@ from pattern_common import SHARED
 from scipy.optimize import linear_sum_assignment
 
 from gp_data.config import DEFAULT
-from gp_data.geometry import polygon_area
-from gp_data.pattern import curves
-from gp_data.pattern.seams import loop_adjacency, rigid_pairs
+from gp_data.pattern.seams import loop_adjacency, pattern_edges, rigid_pairs
 from gp_data.pattern.spec import load_pattern
-from gp_data.stages.remesh import edge_segment_counts, spacing_for_density
+from gp_data.stages.remesh import spacing_for_density
 
 K = 9  # aligned sample points per edge
 
 
 def edge_table(pattern, spacing: float):
-    """Per edge of the garment (flattened over panels): placed samples (e, K, 3) cm, lengths (e,) cm, segment
-    counts (e,), panel index (e,), panel unit normals (e, 3), outward in-plane unit normals at the edge middle
-    in 3D (e, 3), and the true partner sets (list of sets)."""
-    counts = np.concatenate(edge_segment_counts(pattern, spacing))
-    pts, lens, panel, normal, out, index = [], [], [], [], [], {}
-    for k, p in enumerate(pattern.panels):
-        r = p.rotation_matrix
-        ccw = polygon_area(curves.panel_outline(p, 0.5)[0]) > 0
-        for i in range(len(p.edges)):
-            index[(p.name, i)] = len(lens)
-            q = curves.sample_edge(p, i, K - 1)
-            pts.append(p.place(q))
-            lens.append(curves.edge_length(p, i))
-            panel.append(k)
-            normal.append(r[:, 2])
-            t = q[K // 2 + 1] - q[K // 2 - 1]
-            o = r[:, :2] @ (np.array([t[1], -t[0]]) if ccw else np.array([-t[1], t[0]]))
-            out.append(o / max(np.linalg.norm(o), 1e-12))
+    """Per edge of the garment (:func:`gp_data.pattern.seams.pattern_edges`): placed samples (e, K, 3) cm,
+    lengths (e,) cm, segment counts (e,), panel index (e,), panel unit normals (e, 3), outward in-plane unit
+    normals (e, 3), and the true partner sets (list of sets)."""
+    seg, lens, pts, out, panel, stitched = pattern_edges(pattern, spacing, K)
+    normal = np.array([pattern.panels[j].rotation_matrix[:, 2] for j in panel.tolist()]).reshape(-1, 3)
     partners = [set() for _ in lens]
-    for st in pattern.stitches:
-        a, b = index[(st.panel_a, st.edge_a)], index[(st.panel_b, st.edge_b)]
+    for a, b in stitched.tolist():
         partners[a].add(b)
         partners[b].add(a)
-    return (np.asarray(pts), np.asarray(lens), counts, np.asarray(panel), np.asarray(normal), np.asarray(out),
-            partners)
+    return pts, lens, seg, panel, normal, out, partners
 
 
 def cue_matrices(pts, lens, normal) -> dict:

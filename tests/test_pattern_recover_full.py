@@ -152,13 +152,53 @@ def test_complete_loop_inserts_what_the_ring_missed():
 
 
 def test_recovers_a_rigid_placement(tmp_path):
-    """GarmentCode's rigid placement (no seam coincides in 3D): edges from corners and spacing steps, stitches
-    from equal segment counts and placed midpoints."""
+    """GarmentCode's rigid placement (no seam coincides in 3D): edges from corners, spacing steps and stitch
+    partner changes, stitches from equal segment counts and placed samples with z scaled down."""
+    from scipy.optimize import linear_sum_assignment
+
     g, _, layout, parts = garment_particles(DATA / "specs" / "rand_00YONAPXZE")
     rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
     s = _packed_scores(g, layout, rp)
     assert s["panel_acc"] == 1.0 and s["panel_iou"] > 0.98, s
-    assert s["edge_acc"] >= 0.5 and s["stitch_acc"] >= 0.4 and s["stitches_pred"] > 0, s  # before: 0.44 / 0.04
+    # measured 15/18 panels with their edge counts, 42/54 stitches (before the z-scaled cue and the chain
+    # splits: 14/18, 30/54; before the rigid rule: 0.44 / 0.04)
+    assert s["edges_ok"] >= 15 and s["stitches_hit"] >= 40 and s["stitches_pred"] <= 1.2 * s["stitches_true"], s
+    # the front waistband is sewn along its top to both front torso halves: one collinear, evenly spaced side,
+    # split only where its partner changes (seams.chain_splits)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    iou = M.iou_matrix(pred.polygons, true.polygons)
+    r, c = linear_sum_assignment(-iou)
+    wb = g.pattern.panel_index("wb_front")
+    assert len(rp.pattern.panels[int(r[list(c).index(wb)])].edges) == len(g.pattern.panels[wb].edges) == 7
+
+
+def test_rigid_pairs_on_true_patterns():
+    """The rigid rule on the true edges of the four rigid test specs (what it would give with every edge
+    recovered): most stitches, every dart, and far more than the unscaled 3D distance."""
+    from gp_data.config import DEFAULT
+    from gp_data.pattern.seams import loop_adjacency, pattern_edges, rigid_pairs
+    from gp_data.stages.remesh import spacing_for_density
+
+    hit = {1.0: 0, 0.3: 0}
+    total = 0
+    for folder in sorted((DATA / "specs").iterdir()):
+        pat = load_pattern(spec_file(folder))
+        seg, lens, pts, out, panel, stitched = pattern_edges(pat, spacing_for_density(DEFAULT.density_cm2))
+        true = {(min(a, b), max(a, b)) for a, b in stitched.tolist()}
+        total += len(true)
+        # both sides of every stitch carry the same segment count, whatever their lengths
+        assert (seg[stitched[:, 0]] == seg[stitched[:, 1]]).all()
+        for z in hit:
+            got = rigid_pairs(seg, lens, pts, out, panel, loop_adjacency(panel), z_weight=z)
+            assert len(np.unique(got)) == got.size  # one-to-one
+            got = {tuple(p) for p in got.tolist()}
+            hit[z] += len(got & true)
+            if z == 0.3:
+                darts = {p for p in true if panel[p[0]] == panel[p[1]]}
+                assert darts <= got, folder.name
+    # measured 117/135 (z scaled by 0.3) vs 91/135 (plain 3D distance)
+    assert hit[0.3] >= 0.85 * total and hit[0.3] >= hit[1.0] + 0.15 * total, (hit, total)
 
 
 def test_coincidence_pairs_need_a_majority():

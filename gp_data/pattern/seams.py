@@ -73,8 +73,8 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
     the other panels near where they attach (in x, y). The cost of a candidate pair is the mean distance of
     the two edges' aligned samples (best of both orientations) with z scaled by ``z_weight``: measured on the
-    true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``) it finds 0.90 of the stitches
-    with this assignment, vs 0.61 for placed-midpoint distance in 3D. Candidates: edges of equal segment
+    true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``) this rule finds 0.890 of the
+    stitches, vs 0.62 for the greedy placed-midpoint rule before it and 0.74 for this rule with z unscaled. Candidates: edges of equal segment
     count (gp_data samples both sides of a seam with the same count, whatever their lengths: gathers), on
     different loops, or on one loop only as a dart (adjacent edges of equal length, relative difference under
     ``dart_length``, whose outward normals oppose: every same-panel stitch of the gcd-specs is one). The
@@ -209,3 +209,41 @@ def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: n
             if ((mid[idx] > hi - cnt) & (mid[idx] < hi)).all():
                 best, best_cover = idx, int(size[idx].sum())
     return best
+
+
+def pattern_edges(pattern, spacing: float, k: int = 9):
+    """A true pattern's edges as :func:`rigid_pairs` sees recovered ones, for measuring the rule on the truth.
+
+    Each edge (flattened over panels, in panel and edge order) sampled at k equal arc-length fractions and
+    placed rigidly (``Panel.place``: where gp_data's build puts a pattern-only garment's boundary particles),
+    with the segment counts the build gives it at particle spacing ``spacing``
+    (:func:`gp_data.stages.remesh.edge_segment_counts`).
+
+    Returns
+    -------
+    segments (e,) int64; lengths (e,) float64 cm; samples (e, k, 3) float64 cm; outward (e, 3) float64 (outward
+    in-plane unit normal at the edge's middle, in 3D); panel (e,) int64; stitched (s, 2) int64 edge ids of
+    the pattern's stitches
+    """
+    from gp_data.geometry import polygon_area
+    from gp_data.pattern import curves
+    from gp_data.stages.remesh import edge_segment_counts
+
+    segments = np.concatenate(edge_segment_counts(pattern, spacing)).astype(np.int64)
+    lengths, samples, outward, panel, index = [], [], [], [], {}
+    for j, p in enumerate(pattern.panels):
+        r = p.rotation_matrix
+        ccw = polygon_area(curves.panel_outline(p, 0.5)[0]) > 0
+        for i in range(len(p.edges)):  # Python loop over edges
+            index[(p.name, i)] = len(lengths)
+            q = curves.sample_edge(p, i, k - 1)
+            t = curves.sample_edge(p, i, 2)[[0, 2]] if k < 3 else q[[k // 2 - 1, k // 2 + 1]]
+            t = t[1] - t[0]
+            o = r[:, :2] @ (np.array([t[1], -t[0]]) if ccw else np.array([-t[1], t[0]]))
+            samples.append(p.place(q))
+            lengths.append(curves.edge_length(p, i))
+            outward.append(o / max(float(np.linalg.norm(o)), 1e-12))
+            panel.append(j)
+    stitched = [(index[(s.panel_a, s.edge_a)], index[(s.panel_b, s.edge_b)]) for s in pattern.stitches]
+    return (segments, np.asarray(lengths), np.asarray(samples), np.asarray(outward), np.asarray(panel, np.int64),
+            np.asarray(stitched, dtype=np.int64).reshape(-1, 2))
