@@ -108,7 +108,11 @@ def _not_ok_hints(out_dir: Path, filtered: list[tuple], failed: list[tuple], k: 
         if cat == "out_of_bbox":
             lines.append("  their packed pattern left the (u, v) box: a larger `bbox` in a --config file "
                          "(gp_data.config.BuildConfig.bbox) keeps them")
-    lines += [f"  failed ({cat}): {first(ids)}" for cat, ids in by_cat(failed)]
+    for cat, ids in by_cat(failed):
+        lines.append(f"  failed ({cat}): {first(ids)}")
+        if cat == "outside_root":
+            lines.append("  symbolic links that leave the input folder are not followed: build their targets "
+                         "themselves (gpdata build TARGET OUT), or copy them in")
     if filtered or failed:
         g = f"{str(out_dir).rstrip('/')}/garments.parquet"
         lines.append(f"  list them all: duckdb -c \"SELECT garment, status, category, message FROM '{g}' "

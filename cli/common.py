@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from gp_data.dataset.storage import is_url
-from gp_data.errors import GPDataError, os_error_line
+from gp_data.errors import GPDataError, command_line_message, os_error_line
 
 
 class PathOrURL(click.ParamType):
@@ -45,7 +45,7 @@ def library_errors(fn):
         try:
             return fn(*args, **kwargs)
         except GPDataError as exc:
-            click.echo(f"error: {exc}", err=True)
+            click.echo(f"error: {command_line_message(str(exc))}", err=True)
             sys.exit(1)
         except ImportError as exc:  # a missing optional extra names what to install
             click.echo(f"error: {exc}", err=True)

@@ -7,6 +7,7 @@ concerns, the JSON path or field inside that file when there is one, and a human
 from __future__ import annotations
 
 import errno
+import re
 
 # The stable categories. Adding one is fine; renaming one breaks manifests.
 CATEGORIES = (
@@ -156,3 +157,22 @@ def os_error_line(exc: OSError, outputs: list[str] | None = None) -> str:
     if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
         hint = "; finished work is kept: free space (or raise the limit) and run the command again with --resume"
     return f"{where}: {cause}{code}{hint}"
+
+
+# "pass resume=True (--resume)" / "bounds=(l, r, b, t) (gpdata edit --bounds L,R,B,T)" / "out_dir (--out)":
+# the library's messages name the Python argument and the flag; a command line shows only the flag
+_ARGUMENT_AND_FLAG = re.compile(r"\b[a-z_]+=(?:True|False|\([^()]*\)) \((?:gpdata [a-z]+ )?(--[^()]*)\)"
+                                r"|\b[a-z]+_[a-z_]+ \((--[a-z-]+)\)")
+
+
+def command_line_message(message: str) -> str:
+    """``message`` as the command line shows it: every ``argument=value (--flag ...)`` the library
+    names for its Python callers becomes the flag alone (``pass --resume``), so that a ``gpdata``
+    user is told only of options the command has.
+
+    Example
+    -------
+    >>> command_line_message("pass resume=True (--resume) or overwrite=True (--overwrite)")
+    'pass --resume or --overwrite'
+    """
+    return _ARGUMENT_AND_FLAG.sub(lambda m: m.group(1) or m.group(2), message)

@@ -33,7 +33,7 @@ def sets(dataset):
 
 
 def test_a_data_set_against_itself(dataset, sets):
-    r = evaluate_sets(dataset, dataset, n_points=512, progress=False)
+    r = evaluate_sets(dataset, dataset, n_points=512, progress=False, split="all")
     assert r["n_generated"] == r["n_reference"] == len(sets) >= 4
     # every set's nearest reference is its twin at distance 0: full coverage, zero MMD, and the
     # 1-NN classifier is always wrong (the twin is in the other set)
@@ -104,7 +104,7 @@ def test_sample_outputs_and_bare_point_clouds(tmp_path, dataset):
     sample(tmp_path / "run", 200, steps=3, n_samples=3, out_dir=out)  # sample.parquet + 3 PLY files
     got = load_sets(out)
     assert [n for n, _ in got] == [f"sample_{k:05d}" for k in range(3)]  # the PLYs are not read twice
-    r = evaluate_sets(out, dataset, n_points=256, progress=False)
+    r = evaluate_sets(out, dataset, n_points=256, progress=False, split="all")
     assert r["n_generated"] == 3 and r["pattern"]["generated"]["garments"] == 3
     # xyz-only sets count for the 3D metrics and are skipped by the pattern figures
     xyz = [p[:, 2:5] for _, p in got]

@@ -34,10 +34,15 @@ def run(*args, ok: bool | None = None):
     return r
 
 
+PYTHON_ARGUMENT = re.compile(r"\b[a-z_]+=(True|False|\()|\b[a-z]+_[a-z_]+ \(--")  # resume=True, out_dir (--out)
+
+
 def one_line_error(r) -> str:
+    """The one ``error:`` line of a failed command; it names flags, never the library's Python arguments."""
     assert r.exit_code == 1 and "Traceback" not in r.output + r.stderr, r.output + r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1, r.stderr
+    assert not PYTHON_ARGUMENT.search(lines[0]), lines[0]
     return lines[0]
 
 
@@ -85,7 +90,7 @@ def run_dir(small, tmp_path_factory) -> Path:
 def test_empty_build_fails_unless_allowed_and_validates(tmp_path):
     (tmp_path / "e").mkdir()
     err = one_line_error(run("build", tmp_path / "e", tmp_path / "out", "--quiet"))
-    assert "no garment folders found" in err and "--allow-empty" in err
+    assert "no garment folders found" in err and "pass --allow-empty to write an empty data set" in err
     assert not (tmp_path / "out").exists()  # nothing written
     run("build", tmp_path / "e", tmp_path / "out", "--quiet", "--allow-empty", ok=True)
     r = run("validate", tmp_path / "out", "--quiet", ok=True)
@@ -125,8 +130,21 @@ def test_symlinked_garment_folders_are_followed_or_reported(tmp_path):
         (f"alias/{name}", name), (f"real/{name}", f"{name}~2")]
     info = json.loads((tmp_path / "out" / "dataset.json").read_text())
     assert info["duplicates"]["identical_inputs"]["list"] == [[name, f"{name}~2"]]
-    assert [(x["garment"], x["category"]) for x in g if x["status"] != "ok"] == [("sim", "outside_root")]
+    bad = [x for x in pq.read_table(tmp_path / "out" / "garments.parquet").to_pylist() if x["status"] != "ok"]
+    assert [(x["garment"], x["category"]) for x in bad] == [("sim", "outside_root")]
+    assert f"not followed" in bad[0]["message"] and f"build {(DATA / 'sim').resolve()} itself" in bad[0]["message"]
     assert "failed (outside_root): sim" in r.stderr and "list them all: duckdb" in r.stderr
+    assert "symbolic links that leave the input folder are not followed" in r.stderr
+
+
+def test_a_raw_folder_holding_only_a_link_to_the_garments(tmp_path):
+    """The user's steps: `ln -s .../garmentcode-sim raw/sim && gpdata build raw out`: not a silent 0."""
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "sim").symlink_to(DATA / "sim", target_is_directory=True)
+    r = run("build", tmp_path / "raw", tmp_path / "out", "-q")
+    assert "is empty: no garment" in one_line_error(r) and "--allow-empty" in r.stderr
+    assert r.stdout.startswith("1 garments (failed 1, filtered 0, ok 0) — outside_root 1")
+    assert "failed (outside_root): sim" in r.stderr and "gpdata build TARGET OUT" in r.stderr
 
 
 # ----------------------------------------------------------------------------- 2. no train garments
@@ -245,6 +263,55 @@ def test_show_run_draws_the_loss_curve(run_dir, tmp_path):
     assert curves["step"].tolist() == [1, 2, 3, 4] and np.isfinite(curves["loss"]).all()
 
 
+def test_training_logs_validation_loss_and_tensorboard(tmp_path):
+    """Item 8: a run with val garments logs `val_loss`; TensorBoard (when installed) holds the same curves;
+    `gpdata show RUN` draws both (every logged step on the training curve)."""
+    pytest.importorskip("torch")
+    (tmp_path / "b.json").write_text(json.dumps({"max_particles": 256, "val_fraction": 0.4}))
+    run("build", DATA / "sim", tmp_path / "ds", "--config", tmp_path / "b.json", "-q", ok=True)
+    assert json.loads((tmp_path / "ds" / "dataset.json").read_text())["counts"]["split"]["val"] >= 1
+    (tmp_path / "t.json").write_text(json.dumps({"train": {
+        "model": "tiny", "max_points": 256, "batch_particles": 1024, "steps": 4, "warmup_steps": 1,
+        "num_workers": 0, "log_every": 1, "val_every": 2, "text_encoder": "hash", "hash_dim": 16}}))
+    run("train", tmp_path / "ds", "--config", tmp_path / "t.json", "--out", tmp_path / "run", "-q", ok=True)
+    log = [json.loads(ln) for ln in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4] and [("val_loss" in r) for r in log] == [False, True, False, True]
+    from gp_data.analysis.show import read_log
+
+    curves = read_log(tmp_path / "run")
+    assert curves["step"].tolist() == [1, 2, 3, 4] and curves["val_step"].tolist() == [2, 4]
+    assert "loss curve" in run("show", tmp_path / "run", "--png", tmp_path / "loss.png", ok=True).output
+    ea = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
+    acc = ea.EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    acc.Reload()
+    assert {"train/loss", "val/loss"} <= set(acc.Tags()["scalars"])
+    assert [(e.step, e.value) for e in acc.Scalars("train/loss")] == [
+        (r["step"], pytest.approx(r["loss"], rel=1e-6)) for r in log]
+    assert [(e.step, e.value) for e in acc.Scalars("val/loss")] == [
+        (r["step"], pytest.approx(r["val_loss"], rel=1e-6)) for r in log if "val_loss" in r]
+
+
+def test_a_refused_training_start_leaves_no_folder(small, tmp_path):
+    pytest.importorskip("torch")
+    run("filter", small, tmp_path / "none", "--max-particles", 0, "-q", ok=True)  # 0 garments, no statistics
+    (tmp_path / "t.json").write_text(json.dumps({"train": {"model": "tiny", "steps": 1, "num_workers": 0}}))
+    one_line_error(run("train", tmp_path / "none", "--config", tmp_path / "t.json", "--out", tmp_path / "run", "-q"))
+    assert not (tmp_path / "run").exists()
+
+
+def test_tiny_config_fits_a_laptop_and_the_docs_say_how_to_shorten_it():
+    """Item 8: configs/tiny.json trains in the training process (DataLoader workers compete with the
+    model for a laptop's cores; docs/training.md has the figure) and docs/training.md shows --steps."""
+    from gp_data.train.config import TrainConfig
+
+    cfg = TrainConfig.load(REPO / "configs" / "tiny.json")
+    assert cfg.num_workers == 0 and cfg.val_every > 0 and cfg.tensorboard
+    doc = (REPO / "docs" / "training.md").read_text()
+    assert re.search(r"gpdata train \S+ --config configs/tiny\.json --out \S+ --steps \d+", doc)
+    assert "`--steps N` overrides" in doc and "val_loss" in doc and "tensorboard --logdir" in doc
+    assert "--steps" in run("train", "--help", ok=True).output
+
+
 # ----------------------------------------------------------------------------- 5 + 6. errors, help, options
 def test_error_messages_name_only_flags_that_exist(ds, tmp_path, run_dir):
     (tmp_path / "busy").mkdir()
@@ -258,15 +325,43 @@ def test_error_messages_name_only_flags_that_exist(ds, tmp_path, run_dir):
     train_cfg = tmp_path / "t.json"
     train_cfg.write_text(json.dumps({"train": json.loads(cfg.read_text())["train"]}))
     err = one_line_error(run("train", ds, "--config", train_cfg, "--out", run_dir, "-q"))
-    assert "--resume" in err and flags_named(err) <= option_flags("train")
+    assert "pass --resume to continue it, or a new --out" in err and flags_named(err) <= option_flags("train")
+    err = one_line_error(run("filter", ds, tmp_path / "busy"))
+    assert "pass --overwrite to replace it" in err
+
+
+def test_command_line_message_keeps_only_the_flags():
+    from gp_data.errors import command_line_message
+
+    assert command_line_message("pass resume=True (--resume) to finish it, or overwrite=True (--overwrite)") == \
+        "pass --resume to finish it, or --overwrite"
+    assert command_line_message("its extent: bounds=(left, right, bottom, top) (gpdata edit --bounds L,R,B,T) [m.png]") \
+        == "its extent: --bounds L,R,B,T [m.png]"
+    assert command_line_message("or a new out_dir (--out)") == "or a new --out"
+    kept = "choose another split (--split train / all); max_points=8192 [a_b.json at x]"
+    assert command_line_message(kept) == kept
+
+
+def _walk(cmd: click.Command, path: tuple[str, ...] = ()):
+    yield path, cmd
+    for name, sub in getattr(cmd, "commands", {}).items():
+        yield from _walk(sub, (*path, name))
 
 
 def test_every_option_has_help_and_every_help_an_example():
-    missing = [f"{name} {p.opts[0]}" for name, cmd in main.commands.items() for p in cmd.params
-               if isinstance(p, click.Option) and not p.help]
+    walked = list(_walk(main))
+    assert {p[0] for p, _ in walked if p} == set(main.commands) and len(walked) > 10
+    missing = [f"gpdata {' '.join(path)} {p.opts[0]}" for path, cmd in walked for p in cmd.params
+               if isinstance(p, click.Option) and not (p.help or "").strip()]
     assert missing == []
-    for name in main.commands:
-        assert "Example" in run(name, "--help", ok=True).output
+    assert [path for path, cmd in walked if not (cmd.help or "").strip()] == []
+    for path, cmd in walked:
+        text = run(*path, "--help", ok=True).output
+        assert "Example" in text, path
+        for o in cmd.params:  # each option's help is what --help prints for it
+            if isinstance(o, click.Option) and not o.hidden:
+                words = o.help.split()[:3]
+                assert re.search(r"\s+".join(map(re.escape, words)), text), (path, o.opts, words)
 
 
 def test_quiet_wherever_there_is_long_work():
@@ -355,6 +450,12 @@ def test_torchrun_style_entry_point_prints_the_summary_line(run_dir, small, tmp_
     assert p.returncode == 0, p.stderr[-2000:]
     last = p.stdout.strip().splitlines()[-1]
     assert last.startswith("step 1, loss ") and "1 process(es)" in last and not last.startswith("{")
+    p = subprocess.run([sys.executable, "-m", "gp_data.train.train", str(small), "--config", str(cfg), "--out",
+                        str(tmp_path / "r"), "--quiet", "--device", "cpu"], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=300, check=False)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-2000:]
+    err = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and "pass --resume" in err[0] and not PYTHON_ARGUMENT.search(err[0]), p.stderr
 
 
 def test_pytest_q_prints_no_caption_table():
@@ -365,6 +466,42 @@ def test_pytest_q_prints_no_caption_table():
                        capture_output=True, text=True, timeout=300, check=False)
     assert p.returncode == 0, p.stdout[-2000:]
     assert "phrase frequencies" not in p.stdout and len(p.stdout.splitlines()) < 10
+
+
+def test_no_test_prints_past_pytest_capture():
+    """Item 7: under `pytest -q` a test's prints are shown with its failure only; none bypasses the capture."""
+    bypass = re.compile(r"cap(sys|fd)\.disabled\(|sys\.__std(out|err)__|/dev/tty")
+    own = Path(__file__).name
+    hits = [f"{f.name}:{k}" for f in sorted((REPO / "tests").glob("*.py")) if f.name != own
+            for k, line in enumerate(f.read_text().splitlines(), 1) if bypass.search(line)]
+    assert hits == []
+
+
+# ----------------------------------------------------------------------------- 14. CI installs what the tests need
+def test_ci_installs_chromium_and_the_test_extras():
+    import tomllib
+
+    ci = (REPO / ".ci" / "run").read_text()
+    assert re.search(r"apt-get update\b", ci) and re.search(r"apt-get install -y( -q)? chromium\b", ci)
+    assert 'export CI="${CI:-true}"' in ci and '".[test,train]"' in ci
+    extra = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]["test"]
+    names = {re.split(r"[<>=\[ ]", x)[0] for x in extra}
+    assert {"datasets", "tensorboard", "duckdb", "pytest"} <= names
+
+
+@pytest.mark.parametrize("browser", ["none", "does_not_start"])
+def test_report_test_fails_not_skips_under_ci_without_a_browser(tmp_path, browser):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    if browser == "does_not_start":
+        (bin_dir / "chromium").write_text("#!/bin/sh\necho 'cannot open display' >&2\nexit 1\n")
+        (bin_dir / "chromium").chmod(0o755)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_report_chromium.py"]
+    for ci, want in (("true", "2 errors"), ("", "2 skipped")):
+        p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300, check=False,
+                           env={**os.environ, "CI": ci, "PATH": str(bin_dir), "PYTHONPATH": str(REPO)})
+        last = p.stdout.strip().splitlines()[-1]
+        assert want in last and (ci == "" or ("skipped" not in last and p.returncode == 1)), p.stdout[-2000:]
 
 
 # ----------------------------------------------------------------------------- 9. Hugging Face card
@@ -410,6 +547,31 @@ def test_public_api_mirrors_the_cli(ds, tmp_path):
     r = gp_data.particles(SIM_FIXTURES[0])
     assert r.status == "ok" and len(r.particles) == t.num_rows
     assert gp_data.validate(ds, sample=0, progress=False)["ok"]
+
+
+def test_api_defaults_are_the_options_defaults():
+    """Items 10 and 11: an API argument named as a command's option has the option's default
+    (``gp_data.evaluate`` scores against ``val`` like ``gpdata eval``)."""
+    import inspect
+
+    import gp_data
+
+    def cli_default(p: click.Option):
+        d = p.default
+        if type(d).__name__ == "Sentinel" or d is None:  # click's "no default"
+            return False if p.is_flag else None
+        return d
+
+    differ, compared = [], 0
+    for cmd, api in gp_data.COMMANDS.items():
+        sig = inspect.signature(getattr(gp_data, api)).parameters
+        for p in main.commands[cmd].params:
+            if isinstance(p, click.Option) and p.name in sig and sig[p.name].default is not inspect.Parameter.empty:
+                compared += 1
+                if cli_default(p) != sig[p.name].default:
+                    differ.append((cmd, p.opts[0], cli_default(p), sig[p.name].default))
+    assert differ == [] and compared > 30
+    assert inspect.signature(gp_data.evaluate).parameters["split"].default == "val"
 
 
 def test_readme_python_quickstart_runs(tmp_path):

@@ -156,11 +156,13 @@ def read_log(run_dir) -> dict[str, np.ndarray]:
         step = rec.get("step")
         if step is None:
             continue
-        if rec.get("val_loss") is not None:
+        if rec.get("split") == "val":
+            if rec.get("loss") is not None:
+                val.append((step, rec["loss"]))
+            continue
+        if rec.get("val_loss") is not None:  # the same line also holds that step's training loss
             val.append((step, rec["val_loss"]))
-        elif rec.get("split") == "val" and rec.get("loss") is not None:
-            val.append((step, rec["loss"]))
-        elif rec.get("loss") is not None:
+        if rec.get("loss") is not None:
             train.append((step, rec["loss"]))
     arr = lambda pairs, k: np.array([p[k] for p in pairs], dtype=np.float64)
     return {"step": arr(train, 0), "loss": arr(train, 1), "val_step": arr(val, 0), "val_loss": arr(val, 1)}

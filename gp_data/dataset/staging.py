@@ -212,8 +212,9 @@ def _outside_root(folder: Path, root: Path):
         return GarmentResult(folder.name, "failed", "unreadable", f"garment folder is a dangling symbolic link "
                              f"[{folder}]")
     if real != base and not real.startswith(base + os.sep):
-        return GarmentResult(folder.name, "failed", "outside_root", f"garment folder is a symbolic link to {real}, "
-                             f"outside the input root {base} [{folder}]")
+        return GarmentResult(folder.name, "failed", "outside_root", f"symbolic link to {real}, outside the input "
+                             f"root {base}: not followed (a data set holds only what lies under its input); build "
+                             f"{real} itself, or copy it under the root [{folder}]")
     return None
 
 

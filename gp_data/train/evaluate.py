@@ -210,7 +210,7 @@ def pattern_stats(sets: list[tuple[str, np.ndarray]], progress: bool = False, co
 
 # ----------------------------------------------------------------------------- metrics
 def evaluate_sets(generated, reference, n_points: int | None = None, seed: int = 0, progress: bool = True, *,
-                  split: str = "all", max_sets: int | None = None, workers: int = 1, pattern: bool = True,
+                  split: str = "val", max_sets: int | None = None, workers: int = 1, pattern: bool = True,
                   return_matrices: bool = False, convention: str = "paper") -> dict:
     """COV / MMD / 1-NNA of ``generated`` against ``reference`` plus the pattern round-trip figures.
 
@@ -224,7 +224,8 @@ def evaluate_sets(generated, reference, n_points: int | None = None, seed: int =
     convention : ``paper`` (metres, MMD also ×10³) or ``cm`` (see the module notes)
     seed : resampling (and ``max_sets`` subset) seed
     progress : progress bars (reading, Chamfer pairs, recovery)
-    split : data-set split used when a source is a data set
+    split : data-set split used when a source is a data set: ``val`` (default, as ``gpdata eval``: held-out
+        garments), ``train`` or ``all``
     max_sets : cap per side (seeded random subset): the three pairwise matrices cost
         ~(|S_g| + |S_r|)² / 2 Chamfer evaluations (about 2 ms each at 2,048 points)
     workers : threads per cKDTree query

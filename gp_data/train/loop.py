@@ -204,8 +204,26 @@ def _restore(r: _Run, ck: dict) -> None:
 
 
 def _open(job: Job, dataset_dir, out: Path, resume: bool, device: str) -> _Run:
-    """Everything before the first step: folders, data, model, optimiser, restored state, config.json."""
+    """Everything before the first step: folders, data, model, optimiser, restored state, config.json.
+
+    A start refused before the first step (no train garments, a run already there, a bad resume)
+    leaves no empty ``out``/``checkpoints`` folder that it created itself."""
     r = _start(job, out, device)
+    made = [p for p in (out, r.ckdir) if not p.exists()]
+    try:
+        return _open_started(r, job, dataset_dir, out, resume)
+    except BaseException:
+        if r.rank == 0:
+            for p in reversed(made):
+                try:
+                    p.rmdir()  # only when still empty
+                except OSError:
+                    pass
+        raise
+
+
+def _open_started(r: _Run, job: Job, dataset_dir, out: Path, resume: bool) -> _Run:
+    """:func:`_open` once devices and ranks are set: folders, data, model, restored state, config.json."""
     if r.rank == 0:
         r.ckdir.mkdir(parents=True, exist_ok=True)
         remove_partial_writes(out, r.ckdir)

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from gp_data.errors import ConfigError, GPDataError, os_error_line
+from gp_data.errors import ConfigError, GPDataError, command_line_message, os_error_line
 from gp_data.train.batching import Key, TokenBudgetBatchSampler, pad_collate
 from gp_data.train.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from gp_data.train.config import TrainConfig
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(a.config, steps=a.steps, quiet=True if a.quiet else None)  # GPF or PPF
         res = train(a.dataset, cfg, a.out, resume=a.resume, stop_at=a.stop_at, device=a.device)
     except GPDataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {command_line_message(str(exc))}", file=sys.stderr)
         return 1
     except OSError as exc:
         print(f"error: {os_error_line(exc, [a.out])}", file=sys.stderr)
