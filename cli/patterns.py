@@ -22,7 +22,7 @@ def export(dataset, garment_id, out, as_json):
 
     \b
     Example:
-      gpdata build tests/data/sim out/sample
+      gpdata build tests/data out/sample --overwrite
       gpdata export out/sample rand_0NZAEEONY5 shirt_specification.json
     """
     from gp_data.pattern.spec import load_pattern

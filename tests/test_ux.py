@@ -612,3 +612,7 @@ def test_top_level_help_examples_use_paths_that_exist():
     assert paths and all((REPO / p).exists() for p in paths), paths
     assert "gpdata build tests/data out/sample" in text  # as in the README
     assert "gpdata build tests/data out/sample" in (REPO / "README.md").read_text()
+    for path, _ in _walk(main):  # every command's examples: real paths, and out/sample is the README's build
+        text = run(*path, "--help", ok=True).output
+        assert all((REPO / p).exists() for p in re.findall(r"\btests/data\S*", text)), path
+        assert set(re.findall(r"gpdata build (\S+) out/sample\b", text)) <= {"tests/data"}, path
