@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,34 @@ def read_config_file(path: str | Path, what: str = "config"):
         return (yaml.safe_load(text) or {}) if p.suffix in (".yaml", ".yml") else json.loads(text)
     except (OSError, ValueError, yaml.YAMLError) as exc:  # unreadable, bad JSON (a ValueError), bad YAML
         raise ConfigError(f"cannot read {what} {p}: {exc}") from None
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+# what a config file's value must be for a field annotated so (other annotations are not checked here)
+_KINDS = {
+    "float": ("a finite number", lambda v: _is_number(v) and math.isfinite(v)),
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+    "str": ("a string", lambda v: isinstance(v, str)),
+}
+
+
+def _check_type(section: str, key: str, annotation: str, value) -> None:
+    """ConfigError naming ``key`` when a file's value has the wrong type for its field
+    (``"many"`` for an int, ``1e400``/NaN for a float, ``true`` for a number): without it the
+    value reached the build and failed there as an internal error."""
+    kinds = [k.strip() for k in str(annotation).split("|")]
+    if value is None and "None" in kinds:
+        return
+    known = [k for k in kinds if k in _KINDS]
+    if len(known) != len([k for k in kinds if k != "None"]):
+        return  # tuples and other shapes: checked by the class itself
+    if not any(_KINDS[k][1](value) for k in known):
+        want = " or ".join(_KINDS[k][0] for k in known) + (" or null" if "None" in kinds else "")
+        raise ConfigError(f"{section} config key {key!r} must be {want}, got {value!r}")
 
 
 class ConfigFile:
@@ -52,6 +81,9 @@ class ConfigFile:
         if unknown:
             raise ConfigError(f"unknown {cls._section} config keys: {sorted(unknown)}")
         d = dict(d)
+        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        for k, v in d.items():
+            _check_type(cls._section, k, types[k], v)
         for k in cls._tuples:
             if k in d:
                 d[k] = tuple(d[k])
@@ -161,7 +193,7 @@ class BuildConfig(ConfigFile):
         if self.mesh_format not in ("ply", "obj"):
             raise ConfigError("mesh_format must be 'ply' or 'obj'")
         b = self.bbox
-        if len(b) != 4 or not (b[0] < b[1] and b[2] < b[3]):
+        if len(b) != 4 or not all(_is_number(x) and math.isfinite(x) for x in b) or not (b[0] < b[1] and b[2] < b[3]):
             raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")
         object.__setattr__(self, "bbox", tuple(float(x) for x in b))
 

@@ -46,6 +46,7 @@ from gp_data.dataset.format import (
 from gp_data.dataset.io import (
     dumps_json,
     remove_temps,
+    utf8_text,
     write_json,
 )
 from gp_data.dataset.lock import OutputLock
@@ -350,7 +351,9 @@ def _folders(raw, limit) -> list[tuple[str, str]]:
     if isinstance(raw, str):  # a store: one listing
         folders = [(storage.folder_name(raw, src), src) for src in storage.find_garments(raw)]
     else:
-        folders = [(f.name, _rel(f, raw)) for f in discover(raw)]
+        # the id is the folder name as text: a name with bytes UTF-8 cannot decode gets escapes (utf8_text);
+        # the source stays the real path, for the worker to find the folder
+        folders = [(utf8_text(f.name), _rel(f, raw)) for f in discover(raw)]
     return folders if limit is None else folders[: max(0, int(limit))]
 
 
@@ -415,7 +418,7 @@ def _check_finished(out: Path, raw: Path, plan: dict, config: BuildConfig) -> No
     if not _same_build(out, read_info(out), plan):
         raise GPDataError(f"{out} holds a finished data set built with another config or input; "
                           "use overwrite=True (--overwrite) to rebuild it")
-    changed = _changed_inputs(out, raw, config)
+    changed = _changed_inputs(out, raw, config, dict(map(tuple, plan["garments"])))
     if changed:
         raise GPDataError(f"{out} is a finished data set but the inputs of {len(changed)} garment(s) changed "
                           f"since it was built (first: {changed[0]}); use overwrite=True (--overwrite) to "
@@ -501,12 +504,18 @@ def _same_build(out: Path, info: dict, plan: dict) -> bool:
             or info.get("writer") != plan["writer"]):
         return False
     g = read_garments(out, ["garment", "source"])
-    return [list(t) for t in zip(g.column("garment").to_pylist(), g.column("source").to_pylist())] == plan["garments"]
+    listed = [[gid, utf8_text(src)] for gid, src in plan["garments"]]  # the column holds sources as text
+    return [list(t) for t in zip(g.column("garment").to_pylist(), g.column("source").to_pylist())] == listed
 
 
-def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
+def _changed_inputs(out: Path, raw: Path, config: BuildConfig, sources: dict | None = None) -> list[str]:
     """Garments of a finished data set whose input files no longer hash to their recorded
-    ``input_hash`` (reads every input once: the cost of hashing the input root)."""
+    ``input_hash`` (reads every input once: the cost of hashing the input root).
+
+    sources : garment id -> its folder relative to ``raw`` as listed now (the plan's); the
+        ``source`` column is text, with escapes where a folder name is not UTF-8 (utf8_text).
+    """
+    sources = sources or {}
     from gp_data.stages.particles import hash_inputs  # the pipeline: see discover
 
     g = read_garments(out, ["garment", "source", "input_hash"]).to_pylist()
@@ -515,7 +524,7 @@ def _changed_inputs(out: Path, raw: Path, config: BuildConfig) -> list[str]:
         if not r["input_hash"]:
             continue  # recorded without a hash (unreadable folder): nothing to compare
         try:
-            with local_garment(str(raw), r["source"]) as folder:
+            with local_garment(str(raw), sources.get(r["garment"], r["source"])) as folder:
                 now = hash_inputs(folder, config.max_file_mb * 2**20)
         except (OSError, GPDataError):
             now = ""

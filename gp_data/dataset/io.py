@@ -17,6 +17,27 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def utf8_text(s: str | None) -> str | None:
+    """``s`` with what UTF-8 cannot encode written as escapes: the undecodable bytes of a file
+    name (``os`` decodes them to lone surrogates) as ``\\xff``, any other lone surrogate as
+    ``\\udxxx``. Text columns (Arrow, Parquet) refuse lone surrogates, so a garment folder named
+    with such bytes would otherwise stop a whole build. Valid text is returned unchanged.
+    """
+    if s is None or s.isascii():
+        return s
+    try:
+        s.encode("utf-8")
+        return s
+    except UnicodeEncodeError:
+        return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace") \
+            if _only_escapes(s) else s.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _only_escapes(s: str) -> bool:
+    """Whether every lone surrogate of ``s`` is one ``os.fsdecode`` makes of an undecodable byte."""
+    return all(not 0xD800 <= ord(c) <= 0xDFFF or 0xDC80 <= ord(c) <= 0xDCFF for c in s)
+
+
 def temp_path(path: str | Path) -> Path:
     """A unique hidden temporary name beside ``path`` (same folder, so ``os.replace`` is atomic)."""
     path = Path(path)

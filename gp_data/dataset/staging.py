@@ -35,6 +35,7 @@ from gp_data.dataset.format import (
 from gp_data.dataset.io import (
     atomic_write,
     sha256_file,
+    utf8_text,
     write_json,
 )
 from gp_data.errors import GarmentError, classify
@@ -55,8 +56,10 @@ def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
             r = dataclasses.replace(r, status="failed", category="non_finite", particles=None, panels={},
                                     message=f"non-finite particle coordinates or density in garment {gid!r}")
             p = None
-    row = {"garment": gid, "source": source, "status": r.status, "category": r.category,
-           "message": r.message, "n_particles": 0, "n_boundary": 0,
+    # text columns take valid UTF-8 only: a folder path with undecodable bytes (in source and the
+    # messages naming files) or a lone surrogate of a caption is written with escapes (utf8_text)
+    row = {"garment": gid, "source": utf8_text(source), "status": r.status, "category": r.category,
+           "message": utf8_text(r.message), "n_particles": 0, "n_boundary": 0,
            "n_panels": len(r.panels.get("panel", ())), "draped": bool(r.draped)}
     for c in "uvxyz":
         row[f"{c}_min"] = row[f"{c}_max"] = None
@@ -72,8 +75,9 @@ def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
             row[f"{c}_min"], row[f"{c}_max"] = float(lo_x[i]), float(hi_x[i])
         if r.status == "ok":
             table = particle_table(gid, p.panel, p.uv, p.xyz, p.boundary)
-    row.update({"density_cm2": float(r.density_cm2), "input_hash": r.input_hash, "caption": r.caption,
-                "iterations": int(r.iterations), "warnings": "\n".join(r.warnings) if r.warnings else None})
+    row.update({"density_cm2": float(r.density_cm2), "input_hash": r.input_hash, "caption": utf8_text(r.caption),
+                "iterations": int(r.iterations),
+                "warnings": utf8_text("\n".join(r.warnings)) if r.warnings else None})
     return row, table
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import shapely
 
 from gp_data.config import DEFAULT, BuildConfig
-from gp_data.dataset.io import write_text
+from gp_data.dataset.io import utf8_text, write_text
 from gp_data.errors import GarmentError
 from gp_data.geometry import polygon_area
 from gp_data.pattern import curves
@@ -143,19 +143,58 @@ def read_json(path: Path, max_bytes: float = DEFAULT.max_file_mb * 2**20) -> dic
             raw = f.read(int(max_bytes) + 1)
     except OSError as exc:
         raise GarmentError("unreadable", f"cannot read the specification: {exc.strerror}", file=path) from None
+    repeated = []  # set by the hook: the document is walked for the place only when an object repeated a key
+
+    def hook(pairs):
+        d = _no_duplicates(pairs)
+        if type(d) is _Duplicated:
+            repeated.append(True)
+        return d
+
     try:
-        doc = json.loads(raw, object_pairs_hook=_no_duplicates)
+        doc = json.loads(raw, object_pairs_hook=hook)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise GarmentError("bad_json", f"not valid JSON: {exc}", file=path) from None
     except RecursionError:
         raise GarmentError("nesting_too_deep", "JSON nested too deeply to parse", file=path) from None
     except ValueError as exc:  # Python refuses integer literals of more than 4300 digits
         raise GarmentError("number_out_of_range", f"number literal out of range: {exc}", file=path) from None
-    dup = _find_duplicated(doc, [])
+    dup = _find_duplicated(doc, []) if repeated else None
     if dup is not None:
         raise GarmentError("duplicate_key", f"key {dup[1]!r} appears more than once in one object",
                            file=path, field=_json_path(dup[0] + [dup[1]]))
+    if _SURROGATE_ESCAPE.search(raw):  # rare: only then walk the document for a lone one
+        bad = _find_lone_surrogate(doc, [])
+        if bad is not None:
+            raise GarmentError("bad_json", "a string holds a lone UTF-16 surrogate escape (\\ud800-\\udfff "
+                               "without its pair): not text", file=path, field=utf8_text(_json_path(bad)))
     return doc
+
+
+# \uD800-\uDFFF escapes (any case, in UTF-8 or UTF-16/32 text); a pair encodes one valid character
+_SURROGATE_ESCAPE = re.compile(rb"\\(?:\x00)*u(?:\x00)*[dD](?:\x00)*[89abcdefABCDEF]")
+
+
+def _find_lone_surrogate(x, path):
+    """JSON path of the first string (key or value, depth first) holding a lone surrogate, or None.
+
+    json decodes a lone ``\\ud800`` escape to an unpaired surrogate, which no UTF-8 writer (Arrow,
+    Parquet, a terminal) accepts: a panel named so would stop the whole build at its assembly.
+    """
+    stack = [(x, path)]
+    while stack:
+        x, p = stack.pop()
+        if isinstance(x, str):
+            try:
+                x.encode("utf-8")
+            except UnicodeEncodeError:
+                return p
+        elif isinstance(x, dict):
+            stack.extend((v, p + [k]) for k, v in reversed(list(x.items())))
+            stack.extend((k, p + [k]) for k in reversed(list(x)))
+        elif isinstance(x, list):
+            stack.extend((v, p + [k]) for k, v in reversed(list(enumerate(x))))
+    return None
 
 
 def load_pattern(path: str | Path, check_geometry: bool = True, config: BuildConfig = DEFAULT) -> Pattern:
@@ -254,6 +293,18 @@ def _rel_to_abs(s: np.ndarray, e: np.ndarray, rel) -> np.ndarray:
     return s + rel[:, :1] * d + rel[:, 1:] * n
 
 
+def _is_number(x) -> bool:
+    """A JSON number: not a string that float() would read ("NaN", "1e3"), not a boolean."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _point(p):
+    """``p`` when it is a control point [a, b] of two JSON numbers; ValueError otherwise."""
+    if not (isinstance(p, list) and len(p) == 2 and all(_is_number(x) for x in p)):
+        raise ValueError(p)
+    return p
+
+
 def _parse_edge(raw: dict, verts: np.ndarray, source: str, where: list, rel: bool) -> Edge:
     i, j = (int(v) for v in raw["endpoints"])
     n = len(verts)
@@ -273,20 +324,24 @@ def _parse_edge(raw: dict, verts: np.ndarray, source: str, where: list, rel: boo
     if isinstance(curv, list):  # old data: a bare quadratic control point
         if len(curv) != 2:
             raise GarmentError("unknown_curvature", f"bare-list curvature must be [a, b], got {curv}", source, cpath)
-        return Edge(i, j, "quadratic", conv(curv), None, label)
+        try:
+            return Edge(i, j, "quadratic", conv(_point(curv)), None, label)
+        except ValueError:
+            raise GarmentError("schema_violation", f"bare-list curvature must hold 2 numbers, got {curv!r}", source,
+                               cpath) from None
     kind = curv.get("type")
     params = curv.get("params")
     if kind not in CURVE_KINDS:
         raise GarmentError("unknown_curvature", f"unknown curvature type {kind!r}", source, cpath + ".type")
     try:
         if kind == "quadratic":
-            ctrl = conv(params[0])
-            if ctrl.shape != (1, 2):
-                raise ValueError
+            ctrl = conv(_point(params[0]))
             return Edge(i, j, kind, ctrl, None, label)
         if kind == "cubic":
-            ctrl = np.vstack([conv(params[0]), conv(params[1])])
+            ctrl = np.vstack([conv(_point(params[0])), conv(_point(params[1]))])
             return Edge(i, j, kind, ctrl, None, label)
+        if not _is_number(params[0]):
+            raise ValueError
         radius, large, right = float(params[0]), bool(params[1]), bool(params[2])
     except (TypeError, ValueError, IndexError):
         raise GarmentError(
@@ -407,6 +462,7 @@ def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:
     names = {p.name: p for p in panels}
     stitches = []
     seen: dict[frozenset, int] = {}
+    used: dict[tuple[str, int], int] = {}  # (panel, edge) -> the stitch that sews it
     for k, pair in enumerate(raw_stitches):
         ends = []
         for side, s in enumerate(pair[:2]):  # an optional 3rd item is an orientation flag
@@ -427,6 +483,11 @@ def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:
             raise GarmentError("bad_stitch", f"stitch repeats stitch {seen[key]} ({ends[0][0]!r} edge {ends[0][1]} "
                                f"to {ends[1][0]!r} edge {ends[1][1]})", source, where)
         seen[key] = k
+        for end in ends:  # an edge sews to one other edge: a second stitch would pull it two ways
+            if end in used:
+                raise GarmentError("bad_stitch", f"edge {end[1]} of panel {end[0]!r} is already sewn by stitch "
+                                   f"{used[end]}", source, where)
+            used[end] = k
         right_wrong = len(pair) > 2 and pair[2] == "right_wrong"
         stitches.append(Stitch(ends[0][0], ends[0][1], ends[1][0], ends[1][1], right_wrong))
     return tuple(stitches)
@@ -435,6 +496,7 @@ def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:
 def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: bool = True,
                   config: BuildConfig = DEFAULT) -> Pattern:
     """Convert a loaded specification ``doc`` into a :class:`Pattern` (see :func:`load_pattern`)."""
+    _check_counts(doc, source, config)
     validate_schema(doc, source)
     _check_numbers(doc, source)
     units, scale, rel, order = _units_and_order(doc, source, config)
@@ -442,6 +504,26 @@ def parse_pattern(doc: dict, source: str = "", name: str = "", check_geometry: b
     panels = [_parse_panel(p, raw_panels[p], scale, rel, source, check_geometry, config) for p in order]
     stitches = _parse_stitches(doc["pattern"].get("stitches", []), panels, source)
     return Pattern(name or Path(source).stem, tuple(panels), stitches, str(source), units)
+
+
+def _check_counts(doc, source: str, config: BuildConfig) -> None:
+    """``too_large`` for more panels, or a panel with more edges or vertices, than the limits allow,
+    before the schema and number checks: those walk every value (~25 s for a panel of 10^6 edges,
+    a 40 MB file). Looks only at list and object lengths; wrong types are the schema's to report."""
+    pat = doc.get("pattern") if isinstance(doc, dict) else None
+    panels = pat.get("panels") if isinstance(pat, dict) else None
+    if not isinstance(panels, dict):
+        return
+    if len(panels) > config.max_panels:
+        raise GarmentError("too_large", f"{len(panels)} panels (max_panels={config.max_panels})", source,
+                           "$.pattern.panels")
+    for pname, raw in panels.items():
+        if not isinstance(raw, dict):
+            continue
+        ne, nv = (len(x) if isinstance(x, list) else 0 for x in (raw.get("edges"), raw.get("vertices")))
+        if max(ne, nv) > config.max_panel_edges:
+            raise GarmentError("too_large", f"panel has {ne} edges and {nv} vertices (max_panel_edges="
+                               f"{config.max_panel_edges})", source, _json_path(["pattern", "panels", pname]))
 
 
 def _check_simple(outline: np.ndarray, source: str, where: list) -> None:

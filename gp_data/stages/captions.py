@@ -14,6 +14,8 @@ malformed values never raise: the phrase that needs them is skipped.
 from __future__ import annotations
 
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -248,9 +250,14 @@ def caption_phrases(design: dict) -> list[str]:
 def design_params_file(path: str | Path) -> Path:
     """``path`` itself, or ``<folder>/<folder name>_design_params.yaml`` when ``path`` is a folder."""
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() and not p.name.endswith("_design_params.yaml"):  # a folder under the file's name is refused below
         return p / f"{p.name}_design_params.yaml"
     return p
+
+
+# Largest design-parameter file read (bytes): GarmentCode's are ~15 KB. The file only feeds the
+# caption, so a larger one (a sparse 10 GB file would be read whole) is refused unread.
+MAX_DESIGN_BYTES = 1 << 20
 
 
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # C parser: ~10x faster on 700-line files
@@ -326,12 +333,22 @@ def _plain(loader):
 def load_design(path: str | Path) -> dict | None:
     """The ``design`` mapping of a design-parameter file (or a garment folder).
 
-    Returns None when the file does not exist. Raises ``GarmentError('bad_yaml')`` when it is
-    not YAML or not a mapping.
+    Returns None when the file does not exist. Raises ``GarmentError``: ``bad_yaml`` when it is
+    not YAML or not a mapping, ``unreadable`` when it is not a regular file (a folder, FIFO,
+    device, dangling link: never opened), ``input_too_large`` beyond :data:`MAX_DESIGN_BYTES`.
     """
     p = design_params_file(path)
-    if not p.is_file():
+    if not os.path.lexists(p):
         return None
+    try:
+        st = os.stat(p)
+    except OSError as exc:
+        raise GarmentError("unreadable", f"cannot stat the design parameters: {exc.strerror}", file=p) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise GarmentError("unreadable", "design parameters are not a regular file", file=p)
+    if st.st_size > MAX_DESIGN_BYTES:
+        raise GarmentError("input_too_large", f"design parameters are {st.st_size} bytes, more than "
+                           f"{MAX_DESIGN_BYTES}", file=p)
     try:
         doc = load_yaml(p.read_bytes())
     except yaml.YAMLError as exc:

@@ -118,7 +118,8 @@ def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
 
     Works for flat layouts and for GarmentCodeData's
     ``garments_5000_<k>/default_body/data/<name>/``. Hidden folders (``.staging`` of a build
-    written inside its input, ``.git``) are skipped. One directory listing per folder, no
+    written inside its input, ``.git``) are not walked; a hidden folder that is itself a garment
+    folder (``.x/.x_specification.json``) is returned. One directory listing per folder, no
     per-file stat: cheap on 130k garments. Sorted by path.
 
     Nothing is dropped silently: a folder that cannot be listed (no read or execute
@@ -149,6 +150,10 @@ def find_garments(root: str | Path, problems: list | None = None) -> list[Path]:
             keep = []
             for n in dirnames:
                 if n.startswith("."):
+                    # hidden folders (.staging, .git) are not walked, but one that is itself a garment
+                    # folder (named like "..." or ".x") is one: it gets its row, never silence
+                    if any(os.path.lexists(d / n / f"{n}{x}") for x in ("_specification.json",) + MESH_SUFFIXES):
+                        found.append(d / n)
                     continue
                 sub = d / n
                 if os.path.islink(sub):
@@ -191,6 +196,29 @@ def _check_pair(box: meshio.Mesh, sim: meshio.Mesh) -> None:
             "vertex_count_mismatch", f"sim and box meshes have different faces (first at face {row})",
             file=sim.path, field=f"face {row}",
         )
+
+
+# Draped surface area over the box mesh's (the same triangles at rest): 0.32-0.76 on the 12 draped
+# garments of tests/data and ../shared/data (the box mesh's panels are laid out with slack). Far outside
+# is not a drape: a mesh collapsed to a point, scaled by 1e30, or one vertex thrown to 1e30 cm.
+DRAPE_AREA_RATIO = (1e-2, 1e2)
+
+
+def _check_drape_area(box: meshio.Mesh, sim: meshio.Mesh) -> None:
+    """Refuse a draped mesh whose surface area is absurd against its box mesh (``degenerate_mesh``)."""
+    def area(m: meshio.Mesh) -> float:
+        v = m.vertices.astype(np.float64)[m.faces]  # float64: float32 coordinates near 1e38 square to inf
+        return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+
+    a_box, a_sim = area(box), area(sim)
+    if not a_box > 0:
+        raise GarmentError("degenerate_mesh", f"box mesh has surface area {a_box:.4g} cm^2 (zero-area faces)",
+                           file=box.path)
+    lo, hi = DRAPE_AREA_RATIO
+    if not (a_box > 0 and lo * a_box <= a_sim <= hi * a_box):
+        raise GarmentError("degenerate_mesh", f"draped surface area {a_sim:.4g} cm^2 is not within {lo:g}-{hi:g} "
+                           f"times the box mesh's {a_box:.4g} cm^2 ({Path(box.path).name}): collapsed, scaled or "
+                           "thrown-away vertices", file=sim.path)
 
 
 def _check_segmentation(seg: labels.Segmentation, pattern: Pattern, n_vertices: int) -> np.ndarray:
@@ -348,6 +376,7 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
         if sim.format == "ply" and box.format == "ply":
             sim = meshio.reweld_like(sim, box)
         _check_pair(box, sim)
+        _check_drape_area(box, sim)
     seg = labels.read_segmentation(files["segmentation"])
     used.append(files["segmentation"])
     panel_of_label = _check_segmentation(seg, pattern, box.n_vertices)
