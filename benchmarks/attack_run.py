@@ -41,9 +41,11 @@ sys.path.insert(0, str(REPO / "tests"))
 
 import broken_inputs as bi
 import hostile_inputs as hi
+import hostile_more as hm
 import pyarrow.parquet as pq
 import test_errors as te
 
+from gp_data.dataset.io import utf8_text
 from gp_data.dataset.reader import read_garment, read_info
 from gp_data.stages.particles import process_garment
 
@@ -99,6 +101,7 @@ def corpus() -> list:
     """Every make(tmp) -> garment folder of the run, each a distinct kind."""
     makes = [c[0] for c in hi.CASES] + [_broken(c[0]) for c in te.CASES]
     makes += _spoilings_that_build() + _spec_edits_that_build() + _heavy()
+    makes += [c[0] for c in hm.all_kinds()]
     names = [m.__name__ for m in makes]
     dup = [n for n, k in Counter(names).items() if k > 1]
     assert not dup, dup
@@ -113,8 +116,11 @@ def _permission_cases(root: Path) -> tuple[list[tuple[Path, int]], list[str]]:
         cases[name] = hi.rename_garment(bi.copy_garment(root / "perm" / name, "rand_033UAN6C0K", "specs"), f"p_{name}")
     bi.path_of(cases["spec"], hi.SPEC).chmod(0)
     bi.path_of(cases["caption"], "_design_params.yaml").chmod(0)
+    for name, suffix in (("sim_ply", "_sim.ply"), ("segmentation", "_sim_segmentation.txt")):  # draped files, mode 000
+        g = hi.rename_garment(bi.copy_garment(root / "perm" / name, hi.SHIRT), f"p_{name}")
+        bi.path_of(g, suffix).chmod(0)
     chmods = [(cases["no_read"], 0o300), (cases["no_exec"], 0o600), (root / "perm" / "parent", 0o000)]
-    return chmods, ["p_no_read", "p_no_exec", "parent", "p_spec", "p_caption"]
+    return chmods, ["p_no_read", "p_no_exec", "parent", "p_spec", "p_caption", "p_sim_ply", "p_segmentation"]
 
 
 def _links(root: Path, outside: Path) -> list[str]:
@@ -124,6 +130,23 @@ def _links(root: Path, outside: Path) -> list[str]:
     (root / "links" / "gone").symlink_to(root / "nothing_here", target_is_directory=True)
     (root / "links" / "loop").symlink_to(root, target_is_directory=True)
     return ["far_away", "gone"]
+
+
+# odd folder names (the garment id is the folder name): each a copy of a good pattern-only garment
+ODD_NAMES = ["dataset.json", "garments.parquet", "part-00000.parquet", "particles", "-rf", "with space",
+             "new\nline", "tab\there", "back\\slash", "x" * 200, "caf\u00e9", "cafe\u0301", "Rand_Case", "rand_case",
+             "\u202eevil", "nul_sp\u00a0ace", "a~2", "...", ".hidden", "\U0001f600",
+             "undecodable\udcff\udcfe"]  # bytes 0xff 0xfe: not UTF-8 (the id gets escapes)
+
+
+def _odd_names(root: Path) -> list[str]:
+    """Garment folders named like data-set files, with separators-like, control, combining,
+    bidi or case-colliding characters; plus a folder of the same name at another depth."""
+    for k, n in enumerate(ODD_NAMES):
+        hi.rename_garment(bi.copy_garment(root / "names" / f"n{k:02d}", "rand_033UAN6C0K", "specs"), n)
+    hi.rename_garment(bi.copy_garment(root / "names" / "deep" / "er" / "still", "rand_023FMIGQK0", "specs"), "a")
+    hi.rename_garment(bi.copy_garment(root / "names" / "shallow", "rand_03EQU44RFB", "specs"), "a")
+    return [utf8_text(n) for n in ODD_NAMES] + ["a", "a~3"]
 
 
 def good_sources(n: int) -> list[Path]:
@@ -169,9 +192,12 @@ def make_mix(tmp: Path, goods: list[Path]) -> tuple[Path, Path, list[str], list,
     kinds.append("identical_copy_sorting_first")
     ids += _links(mix, tmp / "outside")
     kinds += ["link_outside_root", "dangling_link", "link_loop"]
+    ids += _odd_names(mix)
+    kinds += [f"name:{n!r}" for n in ODD_NAMES] + ["same_name_two_depths"]
     chmods, pids = _permission_cases(mix)
     ids += pids
-    kinds += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params"]
+    kinds += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params",
+              "unreadable_sim_ply", "unreadable_segmentation"]
     return good_raw, mix, ids, chmods, kinds
 
 
@@ -187,6 +213,10 @@ def why_ok(kind: str) -> str | None:
         return "a file the build never reads"
     if kind.endswith("_design_params_yaml") or kind in ("unreadable_design_params", "identical_copy_sorting_first"):
         return "caption only (a warning when it cannot be read), or an identical copy"
+    if kind.startswith("name:") or kind == "same_name_two_depths":
+        return "a good garment under an odd folder name (its id)"
+    if kind in hm.BUILDS_OK:
+        return hm.BUILDS_OK[kind][0]
     if kind in ("utf16_specification_json", "spec_bom", "spec_units_missing"):
         return "the same JSON (UTF-16 / BOM are valid encodings) or GarmentCode's default (units_in_meter 100)"
     return None
@@ -255,7 +285,9 @@ def kinds_by_row(ids: list[str], goods: list[Path], kinds: list[str]) -> list[st
     out = kinds[:n_made]
     out += ["identical_copy_sorting_first"] * min(3, len(goods))
     out += ["link_outside_root", "dangling_link"]
-    out += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params"]
+    out += [f"name:{n!r}" for n in ODD_NAMES] + ["same_name_two_depths"] * 2
+    out += ["no_read", "no_exec", "unreadable_parent", "unreadable_spec", "unreadable_design_params",
+            "unreadable_sim_ply", "unreadable_segmentation"]
     return out
 
 

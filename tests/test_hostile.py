@@ -22,6 +22,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import broken_inputs as bi
 import hostile_inputs as hi
+import hostile_more as hm
 
 from gp_data.config import DEFAULT
 from gp_data.dataset.build import build_dataset
@@ -39,7 +40,10 @@ rename_garment = hi.rename_garment
 
 
 # ----------------------------------------------------------------------------- one garment at a time
-@pytest.mark.parametrize("make,category,suffix,field,prefer", hi.CASES, ids=[c[0].__name__ for c in hi.CASES])
+ALL_CASES = hi.CASES + hm.CASES
+
+
+@pytest.mark.parametrize("make,category,suffix,field,prefer", ALL_CASES, ids=[c[0].__name__ for c in ALL_CASES])
 def test_hostile_garment(tmp_path, make, category, suffix, field, prefer):
     g = make(tmp_path)
     assert category in CATEGORIES
@@ -56,6 +60,30 @@ def test_hostile_garment(tmp_path, make, category, suffix, field, prefer):
     r = process_garment(g, DEFAULT.replace(mesh_format=prefer))
     assert (r.status, r.category) == ("failed", category), r.message
     assert time.perf_counter() - t0 < 20, "a hostile garment must fail in seconds"
+
+
+@pytest.mark.parametrize("make", hm.OK_CASES, ids=[m.__name__ for m in hm.OK_CASES])
+def test_odd_but_valid_garment_builds(tmp_path, make):
+    """Odd input that is still valid (another encoding, CRLF, -0.0, odd panel names) or that only a
+    file the build does not read or only the caption reads: the garment is ok and, where the
+    content is the same, its particles are those of the unedited garment. Nothing is executed."""
+    why, same = hm.BUILDS_OK[make.__name__]
+    g = make(tmp_path / "edited")
+    pwned = [Path("/tmp/gp_pwned_labels"), Path("/tmp/gp_pwned_design")]
+    r = process_garment(g)
+    assert r.status == "ok", (why, r.message)
+    assert not any(p.exists() for p in pwned), "a YAML tag ran code"
+    if make.__name__ in hm.CAPTION_WARNS:
+        assert r.caption is None and any("_design_params.yaml" in w and "no caption" in w for w in r.warnings), \
+            r.warnings
+    if same:
+        name, kind, drop = make.base
+        ref = process_garment(bi.copy_garment(tmp_path / "ref", name, kind, drop=drop))
+        assert (r.particles.xyz == ref.particles.xyz).all() and (r.particles.uv == ref.particles.uv).all()
+        assert r.input_hash != ref.input_hash or make.__name__.startswith(("labels_", "sparse_10gb_vertex",
+                                                                           "sparse_10gb_sim_props", "fifo_",
+                                                                           "directory_", "dev_zero", "sim_props",
+                                                                           "outside_file")), why
 
 
 def test_memory_bomb_fails_before_meshing(tmp_path):
@@ -201,6 +229,57 @@ def test_mixed_corpus_keeps_good_garments_identical(tmp_path):
         assert [twin_of[name], name] in read_info(tmp_path / "mix_ds")["duplicates"]["identical_inputs"]["list"]
     # the splits are the good-only build's: no mixed-in folder can move a good garment
     assert {n: rows[n]["split"] for n in ref} == {n: r["split"] for n, r in ref.items()}
+
+
+def test_odd_folder_names_and_text_keep_the_build(tmp_path):
+    """A garment folder whose name is not UTF-8, hidden garment folders ("...", ".hidden"), folders
+    named like data-set files, a newline in a name, and a spec whose panel name is a lone UTF-16
+    surrogate: before, the non-UTF-8 name and the surrogate each stopped the whole build at its
+    assembly (UnicodeEncodeError, exit 2) and the hidden folders had no row. Now each has one row,
+    the good garment is unchanged, ``validate`` passes and ``--resume`` sees the inputs unchanged."""
+    good = build_dataset(_good_raw(tmp_path / "good_raw"), tmp_path / "good_ds", progress=False)
+    raw = _good_raw(tmp_path / "raw")
+    names = ["undecodable\udcff\udcfe", "...", ".hidden", "dataset.json", "part-00000.parquet", "new\nline"]
+    for k, n in enumerate(names):
+        rename_garment(bi.copy_garment(raw / "odd" / f"n{k}", "rand_033UAN6C0K", "specs"), n)
+    lone = rename_garment(hm._ALL["spec2_panel_name_lone_surrogate"][0](raw / "odd" / "lone"), "lone_surrogate")
+    build_dataset(raw, tmp_path / "ds", progress=False)
+    rows = {r["garment"]: r for r in pq.read_table(tmp_path / "ds" / "garments.parquet").to_pylist()}
+    escaped = "undecodable\\xff\\xfe"  # the id: the undecodable bytes as escapes
+    assert sorted(rows) == sorted([n for _, n in GOOD] + [escaped] + names[1:] + [lone.name])
+    for n in [escaped] + names[1:]:
+        assert rows[n]["status"] == "ok", rows[n]["message"]
+    assert rows[escaped]["source"] == f"odd/n0/{escaped}"
+    r = rows["lone_surrogate"]
+    assert (r["status"], r["category"]) == ("failed", "bad_json") and "lone_surrogate_specification.json" in r["message"]
+    assert "$.pattern.panels.p\\ud800q" in r["message"]
+    ref = {r["garment"]: r for r in pq.read_table(tmp_path / "good_ds" / "garments.parquet").to_pylist()}
+    assert good.garments == len(ref)
+    for name, a in ref.items():
+        assert {c: a[c] for c in a.keys() - ADDRESS} == {c: rows[name][c] for c in a.keys() - ADDRESS}, name
+        assert read_garment(tmp_path / "good_ds", name).equals(read_garment(tmp_path / "ds", name))
+    v = subprocess.run([sys.executable, "-m", "gp_data.cli.main", "validate", str(tmp_path / "ds"), "--sample", "0",
+                        "--quiet"], capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert v.returncode == 0, v.stdout + v.stderr
+    again = build_dataset(raw, tmp_path / "ds", resume=True, progress=False)  # unchanged: nothing redone
+    assert again.garments == len(rows)
+
+
+@pytest.mark.parametrize("text,key", [('{"max_particles": "many"}', "max_particles"),
+                                      ('{"max_particles": 1e400}', "max_particles"),
+                                      ('{"split_seed": NaN}', "split_seed"), ('{"density_cm2": true}', "density_cm2"),
+                                      ('{"mesh_format": 3}', "mesh_format"), ('{"bbox": [1, "x", 3, 4]}', "bbox"),
+                                      ('{"garment_seconds": Infinity}', "garment_seconds")])
+def test_wrong_typed_build_config_is_one_config_error(tmp_path, text, key):
+    """A build config typed wrong (a string, 1e400, NaN, a boolean for a number) is a ConfigError
+    naming the key (before: a TypeError or ValueError deep in the build, reported as a bug)."""
+    from gp_data.config import BuildConfig
+    from gp_data.errors import ConfigError
+
+    p = tmp_path / "build.json"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=key):
+        BuildConfig.load(p)
 
 
 # ----------------------------------------------------------------------------- permissions
