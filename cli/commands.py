@@ -132,7 +132,8 @@ def _not_ok_hints(out_dir: Path, filtered: list[tuple], failed: list[tuple], k: 
 @click.option("--overwrite", is_flag=True, help="Replace an existing data set in OUT_DIR.")
 @click.option("--limit", type=int, default=None, help="Only the first N garments (sorted).")
 @click.option("--chunk-size", type=click.IntRange(min=1), default=None,
-              help="Garments per work unit (default $GPDATA_CHUNK_GARMENTS or 64); never changes the output.")
+              help="Garments per work unit (default $GPDATA_CHUNK_GARMENTS, else about 8 units per job, "
+                   "4 to 64 garments); never changes the output.")
 @click.option("--allow-empty", is_flag=True,
               help="Succeed (exit 0) when RAW_DIR holds no garment or none builds ok.")
 @config_option

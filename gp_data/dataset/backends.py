@@ -85,8 +85,9 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], on_done: OnDone, on_lost: On
 
 # ----------------------------------------------------------------------------- loky
 def _run_loky(fn, tasks, on_done, on_lost, jobs) -> None:
-    """At most ``jobs`` tasks in flight, so the suspects of a broken pool are those few; a
-    suspect is rerun alone (a pool of one), where a crash can only be its own."""
+    """At most ``2 * jobs`` tasks in flight, so the suspects of a broken pool are those few; a
+    suspect is rerun alone (a pool of one), where a crash can only be its own. Two per worker, not
+    one: a worker then finds its next task queued while the driver stages the one it finished."""
     # joblib (a hard dependency) is imported here, not at the top: importing it costs ~0.1-0.3 s,
     # which every Dask / Ray worker and every in-process build would pay for nothing (docs/scale.md).
     from joblib.externals.loky import get_reusable_executor
@@ -111,7 +112,7 @@ def _run_loky(fn, tasks, on_done, on_lost, jobs) -> None:
         inflight: dict = {}
         broken = False
         while (queue and not broken) or inflight:
-            while queue and not broken and len(inflight) < jobs:
+            while queue and not broken and len(inflight) < 2 * jobs:
                 i = queue.popleft()
                 inflight[ex.submit(fn, *tasks[i])] = i
             finished, _ = wait(inflight, return_when=FIRST_COMPLETED)

@@ -70,7 +70,18 @@ from gp_data.dataset.writer import (
 )
 from gp_data.errors import GPDataError
 
-DEFAULT_CHUNK = 64
+DEFAULT_CHUNK = 64  # the largest default work unit (garments)
+
+
+def default_chunk_size(n_garments: int, jobs: int) -> int:
+    """Garments per work unit when neither ``chunk_size`` nor ``$GPDATA_CHUNK_GARMENTS`` is given.
+
+    About eight units per worker, so that the last units spread over every worker (with 64-garment
+    units, 300 garments on 2 workers ran as 3 + 2 units) and the driver stages finished units while
+    the workers go on; at least 4 garments (a unit costs the driver two small atomic writes) and at
+    most ``DEFAULT_CHUNK``. The output never depends on it.
+    """
+    return max(4, min(DEFAULT_CHUNK, -(-n_garments // (8 * max(1, jobs)))))
 
 
 # ----------------------------------------------------------------------------- discovery
@@ -292,7 +303,8 @@ def build_dataset(raw_dir, out_dir, config: BuildConfig = DEFAULT, jobs: int = 1
     overwrite : delete the data set in ``out_dir`` first
     limit : only the first ``limit`` garments of the sorted list
     progress : tqdm bar on stderr (done, failed, rate, ETA)
-    chunk_size : garments per work unit (default ``$GPDATA_CHUNK_GARMENTS`` or 64); does not
+    chunk_size : garments per work unit (default ``$GPDATA_CHUNK_GARMENTS``, else about 8 units per
+        job, 4 to 64 garments: :func:`default_chunk_size`); does not
         change the output; a resumed build keeps the chunking of the interrupted one
     allow_empty : write a data set of 0 garments when ``raw_dir`` holds none (else an error,
         raised before anything is written)
@@ -366,7 +378,7 @@ def _build_locked(raw: Path, out: Path, folders: list, config: BuildConfig, jobs
     staging = out / STAGING
     items, dup_names = named_ids(folders)
     if chunk_size is None:
-        chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", DEFAULT_CHUNK))
+        chunk_size = int(os.environ.get("GPDATA_CHUNK_GARMENTS", 0)) or default_chunk_size(len(items), jobs)
     plan = {"format": FORMAT, "writer": writer_versions(), "config": config.to_dict(), "input_root": str(raw),
             "limit": limit, "garments": [list(it) for it in items], "duplicate_names": dup_names,
             "chunk_size": int(chunk_size)}
