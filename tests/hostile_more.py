@@ -180,7 +180,30 @@ SPEC_EDITS = [
         "right_btorso_dup", json.loads(json.dumps(_rp(d)))), None, None),
 ]
 
+def _many_panels(d, side_cm, n=150):
+    """``n`` extra unstitched square panels of side ``side_cm`` (within max_panels)."""
+    pat = d["pattern"]
+    for k in range(n):
+        pat["panels"][f"extra{k:03d}"] = {
+            "vertices": [[0, 0], [side_cm, 0], [side_cm, side_cm], [0, side_cm]],
+            "edges": [{"endpoints": [i, (i + 1) % 4]} for i in range(4)],
+            "translation": [k * side_cm, 0, 30], "rotation": [0, 0, 0]}
+    pat.pop("panel_order", None)
+
+
+def _wild_cubics(d):
+    for e in _lp(d)["edges"]:
+        e["curvature"] = {"type": "cubic", "params": [[0.3, 300.0], [0.7, -300.0]]}
+
+
+SPEC_EDITS += [
+    ("stitches_million", lambda d: d["pattern"]["stitches"].extend([d["pattern"]["stitches"][0]] * 1_000_000),
+     "too_large", "$.pattern.stitches"),
+    ("wild_cubic_controls", _wild_cubics, "too_large", _L),
+]
+
 _SPEC_ONLY_EDITS = [
+    ("panels_150_of_1_5mm", lambda d: _many_panels(d, 0.15), "degenerate_panel", "$.pattern.panels.extra000"),
     ("panel_name_unicode_nul_slash", lambda d: _rename_first(d, "../p\u0000/\u00e9\u202e\U0001f600"), None, None),
     ("panel_name_lone_surrogate", lambda d: _rename_first(d, "p\ud800q"), None, None),
     ("panel_name_empty", lambda d: _rename_first(d, ""), None, None),
@@ -547,6 +570,9 @@ def all_kinds() -> list[tuple]:
 # ----------------------------------------------------------------------------- expectations
 # the category each kind fails with (measured with benchmarks/attack_run.py's triage, then fixed where wrong)
 EXPECT = {
+    "spec2_stitches_million": "too_large",
+    "spec2_wild_cubic_controls": "too_large",
+    "spec2_panels_150_of_1_5mm": "degenerate_panel",
     "spec2_vertex_bool": "schema_violation",
     "spec2_vertex_null": "schema_violation",
     "spec2_vertices_nested_arrays": "schema_violation",

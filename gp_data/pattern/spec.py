@@ -524,6 +524,11 @@ def _check_counts(doc, source: str, config: BuildConfig) -> None:
         if max(ne, nv) > config.max_panel_edges:
             raise GarmentError("too_large", f"panel has {ne} edges and {nv} vertices (max_panel_edges="
                                f"{config.max_panel_edges})", source, _json_path(["pattern", "panels", pname]))
+    stitches = pat.get("stitches")
+    most = config.max_panels * config.max_panel_edges // 2  # each stitch sews two edges, each edge once
+    if isinstance(stitches, list) and len(stitches) > most:
+        raise GarmentError("too_large", f"{len(stitches)} stitches: more than max_panels x max_panel_edges / 2 = "
+                           f"{most} could sew", source, "$.pattern.stitches")
 
 
 def _check_simple(outline: np.ndarray, source: str, where: list) -> None:
