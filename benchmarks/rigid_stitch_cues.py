@@ -14,7 +14,8 @@ between its placed polyline and every other edge's, and prints
   symmetric cost matrix, pairs kept where the assignment is mutual), and the share of assigned pairs that
   are true stitches (precision; unstitched edges are paired too unless a cost cap leaves them out);
 * ``rule``: :func:`gp_data.pattern.seams.rigid_pairs` itself (the recovery's rule: the ``z*`` cue, darts only
-  between adjacent edges of one panel, the assignment then a greedy fill) in the ``lsa`` columns.
+  between adjacent edges of one panel, the assignment then a greedy fill) in the ``lsa`` columns; ``valid``:
+  also passing over pairs GarmentCode's mesher would refuse (the edges' end vertices, as the recovery does).
 
 The placed polylines are the spec's edges sampled at K equal arc-length points and placed rigidly
 (``Panel.place``: R (x, y, 0) + T), which is exactly where gp_data's build puts a pattern-only garment's
@@ -51,14 +52,14 @@ K = 9  # aligned sample points per edge
 def edge_table(pattern, spacing: float):
     """Per edge of the garment (:func:`gp_data.pattern.seams.pattern_edges`): placed samples (e, K, 3) cm,
     lengths (e,) cm, segment counts (e,), panel index (e,), panel unit normals (e, 3), outward in-plane unit
-    normals (e, 3), and the true partner sets (list of sets)."""
-    seg, lens, pts, out, panel, stitched = pattern_edges(pattern, spacing, K)
+    normals (e, 3), the true partner sets (list of sets) and each edge's end vertex ids (e, 2)."""
+    seg, lens, pts, out, panel, stitched, ends = pattern_edges(pattern, spacing, K)
     normal = np.array([pattern.panels[j].rotation_matrix[:, 2] for j in panel.tolist()]).reshape(-1, 3)
     partners = [set() for _ in lens]
     for a, b in stitched.tolist():
         partners[a].add(b)
         partners[b].add(a)
-    return pts, lens, seg, panel, normal, out, partners
+    return pts, lens, seg, panel, normal, out, partners, ends
 
 
 def cue_matrices(pts, lens, normal) -> dict:
@@ -128,7 +129,7 @@ def main() -> None:
     n_edges = n_stitch = 0
     for f in folders:
         pat = load_pattern(f / f"{f.name}_specification.json")
-        pts, lens, seg, panel, normal, outward, partners = edge_table(pat, a.spacing)
+        pts, lens, seg, panel, normal, outward, partners, ends = edge_table(pat, a.spacing)
         e = len(lens)
         eq = seg[:, None] == seg[None]
         not_self = ~np.eye(e, dtype=bool)
@@ -146,9 +147,10 @@ def main() -> None:
                 got = assign(cost, eq & not_self, how)
                 h[col] += len(got & true)
                 h[col + 1] += len(got)
-        for name, z in (("rule, z*1", 1.0), ("rule, z*0.3", 0.3)):  # seams.rigid_pairs itself
-            h = hits.setdefault(name, np.full(6, np.nan))
-            got = {tuple(p) for p in rigid_pairs(seg, lens, pts, outward, panel, loop_adjacency(panel), z).tolist()}
+        for name, z, v in (("rule, z*1", 1.0, None), ("rule, z*0.3", 0.3, None), ("rule, valid", 0.3, ends)):
+            h = hits.setdefault(name, np.full(6, np.nan))  # seams.rigid_pairs itself
+            got = rigid_pairs(seg, lens, pts, outward, panel, loop_adjacency(panel), z, ends=v)[0]
+            got = {tuple(p) for p in got.tolist()}
             h[4:] = np.nan_to_num(h[4:]) + [len(got & true), len(got)]
     print(f"{len(folders)} garments, {n_edges} stitched edges, {n_stitch} stitches "
           f"(spacing {a.spacing:.3f} cm, {time.perf_counter() - t0:.1f} s)")

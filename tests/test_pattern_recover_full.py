@@ -160,9 +160,9 @@ def test_recovers_a_rigid_placement(tmp_path):
     rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
     s = _packed_scores(g, layout, rp)
     assert s["panel_acc"] == 1.0 and s["panel_iou"] > 0.98, s
-    # measured 15/18 panels with their edge counts, 42/54 stitches (before the z-scaled cue and the chain
+    # measured 15/18 panels with their edge counts, 38/54 stitches (before the z-scaled cue and the chain
     # splits: 14/18, 30/54; before the rigid rule: 0.44 / 0.04)
-    assert s["edges_ok"] >= 15 and s["stitches_hit"] >= 40 and s["stitches_pred"] <= 1.2 * s["stitches_true"], s
+    assert s["edges_ok"] >= 15 and s["stitches_hit"] >= 36 and s["stitches_pred"] <= 1.2 * s["stitches_true"], s
     # the front waistband is sewn along its top to both front torso halves: one collinear, evenly spaced side,
     # split only where its partner changes (seams.chain_splits)
     true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
@@ -173,32 +173,65 @@ def test_recovers_a_rigid_placement(tmp_path):
     assert len(rp.pattern.panels[int(r[list(c).index(wb)])].edges) == len(g.pattern.panels[wb].edges) == 7
 
 
+def test_garmentcode_meshes_recovered_rigid_specs(tmp_path):
+    """GarmentCode's box mesher accepts the specs recovered from rigidly placed particles (two of the four rigid
+    test specs, the quick ones; all four mesh: before the stitch validity rule 0/4, and 1/4 before the z-scaled
+    cue): no stitch makes an edge collapse or joins two vertices of one panel."""
+    import shutil
+    import subprocess
+
+    from conftest import SHARED
+
+    from gp_data.pattern.tensor import write_specification
+
+    tool = SHARED.parent / "tools" / "gc-boxmesh"
+    if not tool.is_file() or shutil.which("python3") is None:
+        pytest.skip("../shared/tools/gc-boxmesh not present")
+    out = []
+    for name in ("rand_023FMIGQK0", "rand_033UAN6C0K"):
+        g, _, _, parts = garment_particles(DATA / "specs" / name)
+        rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+        out.append(write_specification(rp.pattern, tmp_path / f"{name}_specification.json"))
+    # 1 cm, GarmentCodeData's resolution (pygarment fails on these originals at 3 cm for reasons of its own)
+    res = subprocess.run([str(tool), *map(str, out)], check=False, capture_output=True, text=True, timeout=900,
+                         env={"GC_RES": "1", "PATH": "/usr/bin:/bin"})
+    rows = [json.loads(x) for x in res.stdout.splitlines()]
+    if any(r.get("error_type") == "setup" for r in rows):
+        pytest.skip("gc-boxmesh could not set up its venv (offline?)")
+    assert [r["status"] for r in rows] == ["ok", "ok"], res.stdout + res.stderr
+
+
 def test_rigid_pairs_on_true_patterns():
     """The rigid rule on the true edges of the four rigid test specs (what it would give with every edge
-    recovered): most stitches, every dart, and far more than the unscaled 3D distance."""
+    recovered): most stitches, every dart, far more than the unscaled 3D distance; the vertex validity rule
+    (end vertices given) refuses almost none of the true stitches (2 of 135: a collar joined the wrong way round
+    first, by its placed ends, leaves a torso shoulder no valid orientation) and costs the rule little."""
     from gp_data.config import DEFAULT
-    from gp_data.pattern.seams import loop_adjacency, pattern_edges, rigid_pairs
+    from gp_data.pattern.seams import _same_direction, _VertexMerge, loop_adjacency, pattern_edges, rigid_pairs
     from gp_data.stages.remesh import spacing_for_density
 
-    hit = {1.0: 0, 0.3: 0}
-    total = 0
+    hit = {"z 1": 0, "z 0.3": 0, "valid": 0}
+    total = refused = 0
     for folder in sorted((DATA / "specs").iterdir()):
         pat = load_pattern(spec_file(folder))
-        seg, lens, pts, out, panel, stitched = pattern_edges(pat, spacing_for_density(DEFAULT.density_cm2))
+        seg, lens, pts, out, panel, stitched, ends = pattern_edges(pat, spacing_for_density(DEFAULT.density_cm2))
         true = {(min(a, b), max(a, b)) for a, b in stitched.tolist()}
         total += len(true)
         # both sides of every stitch carry the same segment count, whatever their lengths
         assert (seg[stitched[:, 0]] == seg[stitched[:, 1]]).all()
-        for z in hit:
-            got = rigid_pairs(seg, lens, pts, out, panel, loop_adjacency(panel), z_weight=z)
-            assert len(np.unique(got)) == got.size  # one-to-one
+        merge = _VertexMerge(ends, panel)
+        refused += sum(merge.add(a, b, _same_direction(pts[a], pts[b])) is None for a, b in stitched.tolist())
+        for case, z, v in (("z 1", 1.0, None), ("z 0.3", 0.3, None), ("valid", 0.3, ends)):
+            got, same = rigid_pairs(seg, lens, pts, out, panel, loop_adjacency(panel), z_weight=z, ends=v)
+            assert len(np.unique(got)) == got.size and len(same) == len(got)  # one-to-one
             got = {tuple(p) for p in got.tolist()}
-            hit[z] += len(got & true)
-            if z == 0.3:
+            hit[case] += len(got & true)
+            if case == "z 0.3":
                 darts = {p for p in true if panel[p[0]] == panel[p[1]]}
                 assert darts <= got, folder.name
     # measured 117/135 (z scaled by 0.3) vs 91/135 (plain 3D distance)
-    assert hit[0.3] >= 0.85 * total and hit[0.3] >= hit[1.0] + 0.15 * total, (hit, total)
+    assert hit["z 0.3"] >= 0.85 * total and hit["z 0.3"] >= hit["z 1"] + 0.15 * total, (hit, total)
+    assert refused <= 2 and hit["valid"] >= hit["z 0.3"] - 0.05 * total, (refused, hit, total)  # 111 vs 117
 
 
 def test_coincidence_pairs_need_a_majority():

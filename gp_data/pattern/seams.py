@@ -67,28 +67,36 @@ def loop_adjacency(loop: np.ndarray) -> np.ndarray:
 
 def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, outward: np.ndarray,
                 loop: np.ndarray, adjacent: np.ndarray, z_weight: float = 0.3,
-                dart_length: float = 0.02) -> np.ndarray:
-    """(s, 2) int64 edge pairs for a rigidly placed garment, each edge in at most one stitch.
+                dart_length: float = 0.02, ends: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Edge pairs for a rigidly placed garment, each edge in at most one stitch, and their orientations.
 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
     the other panels near where they attach (in x, y). The cost of a candidate pair is the mean distance of
     the two edges' aligned samples (best of both orientations) with z scaled by ``z_weight``: measured on the
     true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``) this rule finds 0.890 of the
-    stitches, vs 0.62 for the greedy placed-midpoint rule before it and 0.74 for this rule with z unscaled. Candidates: edges of equal segment
-    count (gp_data samples both sides of a seam with the same count, whatever their lengths: gathers), on
-    different loops, or on one loop only as a dart (adjacent edges of equal length, relative difference under
-    ``dart_length``, whose outward normals oppose: every same-panel stitch of the gcd-specs is one). The
-    assignment: scipy's ``linear_sum_assignment`` on the symmetric cost, its mutual pairs kept, then the
-    edges left paired greedily by increasing cost (a symmetric assignment may return longer cycles).
+    stitches (0.62 for the greedy placed-midpoint rule before it, 0.74 for this rule with z unscaled).
+    Candidates: edges of equal segment count (gp_data samples both sides of a seam with the same count,
+    whatever their lengths: gathers), on different loops, or on one loop only as a dart (adjacent edges of
+    equal length, relative difference under ``dart_length``, whose outward normals oppose: every same-panel
+    stitch of the gcd-specs is one). The assignment: scipy's ``linear_sum_assignment`` on the symmetric cost,
+    its mutual pairs first, then the candidate pairs left, greedily by increasing cost (a symmetric assignment
+    may return longer cycles); with ``ends``, a pair GarmentCode's mesher would refuse is passed over.
 
     segments : (e,) int64; lengths : (e,) float64 cm
     samples : (e, k, 3) float64 cm, each edge's placed points at k equal arc-length fractions, start to end
     outward : (e, 3) float64, each edge's outward in-plane unit normal in 3D (at its middle)
     loop : (e,) int64, the loop (panel) of each edge; adjacent : (e, e) bool, edges consecutive on a loop
+    ends : (e, 2) int64 vertex ids (start, end) of each edge, optional: then a pair GarmentCode's box mesher
+        would refuse (an edge collapsing to one vertex, two vertices of one panel joined, :class:`_VertexMerge`)
+        is passed over, and a pair whose placed ends give an invalid orientation is joined the other way
+
+    Returns
+    -------
+    pairs : (s, 2) int64, sorted; same : (s,) bool, each pair's edges joined start-to-start (run the same way)
     """
     e = len(segments)
     if e < 2:
-        return np.zeros((0, 2), np.int64)
+        return np.zeros((0, 2), np.int64), np.zeros(0, bool)
     w = np.array([1.0, 1.0, z_weight])
     d = samples[:, None] - samples[None]  # (e, e, k, 3): tens of edges per garment
     fwd = np.linalg.norm(d * w, axis=-1).mean(-1)
@@ -101,19 +109,86 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     np.fill_diagonal(c, 1e8)
     r, s = linear_sum_assignment(c)
     keep = (r < s) & (s[s] == r) & ok[r, s]
-    out = [(int(x), int(y)) for x, y in zip(r[keep], s[keep])]
+    first = sorted(zip(r[keep].tolist(), s[keep].tolist()), key=lambda q: cost[q])
+    a, b = np.nonzero(np.triu(ok, k=1))
+    rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
+    merge = _VertexMerge(ends, loop) if ends is not None else None
     used = np.zeros(e, dtype=bool)
-    used[r[keep]] = used[s[keep]] = True
-    a, b = np.nonzero(np.triu(ok & ~used[:, None] & ~used[None], k=1))
-    for i in np.argsort(cost[a, b], kind="stable").tolist():  # greedy over the candidate pairs left (edges)
-        x, y = int(a[i]), int(b[i])
-        if not (used[x] or used[y]):
-            used[x] = used[y] = True
-            out.append((x, y))
-    return np.asarray(sorted(out), dtype=np.int64).reshape(-1, 2)
+    out, same = [], []
+    for x, y in first + rest:  # the assignment's pairs, then greedy over the candidate pairs left (edges)
+        if used[x] or used[y]:
+            continue
+        geo = _same_direction(samples[x], samples[y])
+        if merge is not None:
+            geo = merge.add(x, y, geo)
+            if geo is None:
+                continue
+        used[x] = used[y] = True
+        out.append((x, y))
+        same.append(geo)
+    order = np.lexsort(np.asarray(out, dtype=np.int64).reshape(-1, 2).T[::-1])
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
 
 
-def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward_b: bool) -> bool:
+def _same_direction(pa: np.ndarray, pb: np.ndarray) -> bool:
+    """Whether two placed edges (k, 3) run the same way: start near start and end near end."""
+    (sa, ea), (sb, eb) = pa[[0, -1]], pb[[0, -1]]
+    return bool(np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb))
+
+
+class _VertexMerge:
+    """The vertex identifications a set of stitches makes, as GarmentCode's box mesher makes them, to refuse a
+    stitch it would reject (``StitchingError``): an edge whose two ends become one vertex, or two vertices of
+    one panel joined other than by a dart's own stitch. A stitch joins its edges' ends in the orientation of
+    their placed ends, or the other one when only that keeps the stitching valid (a short edge placed across
+    its partner). Python over edges and their end vertices.
+
+    ends : (e, 2) int64 vertex ids (start, end) of each edge; loop : (e,) int64
+    """
+
+    def __init__(self, ends: np.ndarray, loop: np.ndarray):
+        self.ends = ends
+        self.loop_of = {}
+        for (u, v), q in zip(ends.tolist(), loop.tolist()):
+            self.loop_of[u] = self.loop_of[v] = q
+        self.group = {u: frozenset([u]) for u in self.loop_of}  # vertex -> the vertices it is joined with
+        self.darts: set = set()
+        self.stitched: list = []
+
+    def add(self, a: int, b: int, same: bool):
+        """Join edges a and b, running the same way (``same``) or else the other way if only that is valid;
+        returns the orientation used, or None (nothing joined) when neither is valid."""
+        for s in (same, not same):
+            if self._try(a, b, s):
+                return s
+        return None
+
+    def _try(self, a: int, b: int, same: bool) -> bool:
+        (ua, va), (ub, vb) = self.ends[a].tolist(), self.ends[b].tolist()
+        group, darts = dict(self.group), set(self.darts)
+        for u, v in ([(ua, ub), (va, vb)] if same else [(ua, vb), (va, ub)]):
+            if self.loop_of[u] == self.loop_of[v] and u != v:
+                darts.add(frozenset([u, v]))
+            g = group[u] | group[v]
+            for w in g:
+                group[w] = g
+        for x in self.stitched + [a, b]:  # no edge may collapse to one vertex
+            u, v = self.ends[x].tolist()
+            if v in group[u]:
+                return False
+        for g in {group[u] for u in (ua, va, ub, vb)}:  # two vertices of one panel: only a dart's ends
+            by_loop: dict = {}
+            for w in g:
+                by_loop.setdefault(self.loop_of[w], []).append(w)
+            if any(len(ws) > 2 or (len(ws) == 2 and frozenset(ws) not in darts) for ws in by_loop.values()):
+                return False
+        self.group, self.darts = group, darts
+        self.stitched += [a, b]
+        return True
+
+
+def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward_b: bool,
+                same: bool | None = None) -> bool:
     """GarmentCode's ``right_wrong`` flag of a stitch from its edges' placed ends.
 
     ends_a, ends_b : (2, 3) float64 cm, (start, end) of each edge in 3D. GarmentCode joins a stitch's
@@ -122,9 +197,11 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
     flips that edge. Measured against the true flags of the stitches recovered correctly: 163/176 agree
     on the 12 drapes, 278/285 on 15 gcd-specs; GarmentCode's box mesher meshes 11/12 recovered drapes with
     this sense (5/12 with the opposite one).
+
+    same : the orientation when it is known otherwise (:func:`rigid_pairs`' choice), else from the ends
     """
-    (sa, ea), (sb, eb) = ends_a, ends_b
-    same = np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb)
+    if same is None:
+        same = _same_direction(np.asarray(ends_a), np.asarray(ends_b))
     return bool(same) ^ (not outward_a) ^ (not outward_b)
 
 
@@ -140,7 +217,7 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     up exactly to the edge's (gp_data gives both sides of a seam the same count), each run lying in the
     stretch its count assigns it, covering at least ``min_cover`` of its interior particles and more than
     any single partner of equal count, and each of those partners sees this edge as its own particles'
-    nearest (a majority), the edge is split after each of those partners' counts.
+    nearest (for at least a quarter of them), the edge is split after each of those partners' counts.
 
     lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
     each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched
@@ -184,7 +261,7 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         if chain is None or len(chain) < 2 or size[chain].sum() < min_cover * (n - 1):
             continue
         if any(np.mean(partner[interior(int(r))] == e) < 0.25 for r in runs[chain]):
-            continue  # each partner must see this edge as its own nearest too
+            continue  # each partner must see this edge as its own nearest too (a quarter of its particles)
         k0 = lp.loop[first[e]]
         cut = np.cumsum(segments[runs[chain]])[:-1]
         out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
@@ -211,7 +288,7 @@ def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: n
     return best
 
 
-def pattern_edges(pattern, spacing: float, k: int = 9):
+def pattern_edges(pattern, spacing: float, k: int = 9) -> tuple:
     """A true pattern's edges as :func:`rigid_pairs` sees recovered ones, for measuring the rule on the truth.
 
     Each edge (flattened over panels, in panel and edge order) sampled at k equal arc-length fractions and
@@ -223,14 +300,15 @@ def pattern_edges(pattern, spacing: float, k: int = 9):
     -------
     segments (e,) int64; lengths (e,) float64 cm; samples (e, k, 3) float64 cm; outward (e, 3) float64 (outward
     in-plane unit normal at the edge's middle, in 3D); panel (e,) int64; stitched (s, 2) int64 edge ids of
-    the pattern's stitches
+    the pattern's stitches; ends (e, 2) int64 vertex ids (start, end), unique over the garment
     """
     from gp_data.geometry import polygon_area
     from gp_data.pattern import curves
     from gp_data.stages.remesh import edge_segment_counts
 
     segments = np.concatenate(edge_segment_counts(pattern, spacing)).astype(np.int64)
-    lengths, samples, outward, panel, index = [], [], [], [], {}
+    lengths, samples, outward, panel, ends, index = [], [], [], [], [], {}
+    offset = 0
     for j, p in enumerate(pattern.panels):
         r = p.rotation_matrix
         ccw = polygon_area(curves.panel_outline(p, 0.5)[0]) > 0
@@ -244,6 +322,8 @@ def pattern_edges(pattern, spacing: float, k: int = 9):
             lengths.append(curves.edge_length(p, i))
             outward.append(o / max(float(np.linalg.norm(o)), 1e-12))
             panel.append(j)
+            ends.append((offset + p.edges[i].start, offset + p.edges[i].end))
+        offset += len(p.vertices)
     stitched = [(index[(s.panel_a, s.edge_a)], index[(s.panel_b, s.edge_b)]) for s in pattern.stitches]
     return (segments, np.asarray(lengths), np.asarray(samples), np.asarray(outward), np.asarray(panel, np.int64),
-            np.asarray(stitched, dtype=np.int64).reshape(-1, 2))
+            np.asarray(stitched, dtype=np.int64).reshape(-1, 2), np.asarray(ends, dtype=np.int64).reshape(-1, 2))

@@ -10,7 +10,8 @@ Beyond the paper's Delaunay baseline (:mod:`gp_data.pattern.recover`, panel regi
    the seam partner changes; each piece fitted as a line, quadratic, circle arc or cubic
    (:mod:`gp_data.pattern.fitting`);
 3. stitches: by 3D coincidence, or for a rigid placement by segment counts and the distance of the
-   edges' placed samples with z scaled down, in a global assignment (:mod:`gp_data.pattern.seams`);
+   edges' placed samples with z scaled down, in a global assignment that passes over stitches GarmentCode's
+   mesher would refuse (:mod:`gp_data.pattern.seams`);
 4. placement: a rigid fit (Kabsch) of each panel's local 2D particles, (x, y, 0), to their 3D positions.
 
 The panel-local frame is the packed (u, v) frame shifted to the loop start, so recovered outlines
@@ -290,19 +291,26 @@ def _rigid_inputs(lp: L.Loops, ed: _Edges, uv, xyz, edges: np.ndarray, k: int = 
     return length, samples, outward
 
 
-def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool) -> np.ndarray:
-    """(s, 2) stitched edge pairs: coincidence, then (rigid placement) the rigid rule on the edges left."""
+def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool):
+    """Stitched edge pairs: coincidence, then (rigid placement) the rigid rule on the edges left.
+
+    Returns (pairs (s, 2) int64, {(a, c): start-to-start} for the rigid pairs: their orientation, chosen so that
+    GarmentCode's mesher can join them)."""
     pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
+    same: dict = {}
     if rigid:
         free = np.setdiff1d(np.arange(len(ed.first)), pairs.reshape(-1))
         length, samples, outward = _rigid_inputs(lp, ed, uv, xyz, free)
         adj = loop_adjacency(ed.loop)[np.ix_(free, free)]
-        got = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj)
-        pairs = np.vstack([pairs, free[got]])
-    return pairs
+        ends = np.stack([ed.first[free], ed.last[free]], axis=1)
+        got, s = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj, ends=ends)
+        got = free[got].reshape(-1, 2)
+        same = {(int(a), int(c)): bool(x) for (a, c), x in zip(got.tolist(), s.tolist())}
+        pairs = np.vstack([pairs, got])
+    return pairs, same
 
 
-def _stitches(lp, ed: _Edges, pairs, xyz, panels, panel_of):
+def _stitches(lp, ed: _Edges, pairs, same: dict, xyz, panels, panel_of):
     """Stitch records of the stitched edge pairs (panel names, edge indices, right_wrong)."""
     # edge index inside its panel: rank among the loop's edges
     head = np.r_[True, ed.loop[1:] != ed.loop[:-1]]
@@ -313,7 +321,7 @@ def _stitches(lp, ed: _Edges, pairs, xyz, panels, panel_of):
         if pa_ < 0 or pc_ < 0:
             continue
         ends = lambda e: xyz[lp.idx[[ed.first[e], ed.last[e]]]]
-        rw = right_wrong(ends(a), ends(c), faces_outward(panels[pa_]), faces_outward(panels[pc_]))
+        rw = right_wrong(ends(a), ends(c), faces_outward(panels[pa_]), faces_outward(panels[pc_]), same.get((a, c)))
         out.append(Stitch(panels[pa_].name, int(rank[a]), panels[pc_].name, int(rank[c]), rw))
     out.sort(key=lambda st: ([p.name for p in panels].index(st.panel_a), st.edge_a))
     return tuple(out)
@@ -355,9 +363,9 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
             v = v.copy()
             v[cuts] = True
             ed = _edges(lp, v)
-    pairs = _edge_pairs(lp, v, ed, pa, pb, uv, xyz, rigid)
+    pairs, same = _edge_pairs(lp, v, ed, pa, pb, uv, xyz, rigid)
     panels, offsets, panel_of = _build_panels(lp, ed, uv, xyz, labels, s, config)
-    stitches = _stitches(lp, ed, pairs, xyz, panels, panel_of)
+    stitches = _stitches(lp, ed, pairs, same, xyz, panels, panel_of)
     pat = Pattern(name, tuple(panels), stitches, "", 100.0)
     return RecoveredPattern(pat, np.asarray(offsets, dtype=np.float64).reshape(-1, 2), regions, float(s))
 
