@@ -47,6 +47,19 @@ CATEGORIES = (
 )
 
 
+# Longest message or field kept (characters): an input's own text (a 10 MB string where a number
+# goes, 10^5 unknown panel names) is quoted in its error, and would otherwise be copied whole into
+# the garments table and every report for each such garment.
+MAX_TEXT = 2000
+
+
+def clip_text(s: str | None, limit: int = MAX_TEXT) -> str | None:
+    """``s`` cut to ``limit`` characters, saying how many were cut; None and short text unchanged."""
+    if s is None or len(s) <= limit:
+        return s
+    return f"{s[:limit]}... ({len(s) - limit} more characters cut)"
+
+
 class GPDataError(Exception):
     """Base class of every error gp_data raises on purpose."""
 
@@ -74,9 +87,9 @@ class GarmentError(GPDataError):
         if category not in CATEGORIES:
             raise ValueError(f"unknown error category {category!r}")
         self.category = category
-        self.message = message
+        self.message = clip_text(message)
         self.file = None if file is None else str(file)
-        self.field = field
+        self.field = clip_text(field)
         super().__init__(str(self))
 
     def __str__(self) -> str:

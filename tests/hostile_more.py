@@ -191,6 +191,16 @@ def _many_panels(d, side_cm, n=150):
     pat.pop("panel_order", None)
 
 
+def _set(path, value):
+    """An edit setting ``d[k0][k1]...`` (``path`` keys; "FIRST" is the shirt's first panel) to ``value``."""
+    def fn(d):
+        x = d
+        for k in path[:-1]:
+            x = _rp(d) if k == "FIRST" else x[k]
+        x[path[-1]] = value
+    return fn
+
+
 def _wild_cubics(d):
     for e in _lp(d)["edges"]:
         e["curvature"] = {"type": "cubic", "params": [[0.3, 300.0], [0.7, -300.0]]}
@@ -200,6 +210,14 @@ SPEC_EDITS += [
     ("stitches_million", lambda d: d["pattern"]["stitches"].extend([d["pattern"]["stitches"][0]] * 1_000_000),
      "too_large", "$.pattern.stitches"),
     ("wild_cubic_controls", _wild_cubics, "too_large", _L),
+    # the input's own text quoted in its message: clipped (errors.MAX_TEXT), the file still named
+    ("units_10mb_string", _set(["properties", "units_in_meter"], "x" * 10_000_000), "schema_violation",
+     "$.properties.units_in_meter"),
+    ("panel_order_100k_unknown", _set(["pattern", "panel_order"], [f"p{k}" for k in range(100_000)]),
+     "schema_violation", "$.pattern.panel_order"),
+    ("vertices_10mb_string", _set(["FIRST", "vertices"], "v" * 10_000_000), "schema_violation", f"{_P}.vertices"),
+    ("stitch_panel_10mb_name", lambda d: d["pattern"]["stitches"][0][0].__setitem__("panel", "q" * 10_000_000),
+     "schema_violation", "$.pattern.stitches[0][0].panel"),
 ]
 
 _SPEC_ONLY_EDITS = [
@@ -570,6 +588,10 @@ def all_kinds() -> list[tuple]:
 # ----------------------------------------------------------------------------- expectations
 # the category each kind fails with (measured with benchmarks/attack_run.py's triage, then fixed where wrong)
 EXPECT = {
+    "spec2_units_10mb_string": "schema_violation",
+    "spec2_panel_order_100k_unknown": "schema_violation",
+    "spec2_vertices_10mb_string": "schema_violation",
+    "spec2_stitch_panel_10mb_name": "schema_violation",
     "spec2_stitches_million": "too_large",
     "spec2_wild_cubic_controls": "too_large",
     "spec2_panels_150_of_1_5mm": "degenerate_panel",

@@ -59,6 +59,7 @@ def test_hostile_garment(tmp_path, make, category, suffix, field, prefer):
     # the build's per-garment entry point records the same category, without raising
     r = process_garment(g, DEFAULT.replace(mesh_format=prefer))
     assert (r.status, r.category) == ("failed", category), r.message
+    assert len(r.message) < 7000 and f"{g.name}{suffix}" in r.message  # clipped input text, the file still named
     assert time.perf_counter() - t0 < 20, "a hostile garment must fail in seconds"
 
 

@@ -38,9 +38,13 @@ from gp_data.dataset.io import (
     utf8_text,
     write_json,
 )
-from gp_data.errors import GarmentError, classify
+from gp_data.errors import MAX_TEXT, GarmentError, classify, clip_text
 from gp_data.pattern.table import pattern_entry
 from gp_data.stages.particles import GarmentResult, process_garment
+
+
+# a row's message: a GarmentError's clipped message and field (MAX_TEXT each) and its file fit whole
+ROW_TEXT = 3 * MAX_TEXT
 
 
 def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
@@ -59,7 +63,7 @@ def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
     # text columns take valid UTF-8 only: a folder path with undecodable bytes (in source and the
     # messages naming files) or a lone surrogate of a caption is written with escapes (utf8_text)
     row = {"garment": gid, "source": utf8_text(source), "status": r.status, "category": r.category,
-           "message": utf8_text(r.message), "n_particles": 0, "n_boundary": 0,
+           "message": utf8_text(clip_text(r.message, ROW_TEXT)), "n_particles": 0, "n_boundary": 0,
            "n_panels": len(r.panels.get("panel", ())), "draped": bool(r.draped)}
     for c in "uvxyz":
         row[f"{c}_min"] = row[f"{c}_max"] = None
@@ -77,7 +81,7 @@ def garment_row(gid: str, source: str, r) -> tuple[dict, pa.Table | None]:
             table = particle_table(gid, p.panel, p.uv, p.xyz, p.boundary)
     row.update({"density_cm2": float(r.density_cm2), "input_hash": r.input_hash, "caption": utf8_text(r.caption),
                 "iterations": int(r.iterations),
-                "warnings": utf8_text("\n".join(r.warnings)) if r.warnings else None})
+                "warnings": utf8_text("\n".join(map(clip_text, r.warnings))) if r.warnings else None})
     return row, table
 
 
