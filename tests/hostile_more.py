@@ -275,6 +275,7 @@ FILE_EDITS = [
     # (name, suffix, bytes edit, category, field, drop)
     ("seg_extra_lines", SEG, lambda b: b + b"stitch_0\n" * 50, "segmentation_mismatch", None, ()),
     ("seg_crlf", SEG, lambda b: b.replace(b"\n", b"\r\n"), None, None, ()),
+    ("seg_trailing_whitespace", SEG, lambda b: b.replace(b"left_ftorso\n", b"left_ftorso \t\n"), None, None, ()),
     ("seg_binary_junk_line", SEG, lambda b: b.replace(b"\n", b"\n\xff\xfe\x00\x81\n", 1), None, None, ()),
     ("seg_nul_line", SEG, lambda b: b.replace(b"stitch_0\n", b"\x00\x00\x00\n", 1), None, None, ()),
     ("seg_blank_lines", SEG, lambda b: b.replace(b"\n", b"\n\n", 3), None, None, ()),
@@ -500,6 +501,49 @@ GEOMETRY = [
 ]
 
 
+def _ply_uv(name, suffix, row, value):
+    """make: the shirt with texture coordinate s of PLY row ``row`` of ``<name><suffix>`` set to ``value``."""
+    def make(tmp_path):
+        g = _sim(tmp_path)
+        p = bi.path_of(g, suffix)
+        head, _, rec, _ = bi.ply_layout(p)
+        bi.poke_ply(p, head + row * rec + 12, struct.pack("<d", value))
+        return g
+    make.__name__ = name
+    return make
+
+
+def meshes_of_another_garment(tmp_path):
+    """The shirt's spec with the meshes and segmentation of another real garment under its names."""
+    import shutil
+
+    g = _sim(tmp_path)
+    other = "rand_3WVTIV1QFO"
+    for sfx in ("_boxmesh.ply", "_sim.ply", SEG, "_boxmesh.obj", "_sim.obj"):
+        shutil.copyfile(bi.DATA / "sim" / other / f"{other}{sfx}", bi.path_of(g, sfx))
+    return g
+
+
+def box_and_sim_swapped(tmp_path):
+    """The box mesh and the draped mesh under each other's names (same topology, other geometry)."""
+    g = _sim(tmp_path)
+    a, b = bi.path_of(g, "_boxmesh.ply"), bi.path_of(g, "_sim.ply")
+    tmp = a.with_name("swap.tmp")
+    a.rename(tmp)
+    b.rename(a)
+    tmp.rename(b)
+    return g
+
+
+GEOMETRY += [
+    (_ply_uv("box_ply_uv_nan", "_boxmesh.ply", 5, float("nan")), None, "_boxmesh.ply", None, "ply"),
+    (_ply_uv("box_ply_uv_huge", "_boxmesh.ply", 5, 1e300), None, "_boxmesh.ply", None, "ply"),
+    (_ply_uv("sim_ply_uv_inf", "_sim.ply", 5, float("inf")), None, "_sim.ply", None, "ply"),
+    (meshes_of_another_garment, None, SEG, None, "ply"),
+    (box_and_sim_swapped, None, "_boxmesh.ply", None, "ply"),
+]
+
+
 # ----------------------------------------------------------------------------- files that are not files
 def _sparse(suffix, size=10 << 30):
     def make(tmp_path):
@@ -588,6 +632,11 @@ def all_kinds() -> list[tuple]:
 # ----------------------------------------------------------------------------- expectations
 # the category each kind fails with (measured with benchmarks/attack_run.py's triage, then fixed where wrong)
 EXPECT = {
+    "box_ply_uv_nan": "non_finite",
+    "box_ply_uv_huge": "degenerate_mesh",
+    "sim_ply_uv_inf": "non_finite",
+    "meshes_of_another_garment": "segmentation_mismatch",
+    "box_and_sim_swapped": "uv_fit_failed",
     "spec2_units_10mb_string": "schema_violation",
     "spec2_panel_order_100k_unknown": "schema_violation",
     "spec2_vertices_10mb_string": "schema_violation",
@@ -730,6 +779,7 @@ BUILDS_OK = {
     "spec_utf16_no_bom": (_SAME + " (JSON in UTF-16 without BOM)", True),
     "spec_crlf": (_SAME + " (CRLF is JSON whitespace)", True),
     "seg_crlf": (_SAME + " (CRLF line ends)", True),
+    "seg_trailing_whitespace": (_SAME + " (labels are stripped)", True),
     "labels_yaml_bomb": (_NOT_READ, True),
     "labels_python_tag": (_NOT_READ + "; never executed (safe loader)", True),
     "labels_strings": (_NOT_READ, True),
