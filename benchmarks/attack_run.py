@@ -1,9 +1,9 @@
 """Issue 16's attack run: more than 100 kinds of bad or odd garment folders mixed with good real garments.
 
 Builds the good garments alone, then the same garments mixed with the attack corpus (the hostile
-corpus of tests/hostile_inputs.py, the broken-input corpus of tests/test_errors.py, file-level and
-spec-level mutations generated here, permission cases, folder-level links, heavy cases, identical
-copies of good garments sorting first), through the CLI (as an unprivileged child when run as
+corpora of tests/hostile_inputs.py and tests/hostile_more.py, the broken-input corpus of
+tests/test_errors.py, file-level and spec-level mutations generated here, permission cases,
+folder-level links, odd folder names, heavy cases, identical copies of good garments sorting first), through the CLI (as an unprivileged child when run as
 root, so permission errors are real). Checks and prints:
 
 - every input folder has exactly one row; no ``internal_error``; no traceback on stderr;
