@@ -264,6 +264,13 @@ def test_odd_folder_names_and_text_keep_the_build(tmp_path):
     assert v.returncode == 0, v.stdout + v.stderr
     again = build_dataset(raw, tmp_path / "ds", resume=True, progress=False)  # unchanged: nothing redone
     assert again.garments == len(rows)
+    # one garment at a time (gpdata particles, gpdata show): the same escaped id (before: exit 2)
+    from gp_data.stages.particles import show_source, write_garment
+
+    u = next((raw / "odd" / "n0").iterdir())
+    assert write_garment(u, tmp_path / "one")["garment"] == escaped
+    assert pq.read_table(tmp_path / "one" / "particles.parquet").column("garment")[0].as_py() == escaped
+    assert show_source(u)[0].startswith(escaped)
 
 
 @pytest.mark.parametrize("text,key", [('{"max_particles": "many"}', "max_particles"),

@@ -19,6 +19,7 @@ import numpy as np
 
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.dataset.format import TABLE_LAYOUT, columns_table, particle_table
+from gp_data.dataset.io import utf8_text
 from gp_data.dataset.writer import write_parquet
 from gp_data.errors import BudgetExceeded, GarmentError, classify
 from gp_data.pattern import curves
@@ -198,19 +199,20 @@ def write_garment(folder: str | Path, out_dir: str | Path, config: BuildConfig =
     """
     r = process_garment(folder, config)
     out = Path(out_dir)
+    name = utf8_text(r.name)  # a folder name that is not UTF-8: escapes, as in a build's ids
     if r.particles is not None:
         out.mkdir(parents=True, exist_ok=True)
         p = r.particles
-        write_parquet(out / "particles.parquet", particle_table(r.name, p.panel, p.uv, p.xyz, p.boundary))
-        cols = dict(r.panels, garment=[r.name] * len(r.panels["panel"]))
+        write_parquet(out / "particles.parquet", particle_table(name, p.panel, p.uv, p.xyz, p.boundary))
+        cols = dict(r.panels, garment=[name] * len(r.panels["panel"]))
         write_parquet(out / "panels.parquet", columns_table(cols, "panels"), TABLE_LAYOUT)
     status = r.status if r.status != "filtered" else r.category
-    return {"garment": r.name, "status": status, "category": r.category, "message": r.message,
+    return {"garment": name, "status": status, "category": r.category, "message": utf8_text(r.message),
             "n_particles": 0 if r.particles is None else len(r.particles), "draped": r.draped}
 
 
 def show_source(folder: str | Path, config: BuildConfig = DEFAULT) -> tuple[str, Particles]:
     """(title, particles) of a raw garment folder, computed with the pipeline."""
     _, _, _, p = garment_particles(folder, config)
-    title = f"{p.garment} ({len(p)} particles{', draped' if p.draped else ', not draped'})"
+    title = f"{utf8_text(p.garment)} ({len(p)} particles{', draped' if p.draped else ', not draped'})"
     return title, p
