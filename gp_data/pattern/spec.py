@@ -14,7 +14,6 @@ import json
 import math
 import os
 import re
-import stat
 from functools import lru_cache
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import shapely
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.dataset.io import utf8_text, write_text
 from gp_data.errors import GarmentError
+from gp_data.inputs import check_input_file
 from gp_data.geometry import polygon_area
 from gp_data.pattern import curves
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
@@ -125,19 +125,7 @@ def read_json(path: Path, max_bytes: float = DEFAULT.max_file_mb * 2**20) -> dic
         json's last-one-wins would silently change the garment); ``nesting_too_deep``;
         ``number_out_of_range`` (an integer literal too long to convert).
     """
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        if os.path.islink(path):
-            raise GarmentError("unreadable", "specification is a dangling symbolic link", file=path) from None
-        raise GarmentError("missing_file", "specification file not found", file=path) from None
-    except OSError as exc:
-        raise GarmentError("unreadable", f"cannot stat the specification: {exc.strerror}", file=path) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise GarmentError("unreadable", "specification is not a regular file", file=path)
-    if st.st_size > max_bytes:
-        raise GarmentError("input_too_large", f"specification is {st.st_size / 2**20:.0f} MB, more than "
-                           f"max_file_mb={max_bytes / 2**20:g}", file=path)
+    check_input_file(path, "specification", max_bytes, f"max_file_mb={max_bytes / 2**20:g}")
     try:
         with open(path, "rb") as f:
             raw = f.read(int(max_bytes) + 1)

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from gp_data.errors import GarmentError
+from gp_data.inputs import check_input_file
 
 SEP = "; "
 
@@ -340,15 +340,7 @@ def load_design(path: str | Path) -> dict | None:
     p = design_params_file(path)
     if not os.path.lexists(p):
         return None
-    try:
-        st = os.stat(p)
-    except OSError as exc:
-        raise GarmentError("unreadable", f"cannot stat the design parameters: {exc.strerror}", file=p) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise GarmentError("unreadable", "design parameters are not a regular file", file=p)
-    if st.st_size > MAX_DESIGN_BYTES:
-        raise GarmentError("input_too_large", f"design parameters are {st.st_size} bytes, more than "
-                           f"{MAX_DESIGN_BYTES}", file=p)
+    check_input_file(p, "design parameters", MAX_DESIGN_BYTES, f"{MAX_DESIGN_BYTES / 2**20:g} MB")
     try:
         doc = load_yaml(p.read_bytes())
     except yaml.YAMLError as exc:

@@ -23,7 +23,6 @@ Garments without meshes load as rigid garments (``meshes=None``, 3D side = R·(x
 from __future__ import annotations
 
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ import numpy as np
 from gp_data import geometry
 from gp_data.config import DEFAULT, BuildConfig
 from gp_data.errors import GarmentError
+from gp_data.inputs import check_input_file
 from gp_data.pattern import curves, spec
 from gp_data.records import Garment, PanelMesh, Pattern
 from gp_data.stages import flatmesh, labels, meshio
@@ -52,33 +52,8 @@ def _pick(folder: Path, name: str, stem: str, prefer: str) -> Path | None:
 
 
 def check_file(path: Path, config: BuildConfig = DEFAULT, what: str = "file") -> int:
-    """Refuse an input file that cannot be read as a regular file of sane size.
-
-    Returns
-    -------
-    int: its size (bytes).
-
-    Raises
-    ------
-    GarmentError
-        ``unreadable`` (dangling link, directory, device, FIFO, no read permission);
-        ``input_too_large`` (more than ``config.max_file_mb``).
-    """
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise GarmentError("unreadable", f"{what} is a dangling symbolic link", file=path) from None
-    except OSError as exc:
-        raise GarmentError("unreadable", f"cannot stat the {what}: {exc.strerror}", file=path) from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (device, FIFO or socket)"
-        raise GarmentError("unreadable", f"{what} is {kind}", file=path)
-    if not os.access(path, os.R_OK):
-        raise GarmentError("unreadable", f"{what} is not readable (permission denied)", file=path)
-    if st.st_size > config.max_file_mb * 2**20:
-        raise GarmentError("input_too_large", f"{what} is {st.st_size / 2**20:.0f} MB, more than "
-                           f"max_file_mb={config.max_file_mb:g}", file=path)
-    return int(st.st_size)
+    """:func:`gp_data.inputs.check_input_file` with the build's ``max_file_mb``; returns the size (bytes)."""
+    return check_input_file(path, what, config.max_file_mb * 2**20, f"max_file_mb={config.max_file_mb:g}")
 
 
 # Longest plausible segmentation line (bytes): a vertex where many seams meet is labelled
