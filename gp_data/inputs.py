@@ -39,7 +39,7 @@ def check_input_file(path: str | Path, what: str, max_bytes: float, limit: str) 
     except FileNotFoundError:
         if os.path.islink(path):
             raise GarmentError("unreadable", f"{what} is a dangling symbolic link", file=path) from None
-        raise GarmentError("missing_file", f"{what} not found", file=path) from None
+        raise GarmentError("missing_file", f"{what} file not found", file=path) from None
     except OSError as exc:
         raise GarmentError("unreadable", f"cannot stat the {what}: {exc.strerror}", file=path) from None
     if not stat.S_ISREG(st.st_mode):
