@@ -3,8 +3,8 @@
 Each mutation below changes one line of the flow, the sampler, guidance or the model (a flipped sign,
 a wrong time, a dropped term). For every mutation the repository is copied to a temporary folder
 (the files git tracks plus untracked, non-ignored ones), the one line is replaced there, and the
-learning tests are run on the copy (``pytest -x``; by default tests/test_flow.py and
-tests/test_train_model.py). A mutation is *caught* when the tests fail. The working tree is never
+learning tests are run on the copy (``pytest -x``; by default tests/test_flow.py,
+tests/test_train_model.py and tests/test_image.py, which catches the image mutations). A mutation is *caught* when the tests fail. The working tree is never
 modified.
 
     python benchmarks/mutations.py                      # all mutations, the default tests
@@ -119,7 +119,9 @@ def run_one(name: str, tests: list[str], timeout: int) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", nargs="*", default=None, choices=sorted(MUTATIONS), help="mutations to run")
-    ap.add_argument("--tests", nargs="+", default=["tests/test_flow.py", "tests/test_train_model.py"])
+    ap.add_argument("--tests", nargs="+",
+                    default=["tests/test_flow.py", "tests/test_train_model.py", "tests/test_image.py"],
+                    help="the learning tests run on each mutated copy (pytest -x, in this order)")
     ap.add_argument("--timeout", type=int, default=1200, help="seconds per mutation")
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     a = ap.parse_args(argv)
