@@ -30,13 +30,14 @@ def read_config_file(path: str | Path, what: str = "config"):
         raise ConfigError(f"cannot read {what} {p}: {exc}") from None
 
 
-def _is_number(v) -> bool:
+def is_number(v) -> bool:
+    """A JSON number: an int or float, not a boolean, not a string that float() would read ("NaN")."""
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 # what a config file's value must be for a field annotated so (other annotations are not checked here)
 _KINDS = {
-    "float": ("a finite number", lambda v: _is_number(v) and math.isfinite(v)),
+    "float": ("a finite number", lambda v: is_number(v) and math.isfinite(v)),
     "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
     "bool": ("true or false", lambda v: isinstance(v, bool)),
     "str": ("a string", lambda v: isinstance(v, str)),
@@ -193,7 +194,7 @@ class BuildConfig(ConfigFile):
         if self.mesh_format not in ("ply", "obj"):
             raise ConfigError("mesh_format must be 'ply' or 'obj'")
         b = self.bbox
-        if len(b) != 4 or not all(_is_number(x) and math.isfinite(x) for x in b) or not (b[0] < b[1] and b[2] < b[3]):
+        if len(b) != 4 or not all(is_number(x) and math.isfinite(x) for x in b) or not (b[0] < b[1] and b[2] < b[3]):
             raise ConfigError("bbox must be (u_min, u_max, v_min, v_max) with min < max")
         object.__setattr__(self, "bbox", tuple(float(x) for x in b))
 

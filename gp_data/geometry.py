@@ -31,6 +31,14 @@ def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
 
 
+def surface_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f,) float64 areas (cm^2 for cm) of the triangles ``faces`` (f, 3) over 3D ``points`` (v, 3);
+    computed in float64, so float32 coordinates near 1e38 do not square to inf."""
+    v = np.asarray(points, dtype=np.float64)
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
 def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """(e, 2) int64 vertex pairs of the edges used by exactly one face, in face winding order."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])

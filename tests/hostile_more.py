@@ -14,6 +14,8 @@ import os
 import struct
 from pathlib import Path
 
+import numpy as np
+
 import broken_inputs as bi
 import hostile_inputs as hi
 
@@ -440,8 +442,6 @@ def _file_edit(name, suffix, fn, drop):
 def _ply_positions(name, fn):
     """make: the shirt's draped PLY with its (n, 3) float32 positions replaced by ``fn(xyz)``."""
     def make(tmp_path):
-        import numpy as np
-
         g = _sim(tmp_path)
         p = bi.path_of(g, "_sim.ply")
         head, nv, rec, _ = bi.ply_layout(p)
@@ -459,8 +459,6 @@ def _ply_positions(name, fn):
 def _zero_area_faces(name, suffixes):
     """make: every face of the PLY meshes ``suffixes`` the triangle (0, 1, 1): zero area everywhere."""
     def make(tmp_path):
-        import numpy as np
-
         g = _sim(tmp_path)
         for suffix in suffixes:
             p = bi.path_of(g, suffix)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from gp_data.geometry import surface_areas
 from gp_data.progress import bar
 
 
@@ -76,7 +77,7 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.rand
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = surface_areas(v, f)
     if not np.isfinite(area).all() or area.sum() <= 0:
         raise ValueError("mesh has no area")
     tri = rng.choice(len(f), size=n, p=area / area.sum())

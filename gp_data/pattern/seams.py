@@ -17,6 +17,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from gp_data.pattern import curves
 from gp_data.pattern.loops import Loops
 
 
@@ -98,13 +99,16 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     if e < 2:
         return np.zeros((0, 2), np.int64), np.zeros(0, bool)
     w = np.array([1.0, 1.0, z_weight])
-    d = samples[:, None] - samples[None]  # (e, e, k, 3): tens of edges per garment
-    fwd = np.linalg.norm(d * w, axis=-1).mean(-1)
-    rev = np.linalg.norm((samples[:, None] - samples[None][:, :, ::-1]) * w, axis=-1).mean(-1)
-    cost = np.minimum(fwd, rev)
+    # sample distances only for the (ordered) pairs of equal segment count, the only candidates: an (e, e, k, 3)
+    # difference array would be ~400 MB for a garment of 37 panels of 37 edges
+    pairable = (segments[:, None] == segments[None]) & ~np.eye(e, dtype=bool)
+    i, j = np.nonzero(pairable)
+    cost = np.full((e, e), np.inf)
+    cost[i, j] = np.minimum(np.linalg.norm((samples[i] - samples[j]) * w, axis=-1).mean(-1),
+                            np.linalg.norm((samples[i] - samples[j][:, ::-1]) * w, axis=-1).mean(-1))
     rel = np.abs(lengths[:, None] - lengths[None]) / np.maximum(np.maximum(lengths[:, None], lengths[None]), 1e-9)
     dart = adjacent & (rel < dart_length) & (outward @ outward.T < -0.5)
-    ok = (segments[:, None] == segments[None]) & ~np.eye(e, dtype=bool) & ((loop[:, None] != loop[None]) | dart)
+    ok = pairable & ((loop[:, None] != loop[None]) | dart)
     c = np.where(ok, cost, 1e9)
     np.fill_diagonal(c, 1e8)
     r, s = linear_sum_assignment(c)
@@ -302,22 +306,19 @@ def pattern_edges(pattern, spacing: float, k: int = 9) -> tuple:
     in-plane unit normal at the edge's middle, in 3D); panel (e,) int64; stitched (s, 2) int64 edge ids of
     the pattern's stitches; ends (e, 2) int64 vertex ids (start, end), unique over the garment
     """
-    from gp_data.geometry import polygon_area
-    from gp_data.pattern import curves
-    from gp_data.stages.remesh import edge_segment_counts
+    from gp_data.stages.remesh import edge_segment_counts  # here: the stages import the pattern package
 
     segments = np.concatenate(edge_segment_counts(pattern, spacing)).astype(np.int64)
     lengths, samples, outward, panel, ends, index = [], [], [], [], [], {}
     offset = 0
     for j, p in enumerate(pattern.panels):
         r = p.rotation_matrix
-        ccw = polygon_area(curves.panel_outline(p, 0.5)[0]) > 0
         for i in range(len(p.edges)):  # Python loop over edges
             index[(p.name, i)] = len(lengths)
             q = curves.sample_edge(p, i, k - 1)
             t = curves.sample_edge(p, i, 2)[[0, 2]] if k < 3 else q[[k // 2 - 1, k // 2 + 1]]
             t = t[1] - t[0]
-            o = r[:, :2] @ (np.array([t[1], -t[0]]) if ccw else np.array([-t[1], t[0]]))
+            o = r[:, :2] @ np.array([t[1], -t[0]])  # outward: parsed loops are counter-clockwise (spec.py)
             samples.append(p.place(q))
             lengths.append(curves.edge_length(p, i))
             outward.append(o / max(float(np.linalg.norm(o)), 1e-12))

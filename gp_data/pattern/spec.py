@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from gp_data.config import DEFAULT, BuildConfig
+from gp_data.config import DEFAULT, BuildConfig, is_number
 from gp_data.dataset.io import utf8_text, write_text
 from gp_data.errors import GarmentError
 from gp_data.inputs import check_input_file
@@ -281,14 +281,9 @@ def _rel_to_abs(s: np.ndarray, e: np.ndarray, rel) -> np.ndarray:
     return s + rel[:, :1] * d + rel[:, 1:] * n
 
 
-def _is_number(x) -> bool:
-    """A JSON number: not a string that float() would read ("NaN", "1e3"), not a boolean."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
 def _point(p):
     """``p`` when it is a control point [a, b] of two JSON numbers; ValueError otherwise."""
-    if not (isinstance(p, list) and len(p) == 2 and all(_is_number(x) for x in p)):
+    if not (isinstance(p, list) and len(p) == 2 and all(is_number(x) for x in p)):
         raise ValueError(p)
     return p
 
@@ -328,7 +323,7 @@ def _parse_edge(raw: dict, verts: np.ndarray, source: str, where: list, rel: boo
         if kind == "cubic":
             ctrl = np.vstack([conv(_point(params[0])), conv(_point(params[1]))])
             return Edge(i, j, kind, ctrl, None, label)
-        if not _is_number(params[0]):
+        if not is_number(params[0]):
             raise ValueError
         radius, large, right = float(params[0]), bool(params[1]), bool(params[2])
     except (TypeError, ValueError, IndexError):

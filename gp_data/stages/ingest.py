@@ -181,16 +181,12 @@ DRAPE_AREA_RATIO = (1e-2, 1e2)
 
 def _check_drape_area(box: meshio.Mesh, sim: meshio.Mesh) -> None:
     """Refuse a draped mesh whose surface area is absurd against its box mesh (``degenerate_mesh``)."""
-    def area(m: meshio.Mesh) -> float:
-        v = m.vertices.astype(np.float64)[m.faces]  # float64: float32 coordinates near 1e38 square to inf
-        return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
-
-    a_box, a_sim = area(box), area(sim)
+    a_box, a_sim = (float(geometry.surface_areas(m.vertices, m.faces).sum()) for m in (box, sim))
     if not a_box > 0:
         raise GarmentError("degenerate_mesh", f"box mesh has surface area {a_box:.4g} cm^2 (zero-area faces)",
                            file=box.path)
     lo, hi = DRAPE_AREA_RATIO
-    if not (a_box > 0 and lo * a_box <= a_sim <= hi * a_box):
+    if not lo * a_box <= a_sim <= hi * a_box:
         raise GarmentError("degenerate_mesh", f"draped surface area {a_sim:.4g} cm^2 is not within {lo:g}-{hi:g} "
                            f"times the box mesh's {a_box:.4g} cm^2 ({Path(box.path).name}): collapsed, scaled or "
                            "thrown-away vertices", file=sim.path)
