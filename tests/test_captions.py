@@ -241,3 +241,58 @@ def test_sample_caption_min_phrases_and_empty():
     assert all("dress" in s for s in always)
     never = [C.split_caption(C.sample_caption(cap, rng, keep_type_prob=0.0)) for _ in range(50)]
     assert not any("dress" in s for s in never)
+
+
+def _same_value(a, b) -> bool:
+    """Equal values of equal types, dict keys in the same order (nan equals nan)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_same_value(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(map(_same_value, a, b))
+    return a == b or (isinstance(a, float) and a != a and b != b)
+
+
+def _yaml_outcome(fn, data: bytes):
+    try:
+        return "ok", fn(data)
+    except yaml.YAMLError as exc:
+        return "error", str(exc)
+
+
+# documents the block fast path must read exactly like PyYAML, or leave to it: YAML 1.1 scalars
+# (bool words, octal, hex, underscores, sexagesimal, inf/nan, timestamps), empty values,
+# indentless and indented sequences, bad indentation, plain scalars continued on the next line,
+# duplicate keys, tabs, CR, BOM, several documents, document markers, non-string keys
+HOSTILE_YAML = [
+    "a: 1\n", "a:\n", "a:\nb: 1\n", "a: 1", "", "\n", "a: 1\n\n", "  a: 1\n", "- 1\n- 2\n",
+    "a: yes\nb: on\nc: 0x1F\nd: 012\ne: 1_000\nf: .inf\ng: -.inf\nh: .nan\ni: 1e3\nj: 1.0e+3\nk: -0.0\nl: 0b101\n",
+    "a: ~\nb: Null\nc: Yes\nd: NO\ne: Off\nf: y\ng: n\nh: 0o17\ni: 0.\nj: 1.\nk: .5\nl: 5.e3\nm: +1\nn: -.5\n",
+    "a: 1:30\nb: 190:20:30\nc: 2001-12-14\n", "a: ...\n", "...: 1\n", "a: .\n", "a: b\\c\nd: e/f\n",
+    "a:\n- 1\n- 2\nb: 3\n", "a:\n  - 1\n  - 2\nb: 3\n", "a:\n  - 1\n- 2\n", "a:\n- x\n  b: 1\n", "a: x\n  b: 1\n",
+    "a: x\n  - y\n", "a:\n  b: 1\n c: 2\n", "a: 1\na: 2\n", "a:\n  b:\n    c: 1\n  d: 2\ne: 3\n",
+    "a:\n    b: 1\n    c:\n    - x\n    d: 2\n", "a:\n- -1\n- -.5\n", "a:\n-  1\n", "a:  1\n", "a: 1 \n", "a :1\n",
+    "a:\n\tb: 1\n", "a: 1\r\n", "\ufeffa: 1\n", "a: 1\n---\nb: 2\n", "---\na: 1\n", "a: 1\n...\n",
+    "1: a\n-1: b\n1.5: c\nnull: d\ntrue: e\n", "a:\n  b: 1\nc:\n", "a: 1\nb:\n  c:\n  - 1\n  d: 2\n",
+    "a: 'x'\nb: \"y\"\n", "a: &x 1\nb: *x\n", "a: !!str 1\n", "a: [1, 2]\nb: {c: 1}\n", "a: 1 # c\n", "? a\n: 1\n",
+    "a: |\n  x\n", "<<: {b: 1}\n", "a: =\n", "a:\n- - 1\n", "a:\n- b: 1\n",
+]
+
+
+def test_load_yaml_equals_pyyaml():
+    """The block fast path of ``load_yaml`` gives PyYAML's values (types, key order) or PyYAML's
+    own error, on every design file of tests/data and ../shared and on hostile documents; it
+    takes the fast path on GarmentCode's own files."""
+    files = sorted(p for root in (SHARED, SIM_FIXTURES[0].parent.parent) if root.is_dir()
+                   for p in root.rglob("*_design_params.yaml"))
+    assert files
+    ref_load = lambda d: yaml.load(d, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # noqa: E731
+    designs = [p.read_bytes() for p in files]
+    for data in designs + [h.encode() for h in HOSTILE_YAML]:
+        ref, got = _yaml_outcome(ref_load, data), _yaml_outcome(C.load_yaml, data)
+        assert ref[0] == got[0] and (ref[1] == got[1] if ref[0] == "error" else _same_value(ref[1], got[1])), data
+        block = C._block_yaml(data)
+        if block is not C._MISSING:
+            assert ref[0] == "ok" and _same_value(block, ref[1]), data
+    assert all(C._block_yaml(d) is not C._MISSING for d in designs)

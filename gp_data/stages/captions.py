@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -279,6 +280,9 @@ def load_yaml(data: bytes):
     own constructor of its tag, so the values are the same. Any other document, and any error,
     goes through ``yaml.load`` whole (so errors are PyYAML's own).
     """
+    doc = _block_yaml(data)
+    if doc is not _MISSING:
+        return doc
     loader = _LOADER(data)
     try:
         loader.get_event()  # stream start
@@ -295,6 +299,93 @@ def load_yaml(data: bytes):
     finally:
         loader.dispose()
     return yaml.load(data, Loader=_LOADER)
+
+
+# One line of the block layout PyYAML's dump writes (GarmentCode's design files): ``key:``,
+# ``key: scalar`` or ``- scalar``, indented by spaces. Keys and scalars are restricted to
+# characters that cannot start or be part of any YAML indicator, quote, comment, tag, anchor,
+# alias, flow collection or multi-line form, so each is one plain scalar.
+_PLAIN = r"(?:[A-Za-z0-9_/\\]|\.[A-Za-z0-9]|-\.?[0-9])[A-Za-z0-9_./\\+-]*"
+_BLOCK_LINE = re.compile(rf"( *)(?:- ({_PLAIN})|({_PLAIN}):(?: ({_PLAIN}))?)")
+_SCALARS: dict = {}  # plain scalar text -> its value (PyYAML's resolver and constructor)
+
+
+class _Resolve(yaml.constructor.SafeConstructor, yaml.resolver.Resolver):
+    """The resolver and constructor classes of ``CSafeLoader`` / ``SafeLoader``, without a parser."""
+
+
+_RESOLVER = _Resolve()
+
+
+def _scalar(text: str):
+    """The value of the plain scalar ``text``, as PyYAML resolves and constructs it (memoised:
+    design files repeat ``v``, ``range``, ``type``, ``float``, ``null`` ... hundreds of times)."""
+    v = _SCALARS.get(text, _MISSING)
+    if v is _MISSING:
+        tag = _RESOLVER.resolve(yaml.ScalarNode, text, (True, False))  # (True, False): a plain scalar
+        if tag not in _SCALAR_TAGS:
+            raise _NotPlain
+        v = _RESOLVER.yaml_constructors[tag](_RESOLVER, yaml.ScalarNode(tag, text))
+        if len(_SCALARS) > 1 << 14:
+            _SCALARS.clear()
+        _SCALARS[text] = v
+    return v
+
+
+def _block_yaml(data: bytes):
+    """The document of ``data`` when every line is a :data:`_BLOCK_LINE` forming mappings of
+    scalars, mappings and sequences of scalars with consistent indentation; else ``_MISSING``
+    (the caller then parses it with PyYAML). Same values as ``yaml.load``: each scalar is
+    resolved by PyYAML (:func:`_scalar`); anything the layout does not cover (blank lines,
+    comments, duplicate keys, a key without a value, tabs, CR) is left to PyYAML."""
+    try:
+        lines = data.decode("utf-8").split("\n")
+    except UnicodeDecodeError:
+        return _MISSING
+    if lines[-1] == "":
+        lines.pop()
+    root: dict = {}
+    stack = [(0, root)]  # (indentation, container) from the root to the innermost open one
+    opened = None  # (mapping, key, indentation) of a ``key:`` line whose value starts on the next line
+    try:
+        for line in lines:
+            m = _BLOCK_LINE.fullmatch(line)
+            if m is None:
+                return _MISSING
+            ind, item, key, val = len(m.group(1)), m.group(2), m.group(3), m.group(4)
+            if opened is not None:
+                parent, pkey, pind = opened
+                opened = None
+                if item is not None and ind >= pind:  # a sequence, possibly at the key's own indentation
+                    child: list | dict = []
+                elif item is None and ind > pind:
+                    child = {}
+                else:
+                    return _MISSING  # an empty value: null, left to PyYAML
+                parent[pkey] = child
+                stack.append((ind, child))
+            else:
+                while stack[-1][0] > ind or (item is None and stack[-1][0] == ind and type(stack[-1][1]) is list):
+                    stack.pop()
+                if stack[-1][0] != ind:
+                    return _MISSING
+            top = stack[-1][1]
+            if item is not None:
+                if type(top) is not list:
+                    return _MISSING
+                top.append(_scalar(item))
+                continue
+            k = _scalar(key)
+            if type(top) is not dict or k in top:
+                return _MISSING
+            if val is None:
+                top[k] = None  # keeps the key's position; replaced by the child opened on the next line
+                opened = (top, k, ind)
+            else:
+                top[k] = _scalar(val)
+    except (_NotPlain, yaml.YAMLError, ValueError, TypeError):
+        return _MISSING
+    return root if lines and opened is None else _MISSING
 
 
 def _plain(loader):
