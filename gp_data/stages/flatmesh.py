@@ -43,13 +43,12 @@ def panel_meshes(pattern: Pattern, box: meshio.Mesh, xyz_source: meshio.Mesh, se
     """
     face_panel = assign_panels(box, seg, panel_of_label, pattern)
     is_stitch = panel_of_label[seg.index] < 0
-    order = np.argsort(face_panel, kind="stable")
-    bounds = np.searchsorted(face_panel[order], np.arange(len(pattern.panels) + 1))
+    rows, row_bounds, faces, face_bounds = _panel_rows(box, face_panel, len(pattern.panels))
     meshes, failed = [], None
     for i, p in enumerate(pattern.panels):
         try:
-            meshes.append(_panel_mesh(p, box.face_uv[order[bounds[i]: bounds[i + 1]]], box, xyz_source, is_stitch,
-                                      config))
+            meshes.append(_panel_mesh(p, rows[row_bounds[i]: row_bounds[i + 1]],
+                                      faces[face_bounds[i]: face_bounds[i + 1]], box, xyz_source, is_stitch, config))
         except GarmentError as exc:
             failed = exc
             break
@@ -116,25 +115,46 @@ def assign_panels(box: meshio.Mesh, seg: Segmentation, panel_of_label: np.ndarra
     return comp_panel[face_comp]
 
 
-def _panel_mesh(panel: Panel, faces_uv: np.ndarray, box: meshio.Mesh, xyz_source: meshio.Mesh,
+def _panel_rows(box: meshio.Mesh, face_panel: np.ndarray, n_panels: int):
+    """The texture rows and faces of every panel's flat mesh, all panels in a few array passes.
+
+    A panel's mesh vertices are the texture rows its faces use, in canonical order (welded
+    vertex, then uv; ties by row): the same for OBJ (vt order) and PLY (split-vertex order), so
+    both formats give identical faces and indices. A row belongs to one panel (its faces lie in
+    one texture chart, :func:`assign_panels`).
+
+    Returns
+    -------
+    rows : (r,) int64 texture rows, by panel then canonical order; row_bounds : (n_panels + 1,)
+    faces : (f, 3) int64 corners as indices into their panel's rows, by panel then face order;
+    face_bounds : (n_panels + 1,)
+    """
+    fu = box.face_uv
+    row_panel = np.full(box.uv.shape[0], -1, dtype=np.int64)
+    row_panel[fu] = face_panel[:, None]
+    used = np.flatnonzero(row_panel >= 0)
+    uv = box.uv[used]
+    rows = used[np.lexsort((uv[:, 1], uv[:, 0], box.uv_vertex[used], row_panel[used]))]
+    row_bounds = np.searchsorted(row_panel[rows], np.arange(n_panels + 1))
+    local = np.empty(box.uv.shape[0], dtype=np.int64)
+    local[rows] = np.arange(rows.size) - np.repeat(row_bounds[:-1], np.diff(row_bounds))
+    order = np.argsort(face_panel, kind="stable")
+    face_bounds = np.searchsorted(face_panel[order], np.arange(n_panels + 1))
+    return rows, row_bounds, local[fu[order]], face_bounds
+
+
+def _panel_mesh(panel: Panel, rows: np.ndarray, faces: np.ndarray, box: meshio.Mesh, xyz_source: meshio.Mesh,
                 is_stitch: np.ndarray, config: BuildConfig) -> PanelMesh:
     """The flat mesh of one panel (see the module docstring for the method), before the
     outline check (:func:`_check_outlines`, all panels at once; ``outline_hausdorff_cm`` nan).
 
-    faces_uv : (f, 3) int64 texture-row corners of the panel's faces (box mesh indexing)
+    rows : (v,) int64 its texture rows (box mesh indexing) in canonical order; faces : (f, 3)
+    int64 its faces as indices into ``rows`` (:func:`_panel_rows`)
     is_stitch : (nv,) bool per welded vertex
     """
     where = {"file": box.path, "field": panel.name}
-    rows = np.unique(faces_uv)
     welded = box.uv_vertex[rows]
     uv = box.uv[rows]
-    # Canonical local order (welded vertex, then uv): the same for OBJ (vt order) and PLY
-    # (split-vertex order), so both formats give identical faces and indices.
-    order = np.lexsort((uv[:, 1], uv[:, 0], welded))
-    new_index = np.empty(rows.size, dtype=np.int64)
-    new_index[order] = np.arange(rows.size)
-    faces = new_index[np.searchsorted(rows, faces_uv)]
-    rows, welded, uv = rows[order], welded[order], uv[order]
     seam = is_stitch[welded]
     local, uv_res, rigid_res = _fit_local(panel, uv, box.vertices[welded[~seam]], ~seam, config, where)
     faces = _oriented(local, faces, where).astype(np.int32)

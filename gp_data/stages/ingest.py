@@ -342,10 +342,8 @@ def load_garment(folder: str | Path, config: BuildConfig = DEFAULT, prefer: str 
     used.append(box_path)
     sim = None
     if sim_path is not None:
-        sim = meshio.read_mesh(sim_path)
+        sim = meshio.read_mesh(sim_path, weld_like=box)  # a PLY pair: the drape welded like its box mesh
         used.append(sim_path)
-        if sim.format == "ply" and box.format == "ply":
-            sim = meshio.reweld_like(sim, box)
         _check_pair(box, sim)
         _check_drape_area(box, sim)
     seg = labels.read_segmentation(files["segmentation"])

@@ -392,7 +392,7 @@ def _weld_positions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return weld, first_of_group[by_first]
 
 
-def read_ply(path: str | Path) -> Mesh:
+def read_ply(path: str | Path, weld_like: Mesh | None = None) -> Mesh:
     """Read a binary little-endian triangle PLY with per-vertex ``s t`` and weld it.
 
     Vertices are split per seam (one row per distinct (vertex, uv) pair); they are welded
@@ -403,6 +403,7 @@ def read_ply(path: str | Path) -> Mesh:
     ----------
     path : ``*_boxmesh.ply`` or ``*_sim.ply`` (``x y z`` float, ``s t`` double,
         ``property list uchar int vertex_indices`` faces)
+    weld_like : a split PLY mesh to weld like (:func:`reweld_like`, without welding this one first)
 
     Returns
     -------
@@ -419,6 +420,9 @@ def read_ply(path: str | Path) -> Mesh:
     data = read_input(path, "mesh file")
     arrays = _ply_records(data, path)
     pos32, uv, split_faces = _ply_mesh_fields(arrays.get("vertex"), arrays.get("face"), path)
+    if weld_like is not None:
+        freeze(uv, pos32)
+        return _reweld(pos32, uv, split_faces, weld_like, str(path))
     weld, first = _weld_positions(pos32)
     vertices = pos32[first].astype(np.float64)
     faces = weld[split_faces]
@@ -507,30 +511,37 @@ def reweld_like(mesh: Mesh, reference: Mesh) -> Mesh:
         ``vertex_count_mismatch`` when the split faces differ or the seam copies of a
         welded vertex are at different positions.
     """
-    if mesh.split_positions is None or not np.array_equal(mesh.face_uv, reference.face_uv) \
-            or mesh.uv.shape != reference.uv.shape:
+    if mesh.split_positions is None:
         raise _err("vertex_count_mismatch", f"split PLY faces differ from {Path(reference.path).name}",
                    mesh.path, "face")
+    return _reweld(mesh.split_positions, mesh.uv, mesh.face_uv, reference, mesh.path)
+
+
+def _reweld(split_positions: np.ndarray, uv: np.ndarray, face_uv: np.ndarray, reference: Mesh, path: str) -> Mesh:
+    """:func:`reweld_like` on a split PLY's positions (n, 3) float32, uv (n, 2) and faces (f, 3)."""
+    if not np.array_equal(face_uv, reference.face_uv) or uv.shape != reference.uv.shape:
+        raise _err("vertex_count_mismatch", f"split PLY faces differ from {Path(reference.path).name}",
+                   path, "face")
     used = reference.uv_vertex >= 0
     w = reference.uv_vertex[used]
     pos = np.zeros((reference.n_vertices, 3), dtype=np.float32)
-    pos[w] = mesh.split_positions[used]
-    bad = (pos[w] != mesh.split_positions[used]).any(axis=1)
+    pos[w] = split_positions[used]
+    bad = (pos[w] != split_positions[used]).any(axis=1)
     if bad.any():
         row = int(np.flatnonzero(used)[np.argmax(bad)])
         raise _err("vertex_count_mismatch", f"seam copies of welded vertex {int(reference.uv_vertex[row])} are "
-                   "at different positions", mesh.path, f"vertex {row}")
+                   "at different positions", path, f"vertex {row}")
     vertices = pos.astype(np.float64)
     freeze(vertices)
-    return Mesh(vertices, mesh.uv, reference.faces, mesh.face_uv, reference.uv_vertex, mesh.path, "ply",
-                mesh.split_positions)
+    return Mesh(vertices, uv, reference.faces, reference.face_uv, reference.uv_vertex, path, "ply", split_positions)
 
 
-def read_mesh(path: str | Path) -> Mesh:
-    """:func:`read_obj` or :func:`read_ply` by file suffix."""
+def read_mesh(path: str | Path, weld_like: Mesh | None = None) -> Mesh:
+    """:func:`read_obj` or :func:`read_ply` by file suffix; a PLY is welded like ``weld_like`` when
+    that is a PLY mesh too (:func:`reweld_like`)."""
     path = Path(path)
     if path.suffix.lower() == ".ply":
-        return read_ply(path)
+        return read_ply(path, weld_like if weld_like is not None and weld_like.format == "ply" else None)
     if path.suffix.lower() == ".obj":
         return read_obj(path)
     raise _err("mesh_parse_error", f"unknown mesh format {path.suffix!r}", path)
