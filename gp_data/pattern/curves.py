@@ -125,17 +125,46 @@ def edge_length(panel: Panel, i: int) -> float:
     return float(np.hypot(*(e - s)))
 
 
+_GRID = np.linspace(0.0, 1.0, _INV_GRID)
+_UNIT: dict[int, np.ndarray] = {}
+
+
+def _unit_steps(n_segments: int) -> np.ndarray:
+    """``np.linspace(0, 1, n_segments + 1)``, read-only, memoised (an outline asks for it per edge)."""
+    u = _UNIT.get(n_segments)
+    if u is None:
+        u = np.linspace(0.0, 1.0, n_segments + 1)
+        u.flags.writeable = False
+        if len(_UNIT) < 4096:
+            _UNIT[n_segments] = u
+    return u
+
+
+def _panel_cache(panel: Panel, what: str) -> dict:
+    """A cache dict on the (immutable) panel: outlines, arc-length tables, edge lengths, area."""
+    return panel.__dict__.setdefault(what, {})
+
+
+def _arc_table(panel: Panel, i: int) -> np.ndarray:
+    """Cumulative chord length (cm) of a Bezier edge over the ``_INV_GRID`` grid of t
+    (cached per edge: every outline resolution inverts the same table)."""
+    cache = _panel_cache(panel, "_arc_tables")
+    if i not in cache:
+        edge = panel.edges[i]
+        s, e = _endpoints(panel, edge)
+        p = _bezier(np.vstack([s, edge.controls, e]), _GRID)
+        cache[i] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+    return cache[i]
+
+
 def _arclength_params(panel: Panel, i: int, n_segments: int) -> np.ndarray:
     """Curve parameters of n_segments + 1 points equally spaced in arc length."""
-    u = np.linspace(0.0, 1.0, n_segments + 1)
+    u = _unit_steps(n_segments)
     edge = panel.edges[i]
     if edge.kind not in ("quadratic", "cubic"):
         return u  # straight lines and arcs are arc-length parametrised already
-    s, e = _endpoints(panel, edge)
-    grid = np.linspace(0.0, 1.0, _INV_GRID)
-    p = _bezier(np.vstack([s, edge.controls, e]), grid)
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
-    t = np.interp(u * cum[-1], cum, grid)
+    cum = _arc_table(panel, i)
+    t = np.interp(u * cum[-1], cum, _GRID)
     t[0], t[-1] = 0.0, 1.0
     return t
 
@@ -201,17 +230,53 @@ def panel_outline(panel: Panel, max_segment_cm: float = 0.5, n_segments=None):
     # Every stage asks for outlines (spec checks, ingest, remesh, pack, filter): cache them on
     # the (immutable) panel; callers get copies, so none can corrupt the cache.
     key = (float(max_segment_cm), None if n_segments is None else tuple(int(n) for n in n_segments))
-    cache = panel.__dict__.setdefault("_outline_cache", {})
-    if key in cache:
-        return cache[key][0].copy(), cache[key][1].copy()
-    pts, ids = [], []
-    for i in edge_order(panel):
-        n = n_segments[i] if n_segments is not None else n_segments_for(edge_length(panel, i), max_segment_cm)
-        p = sample_edge(panel, i, n)
-        pts.append(p[:-1])
-        ids.append(np.full(len(p) - 1, i, dtype=np.int64))
-    cache[key] = (np.concatenate(pts), np.concatenate(ids))
+    cache = _panel_cache(panel, "_outline_cache")
+    if key not in cache:
+        order = edge_order(panel)
+        if n_segments is None:
+            counts = [n_segments_for(x, max_segment_cm) for x in edge_lengths(panel)]
+        else:
+            counts = [max(int(n), 1) for n in n_segments]
+        cache[key] = _outline(panel, order, counts)
     return cache[key][0].copy(), cache[key][1].copy()
+
+
+def _outline(panel: Panel, order: np.ndarray, counts: list) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`panel_outline`'s points and edge ids for ``counts[i]`` segments on edge i.
+
+    Each edge gives :func:`sample_edge` without its end point. The straight edges (most of a
+    GarmentCode panel) are evaluated all at once, with :func:`edge_points`' own arithmetic
+    (s + t (e - s), t from ``np.linspace``, exact start vertex), so the points are the same bits.
+    """
+    n = np.array([counts[i] for i in order], dtype=np.int64)
+    ids = np.repeat(order, n)
+    start = np.cumsum(n) - n
+    pts = np.empty((int(n.sum()), 2))
+    straight = np.array([panel.edges[i].kind not in _CURVED for i in order], dtype=bool)
+    if straight.any():
+        rows = np.flatnonzero(np.repeat(straight, n))
+        e_of = ids[rows]
+        s = panel.vertices[[panel.edges[i].start for i in range(len(panel.edges))]]
+        e = panel.vertices[[panel.edges[i].end for i in range(len(panel.edges))]]
+        t = np.concatenate([_unit_steps(counts[i])[:-1] for i in order[straight]])
+        pts[rows] = s[e_of] + t[:, None] * (e[e_of] - s[e_of])
+        first = start[straight]
+        pts[first] = s[order[straight]]  # t = 0: the exact vertex (as edge_points)
+    for k in np.flatnonzero(~straight).tolist():
+        i = int(order[k])
+        pts[start[k]: start[k] + n[k]] = sample_edge(panel, i, counts[i])[:-1]
+    return pts, ids
+
+
+_CURVED = ("circle", "quadratic", "cubic")
+
+
+def edge_lengths(panel: Panel) -> tuple[float, ...]:
+    """:func:`edge_length` of every edge of ``panel`` (cm), cached on the panel."""
+    cache = _panel_cache(panel, "_edge_lengths")
+    if "all" not in cache:
+        cache["all"] = tuple(edge_length(panel, i) for i in range(len(panel.edges)))
+    return cache["all"]
 
 
 def edge_area_term(panel: Panel, i: int) -> float:
@@ -233,5 +298,8 @@ def edge_area_term(panel: Panel, i: int) -> float:
 
 
 def panel_area(panel: Panel) -> float:
-    """Exact area enclosed by the panel's curved outline (cm^2)."""
-    return abs(sum(edge_area_term(panel, i) for i in range(len(panel.edges))))
+    """Exact area enclosed by the panel's curved outline (cm^2), cached on the panel."""
+    cache = _panel_cache(panel, "_area")
+    if "area" not in cache:
+        cache["area"] = abs(sum(edge_area_term(panel, i) for i in range(len(panel.edges))))
+    return cache["area"]

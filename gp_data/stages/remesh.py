@@ -170,7 +170,7 @@ def spacing_for_density(density_cm2: float) -> float:
 
 def edge_lengths(pattern: Pattern) -> tuple[np.ndarray, ...]:
     """Arc length (cm) of every edge: one (n_edges,) float64 array per panel."""
-    return tuple(np.array([curves.edge_length(p, i) for i in range(len(p.edges))]) for p in pattern.panels)
+    return tuple(np.array(curves.edge_lengths(p)) for p in pattern.panels)
 
 
 def _seam_groups(pattern: Pattern) -> tuple[np.ndarray, np.ndarray]:
