@@ -102,11 +102,12 @@ def nearest_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, p_group: np.nd
     """Exact nearest of the segments a[j] -> b[j] to every point (of the same group).
 
     Each segment is listed on a uniform grid (:class:`gp_data.grid.GroupGrid`, one per group,
-    cells of side 2 h) under its bounding box grown by ``h`` (the median segment length); a point
-    is measured against the segments of its cell. Every segment within ``h`` of the point is
+    cells of side 2 h) under its bounding box grown by ``h`` (about the median segment length); a
+    point is measured against the segments of its cell. Every segment within ``h`` of the point is
     among them, so a nearest distance <= h is exact; the few points farther than ``h`` from
     every candidate are measured against all segments of their group (in blocks of ~1M
-    pairs). Ties go to the smaller segment index.
+    pairs). Ties go to the smaller segment index. (Any h > 0 gives the same results: it only
+    decides which segments are candidates.)
 
     Parameters
     ----------
@@ -120,22 +121,34 @@ def nearest_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, p_group: np.nd
     t : (n,) float64 in [0, 1], the closest point is a + t (b - a)
     dist : (n,) float64, its distance (inf when its group has no segment)
     """
+    return _nearest(p, a, b, p_group, s_group, n_groups, True)
+
+
+def _nearest(p, a, b, p_group, s_group, n_groups: int, with_segment: bool):
+    """:func:`nearest_segments`; without ``with_segment``, only ``dist`` is computed (seg and t
+    are None): the minimum over the candidates, with no tie-breaking to do."""
     p, a, b = (np.asarray(x, dtype=np.float64) for x in (p, a, b))
     n, m = p.shape[0], a.shape[0]
     pg = np.zeros(n, dtype=np.int64) if p_group is None else np.asarray(p_group, dtype=np.int64)
     sg = np.zeros(m, dtype=np.int64) if s_group is None else np.asarray(s_group, dtype=np.int64)
     seg, t, dist = np.zeros(n, dtype=np.int64), np.zeros(n), np.full(n, np.inf)
     if n == 0 or m == 0:
-        return seg, t, dist
+        return (seg, t, dist) if with_segment else (None, None, dist)
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     d = b - a
-    h = float(np.median(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))) or 1.0
+    # per segment once, gathered per pair: the terms segment_projection computes per pair
+    den = np.maximum(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1], 1e-300)
+    h = float(np.sqrt(np.partition(den, m // 2)[m // 2]))  # the median length (a partition, not np.median)
+    h = h if h > 1e-150 else 1.0
     g = GroupGrid.cover(lo - h, hi + h, sg, n_groups, 2 * h)
     h = max(h, g.cell / 2)
     pi, sj = g.pairs(p, pg, *g.buckets(lo - h, hi + h, sg))  # same group by construction
-    tt, dd = segment_projection(p[pi], a[sj], b[sj])
-    best = first_per_group(pi, dd, sj, n)
-    seg[pi[best]], t[pi[best]], dist[pi[best]] = sj[best], tt[best], dd[best]
+    tt, dd = _project(p[pi], a[sj], d[sj], den[sj])
+    if with_segment:
+        best = first_per_group(pi, dd, sj, n)
+        seg[pi[best]], t[pi[best]], dist[pi[best]] = sj[best], tt[best], dd[best]
+    else:
+        np.minimum.at(dist, pi, dd)
     far = np.flatnonzero(~(dist <= h))
     for grp in np.unique(pg[far]).tolist():  # not settled by the grid: every segment of the group
         segs = np.flatnonzero(sg == grp)
@@ -149,13 +162,13 @@ def nearest_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, p_group: np.nd
             j = np.argmin(dd, axis=1)  # first minimum: the smaller index
             r = np.arange(idx.size)
             seg[idx], t[idx], dist[idx] = segs[j], tt[r, j], dd[r, j]
-    return seg, t, dist
+    return (seg, t, dist) if with_segment else (None, None, dist)
 
 
 def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Exact distance (n,) float64 from every point p (n, 2) to the nearest of the segments
     a[j] -> b[j] ((m, 2) each; inf when m = 0). See :func:`nearest_segments`."""
-    return nearest_segments(p, a, b)[2]
+    return _nearest(p, a, b, None, None, 1, False)[2]
 
 
 def hausdorff_polylines(a0, a1, b0, b1, step: float, a_group=None, b_group=None, n_groups: int = 1):
@@ -174,8 +187,17 @@ def hausdorff_polylines(a0, a1, b0, b1, step: float, a_group=None, b_group=None,
     for (p0, p1, pg), (s0, s1, sg) in (((a0, a1, a_group), (b0, b1, b_group)), ((b0, b1, b_group),
                                                                               (a0, a1, a_group))):
         pts, grp = densify(p0, p1, step, pg)
-        np.maximum.at(out, grp, nearest_segments(pts, s0, s1, grp, sg, n_groups)[2])
+        np.maximum.at(out, grp, _nearest(pts, s0, s1, grp, sg, n_groups, False)[2])
     return out
+
+
+def _project(q: np.ndarray, a: np.ndarray, d: np.ndarray, den: np.ndarray):
+    """:func:`segment_projection` with the segment's d = b - a and max(|d|^2, 1e-300) given
+    (the same operations on the same values, so the same bits)."""
+    w = q - a
+    t = np.clip((w[:, 0] * d[:, 0] + w[:, 1] * d[:, 1]) / den, 0.0, 1.0)
+    r = q - (a + t[:, None] * d)
+    return t, np.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])
 
 
 def segment_projection(q: np.ndarray, a: np.ndarray, b: np.ndarray):

@@ -62,8 +62,12 @@ class GroupGrid:
     def cell_xy(self, points: np.ndarray, group: np.ndarray) -> np.ndarray:
         """(n, 2) int64 cell coordinates of points in their group's grid, unclipped (non-finite
         coordinates give cell 0)."""
-        ij = np.nan_to_num((points - self.origin[group]) // self.cell, nan=0.0, posinf=0.0, neginf=0.0)
-        return ij.astype(np.int64)
+        # floor of a true division, not //: numpy's float floor_divide is ~15x slower. Both are
+        # monotone in the coordinate, all that the candidate lists need (a box's cells span its
+        # points' cells); where a quotient rounds up onto a cell edge, the point lies a rounding
+        # error outside its cell, and :meth:`margin` comes out negative: never too large.
+        ij = np.floor((points - self.origin[group]) / self.cell)
+        return np.nan_to_num(ij, nan=0.0, posinf=0.0, neginf=0.0).astype(np.int64)
 
     def buckets(self, lo: np.ndarray, hi: np.ndarray, group: np.ndarray):
         """Boxes ``lo[i]``..``hi[i]`` of group ``group[i]`` listed under every cell they overlap
