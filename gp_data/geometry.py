@@ -47,10 +47,15 @@ def surface_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def boundary_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """(e, 2) int64 vertex pairs of the edges used by exactly one face, in face winding order."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    return e[cnt[inv] == 1]
+    # a key equal to neither sorted neighbour occurs once (np.unique's counts, without its passes)
+    order = np.argsort(key)
+    ks = key[order]
+    differs = ks[1:] != ks[:-1]
+    once = np.empty(key.size, dtype=bool)
+    once[order] = np.concatenate([[True], differs]) & np.concatenate([differs, [True]])
+    return e[once]
 
 
 def connected_components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:

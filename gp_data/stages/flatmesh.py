@@ -231,19 +231,23 @@ def _check_outlines(panels, meshes: list[PanelMesh], path, config: BuildConfig) 
     """
     if not meshes:
         return ()
-    a0, a1, ag, b0, b1, bg = [], [], [], [], [], []
-    for i, (panel, m) in enumerate(zip(panels, meshes)):
+    # the boundaries of all meshes in one call (vertex numbers offset per panel: no edge is
+    # shared by two panels); the distances do not depend on the order of the edges
+    sizes = np.array([m.local.shape[0] for m in meshes])
+    vbase = np.cumsum(sizes) - sizes
+    faces = np.concatenate([m.faces.astype(np.int64) + vbase[i] for i, m in enumerate(meshes)])
+    local = np.concatenate([m.local for m in meshes])
+    bnd = geometry.boundary_edges(faces, int(sizes.sum()))
+    ag = np.repeat(np.arange(len(meshes)), sizes)[bnd[:, 0]]
+    b0, b1, bg = [], [], []
+    for i, panel in enumerate(panels[: len(meshes)]):
         outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
-        bnd = geometry.boundary_edges(m.faces, m.local.shape[0])
-        a0.append(m.local[bnd[:, 0]])
-        a1.append(m.local[bnd[:, 1]])
-        ag.append(np.full(bnd.shape[0], i))
         b0.append(outline)
         b1.append(np.roll(outline, -1, axis=0))
         bg.append(np.full(outline.shape[0], i))
     cat = np.concatenate
-    haus = geometry.hausdorff_polylines(cat(a0), cat(a1), cat(b0), cat(b1), HAUSDORFF_STEP_CM, cat(ag), cat(bg),
-                                        len(meshes))
+    haus = geometry.hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], cat(b0), cat(b1), HAUSDORFF_STEP_CM, ag,
+                                        cat(bg), len(meshes))
     bad = np.flatnonzero(~(haus <= config.outline_tol_cm))
     if bad.size:
         i = int(bad[0])
