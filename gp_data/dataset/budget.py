@@ -178,6 +178,30 @@ def garment_budget(seconds: float, memory_mb: float, what: str = "garment"):
 
 
 _ORPHAN_GUARD = {"pid": None}
+_ALLOCATOR = {"pid": None}
+
+# glibc mallopt parameters (malloc.h) and the values a worker sets: a garment's numpy temporaries
+# (0.1-5 MB) then come from the heap, and freed memory stays there for the next one. With
+# glibc's defaults (dynamic mmap threshold, trim at twice it) most of them were fresh pages
+# from the kernel: a garment task spent ~20% of its CPU time in page faults (docs/scale.md).
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+TRIM_THRESHOLD_BYTES = 32 << 20
+MMAP_THRESHOLD_BYTES = 8 << 20
+
+
+def tune_allocator() -> None:
+    """Keep freed heap memory in this process (up to :data:`TRIM_THRESHOLD_BYTES` at the top of
+    the heap; allocations under :data:`MMAP_THRESHOLD_BYTES` from the heap). Once per process;
+    a no-op off glibc. Changes no result, only where memory comes from."""
+    if _ALLOCATOR["pid"] == os.getpid() or not sys.platform.startswith("linux"):
+        return
+    _ALLOCATOR["pid"] = os.getpid()
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+    mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
 
 
 def exit_with_parent() -> None:

@@ -26,7 +26,7 @@ import pyarrow as pa
 
 from gp_data.config import BuildConfig
 from gp_data.dataset import storage
-from gp_data.dataset.budget import exit_with_parent, garment_budget
+from gp_data.dataset.budget import exit_with_parent, garment_budget, tune_allocator
 from gp_data.dataset.format import (
     columns,
     columns_table,
@@ -112,6 +112,7 @@ def garment_task(gid: str, source: str, raw_root: str, config: BuildConfig) -> G
     or memory budget) becomes a categorised failed row rather than a stopped build.
     """
     exit_with_parent()
+    tune_allocator()
     with local_garment(raw_root, source) as folder:
         stamp = _stamp(raw_root, source)
         try:
