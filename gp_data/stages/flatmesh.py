@@ -133,8 +133,13 @@ def _panel_rows(box: meshio.Mesh, face_panel: np.ndarray, n_panels: int):
     row_panel = np.full(box.uv.shape[0], -1, dtype=np.int64)
     row_panel[fu] = face_panel[:, None]
     used = np.flatnonzero(row_panel >= 0)
-    uv = box.uv[used]
-    rows = used[np.lexsort((uv[:, 1], uv[:, 0], box.uv_vertex[used], row_panel[used]))]
+    key = row_panel[used] * max(box.n_vertices, 1) + box.uv_vertex[used]  # (panel, welded vertex)
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if (sk[1:] == sk[:-1]).any():  # a welded vertex with two rows in one panel: its uv decides
+        uv = box.uv[used]
+        order = np.lexsort((uv[:, 1], uv[:, 0], key))
+    rows = used[order]
     row_bounds = np.searchsorted(row_panel[rows], np.arange(n_panels + 1))
     local = np.empty(box.uv.shape[0], dtype=np.int64)
     local[rows] = np.arange(rows.size) - np.repeat(row_bounds[:-1], np.diff(row_bounds))

@@ -378,18 +378,22 @@ def _weld_positions(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     # +0.0 turns -0.0 into 0.0, so equal numbers have equal bits.
     bits = np.ascontiguousarray(pos + np.float32(0.0)).view(np.uint32).reshape(-1, 3)
-    order = np.lexsort((bits[:, 2], bits[:, 1], bits[:, 0]))  # stable: ties keep row order
-    sb = bits[order]
+    # sort by (x, y, z) bits with two keys, x and y packed into one uint64 (the same order as
+    # three uint32 keys, one sorting pass less); stable: ties keep row order
+    xy = (bits[:, 0].astype(np.uint64) << np.uint64(32)) | bits[:, 1]
+    order = np.lexsort((bits[:, 2], xy))
+    sxy, sz = xy[order], bits[order, 2]
     new = np.ones(order.size, dtype=bool)
-    new[1:] = (sb[1:] != sb[:-1]).any(axis=1)
+    new[1:] = (sxy[1:] != sxy[:-1]) | (sz[1:] != sz[:-1])
     group = np.cumsum(new) - 1
     first_of_group = order[new]  # smallest row of each group (stable sort)
-    rank = np.empty(first_of_group.size, dtype=np.int64)
-    by_first = np.argsort(first_of_group, kind="stable")
-    rank[by_first] = np.arange(first_of_group.size)
+    # number the groups by their first row without sorting: a running count of first rows
+    is_first = np.zeros(order.size, dtype=bool)
+    is_first[first_of_group] = True
+    rank = np.cumsum(is_first)[first_of_group] - 1
     weld = np.empty(order.size, dtype=np.int64)
     weld[order] = rank[group]
-    return weld, first_of_group[by_first]
+    return weld, np.flatnonzero(is_first)
 
 
 def read_ply(path: str | Path, weld_like: Mesh | None = None) -> Mesh:
