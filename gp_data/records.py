@@ -49,6 +49,18 @@ class Edge:
     label: str | None = None
 
 
+def _rotation_matrix(rotation: np.ndarray) -> np.ndarray:
+    """:attr:`Panel.rotation_matrix` of Euler angles ``rotation`` (3,) in degrees, read-only."""
+    a, b, c = np.deg2rad(rotation)
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
+    ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
+    rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
+    m = rz @ ry @ rx
+    m.flags.writeable = False
+    return m
+
+
 @dataclass(frozen=True)
 class Panel:
     """A sewing-pattern panel.
@@ -70,13 +82,18 @@ class Panel:
 
     @property
     def rotation_matrix(self) -> np.ndarray:
-        """(3, 3) float64: R = Rz(c) @ Ry(b) @ Rx(a) for rotation (a, b, c) in degrees."""
-        a, b, c = np.deg2rad(self.rotation)
-        ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-        rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-        ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-        rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-        return rz @ ry @ rx
+        """(3, 3) float64: R = Rz(c) @ Ry(b) @ Rx(a) for rotation (a, b, c) in degrees (read-only).
+
+        Cached on the panel with the rotation's bytes (the stages ask ~50 times per garment;
+        the check keeps a panel whose rotation array was edited from reusing a stale matrix)."""
+        rot = np.asarray(self.rotation)
+        key = (rot.dtype.str, rot.shape, rot.tobytes())
+        cached = self.__dict__.get("_rotation_matrix")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        m = _rotation_matrix(rot.copy())
+        self.__dict__["_rotation_matrix"] = (key, m)
+        return m
 
     def place(self, local: np.ndarray) -> np.ndarray:
         """Rigid 3D placement of panel-local points: (n, 2) cm -> (n, 3) cm, R·(x, y, 0) + T."""

@@ -99,11 +99,11 @@ def edge_points(panel: Panel, i: int, t) -> np.ndarray:
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     s, e = _endpoints(panel, edge)
     if edge.kind == "circle":
-        c, r, a0, sweep = arc_geometry(s, e, *edge.circle)
+        c, r, a0, sweep = _edge_arc(panel, i)
         a = a0 + sweep * t
         pts = c + r * np.stack([np.cos(a), np.sin(a)], axis=1)
     elif edge.kind in ("quadratic", "cubic"):
-        pts = _bezier(np.vstack([s, edge.controls, e]), t)
+        pts = _bezier(_controls(panel, i), t)
     else:
         pts = s + t[:, None] * (e - s)
     # Keep the exact vertices (trig and Bernstein round-off would move them by ~1e-14).
@@ -117,10 +117,10 @@ def edge_length(panel: Panel, i: int) -> float:
     edge = panel.edges[i]
     s, e = _endpoints(panel, edge)
     if edge.kind == "circle":
-        _, r, _, sweep = arc_geometry(s, e, *edge.circle)
+        _, r, _, sweep = _edge_arc(panel, i)
         return float(r * abs(sweep))
     if edge.kind in ("quadratic", "cubic"):
-        v = _bezier_deriv(np.vstack([s, edge.controls, e]), _GL_T)
+        v = _bezier_deriv(_controls(panel, i), _GL_T)
         return float(np.hypot(v[:, 0], v[:, 1]) @ _GL_WT)
     return float(np.hypot(*(e - s)))
 
@@ -145,14 +145,31 @@ def _panel_cache(panel: Panel, what: str) -> dict:
     return panel.__dict__.setdefault(what, {})
 
 
+def _controls(panel: Panel, i: int) -> np.ndarray:
+    """(k + 1, 2) control polygon s, controls..., e of Bezier edge ``i`` (cached per edge)."""
+    cache = _panel_cache(panel, "_controls")
+    if i not in cache:
+        edge = panel.edges[i]
+        s, e = _endpoints(panel, edge)
+        cache[i] = np.vstack([s, edge.controls, e])
+    return cache[i]
+
+
+def _edge_arc(panel: Panel, i: int):
+    """:func:`arc_geometry` of circle edge ``i`` (cached per edge)."""
+    cache = _panel_cache(panel, "_arcs")
+    if i not in cache:
+        edge = panel.edges[i]
+        cache[i] = arc_geometry(*_endpoints(panel, edge), *edge.circle)
+    return cache[i]
+
+
 def _arc_table(panel: Panel, i: int) -> np.ndarray:
     """Cumulative chord length (cm) of a Bezier edge over the ``_INV_GRID`` grid of t
     (cached per edge: every outline resolution inverts the same table)."""
     cache = _panel_cache(panel, "_arc_tables")
     if i not in cache:
-        edge = panel.edges[i]
-        s, e = _endpoints(panel, edge)
-        p = _bezier(np.vstack([s, edge.controls, e]), _GRID)
+        p = _bezier(_controls(panel, i), _GRID)
         cache[i] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
     return cache[i]
 
