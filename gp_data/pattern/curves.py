@@ -314,9 +314,15 @@ def edge_area_term(panel: Panel, i: int) -> float:
     return float(0.5 * cross2(s, e))
 
 
+def signed_area(panel: Panel) -> float:
+    """Exact signed area of the panel's curved outline (cm^2): positive when the loop runs
+    counter-clockwise; cached on the panel."""
+    cache = _panel_cache(panel, "_area")
+    if "signed" not in cache:
+        cache["signed"] = sum(edge_area_term(panel, i) for i in range(len(panel.edges)))
+    return cache["signed"]
+
+
 def panel_area(panel: Panel) -> float:
     """Exact area enclosed by the panel's curved outline (cm^2), cached on the panel."""
-    cache = _panel_cache(panel, "_area")
-    if "area" not in cache:
-        cache["area"] = abs(sum(edge_area_term(panel, i) for i in range(len(panel.edges))))
-    return cache["area"]
+    return abs(signed_area(panel))

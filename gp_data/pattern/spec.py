@@ -420,13 +420,22 @@ def _parse_panel(pname: str, raw: dict, scale: float, rel: bool, source: str, ch
     rot = np.asarray(raw.get("rotation", [0, 0, 0]), dtype=np.float64)
     trans = np.asarray(raw.get("translation", [0, 0, 0]), dtype=np.float64) * scale
     panel = Panel(pname, verts, tuple(edges), rot, trans, raw.get("label"))
-    # the build's outline resolution, so later stages reuse this cached outline
+    # A loop the exact area says is clockwise is reversed before its outline is sampled, so the
+    # outline kept for later stages (cached, at the build's resolution) is sampled once. When that
+    # outline is not a plain counter-clockwise panel, the checks below run on the loop as written.
+    ccw = _reverse_loop(panel) if curves.signed_area(panel) < 0 else panel
+    outline, _ = curves.panel_outline(ccw, DEFAULT.curve_max_segment_cm)
+    area = polygon_area(outline)
+    if area > 0 and area >= 1e-6 and 2.0 * area / _perimeter(outline) >= config.min_panel_width_cm:
+        if check_geometry:
+            _check_simple(outline, source, where)
+        freeze(verts, rot, trans, *(e.controls for e in ccw.edges))
+        return ccw
     outline, _ = curves.panel_outline(panel, DEFAULT.curve_max_segment_cm)
     area = polygon_area(outline)
     if abs(area) < 1e-6:
         raise GarmentError("degenerate_panel", "panel outline has zero area", source, _json_path(where))
-    perimeter = float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
-    width = 2.0 * abs(area) / perimeter
+    width = 2.0 * abs(area) / _perimeter(outline)
     if width < config.min_panel_width_cm:
         raise GarmentError("degenerate_panel", f"panel is a sliver: area {abs(area):.3g} cm^2, mean width "
                            f"{width:.3g} cm (min_panel_width_cm={config.min_panel_width_cm:g})", source,
@@ -438,6 +447,11 @@ def _parse_panel(pname: str, raw: dict, scale: float, rel: bool, source: str, ch
         _check_simple(outline, source, where)
     freeze(verts, rot, trans, *(e.controls for e in panel.edges))
     return panel
+
+
+def _perimeter(outline: np.ndarray) -> float:
+    """Length (cm) of a closed polyline (m, 2), first point not repeated."""
+    return float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
 
 
 def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:
