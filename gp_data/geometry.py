@@ -20,7 +20,8 @@ def polygon_area(points: np.ndarray) -> float:
     """Shoelace area of a closed polygon (n, 2), first point not repeated: positive when
     counter-clockwise."""
     x, y = points[:, 0], points[:, 1]
-    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    # np.concatenate rather than np.roll: the same values, without roll's ~4 us of generality
+    return float(0.5 * (np.dot(x, np.concatenate((y[1:], y[:1]))) - np.dot(y, np.concatenate((x[1:], x[:1])))))
 
 
 def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:

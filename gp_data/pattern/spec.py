@@ -237,6 +237,8 @@ def _check_numbers(doc: dict, source: str) -> None:
     Python's json accepts NaN/Infinity literals and integers of any length; neither may reach
     the geometry (a 1e308 vertex overflows to inf at the first product).
     """
+    if _numbers_ok([doc.get("pattern", {}), doc.get("properties", {})]):
+        return
     stack = [(doc.get("pattern", {}), ["pattern"]), (doc.get("properties", {}), ["properties"])]
     while stack:
         x, path = stack.pop()
@@ -253,6 +255,26 @@ def _check_numbers(doc: dict, source: str) -> None:
             stack.extend((v, path + [k]) for k, v in reversed(list(x.items())))
         elif isinstance(x, list):
             stack.extend((v, path + [k]) for k, v in reversed(list(enumerate(x))))
+
+
+def _numbers_ok(values: list) -> bool:
+    """True when every number under ``values`` is finite and within :data:`MAX_ABS_NUMBER`, and
+    every value is a JSON type (the walk of :func:`_check_numbers` without the JSON paths, which
+    it builds only to name a bad number; NaN fails the range test too)."""
+    stack = list(values)
+    while stack:
+        x = stack.pop()
+        t = type(x)
+        if t is float or t is int:
+            if not -MAX_ABS_NUMBER <= x <= MAX_ABS_NUMBER:
+                return False
+        elif t is dict:
+            stack.extend(x.values())
+        elif t is list:
+            stack.extend(x)
+        elif not (t is str or t is bool or x is None):
+            return False  # anything else: the full walk decides
+    return True
 
 
 def _check_extent(verts: np.ndarray, edges: list[Edge], limit: float, source: str, where: list) -> None:
@@ -451,7 +473,7 @@ def _parse_panel(pname: str, raw: dict, scale: float, rel: bool, source: str, ch
 
 def _perimeter(outline: np.ndarray) -> float:
     """Length (cm) of a closed polyline (m, 2), first point not repeated."""
-    return float(np.hypot(*(np.roll(outline, -1, axis=0) - outline).T).sum())
+    return float(np.hypot(*(np.concatenate((outline[1:], outline[:1])) - outline).T).sum())
 
 
 def _parse_stitches(raw_stitches: list, panels: list, source: str) -> tuple:

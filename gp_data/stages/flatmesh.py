@@ -248,7 +248,7 @@ def _check_outlines(panels, meshes: list[PanelMesh], path, config: BuildConfig) 
     for i, panel in enumerate(panels[: len(meshes)]):
         outline, _ = curves.panel_outline(panel, config.curve_max_segment_cm)
         b0.append(outline)
-        b1.append(np.roll(outline, -1, axis=0))
+        b1.append(np.concatenate((outline[1:], outline[:1])))  # the next point (np.roll, cheaper)
         bg.append(np.full(outline.shape[0], i))
     cat = np.concatenate
     haus = geometry.hausdorff_polylines(local[bnd[:, 0]], local[bnd[:, 1]], cat(b0), cat(b1), HAUSDORFF_STEP_CM, ag,

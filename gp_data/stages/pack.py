@@ -142,7 +142,7 @@ def rigid_matrix(angle: float, mirror: bool) -> np.ndarray:
 def polygon_centroid(points: np.ndarray) -> np.ndarray:
     """Area centroid (2,) of a closed polygon (m, 2) (shoelace; orientation-independent)."""
     x, y = points[:, 0], points[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    xn, yn = np.concatenate((x[1:], x[:1])), np.concatenate((y[1:], y[:1]))  # np.roll(., -1), cheaper
     cross = x * yn - xn * y
     area = cross.sum() / 2.0
     if abs(area) < 1e-12:

@@ -120,7 +120,7 @@ def triangulate_outline(points: np.ndarray, max_area: float | None, min_angle: f
     if not 0.0 < min_angle <= MAX_MIN_ANGLE_DEG:
         raise GarmentError("remesh_failed", f"min_angle must lie in (0, {MAX_MIN_ANGLE_DEG}] degrees")
     ring = np.arange(b, dtype=np.int32)
-    segments = np.stack([ring, np.roll(ring, -1)], axis=1)
+    segments = np.column_stack([ring, np.concatenate((ring[1:], ring[:1]))])
     # p: PSLG, q: quality, Y: no boundary Steiner points. Q (quiet) and z (0-based) are
     # added by the binding. Triangle's option parser reads digits and '.', not exponents,
     # so numbers are written in fixed point (callers keep max_area O(1) by scaling).
