@@ -272,3 +272,56 @@ def test_loops_hold_every_boundary_particle_once(folder):
     vertices = np.concatenate([pl.apply(p.vertices) for p, pl in zip(g.pattern.panels, layout.placements)])
     d, j = cKDTree(uv).query(vertices)
     assert d.max() < 1e-3 and np.isin(j, lp.idx).all()
+
+
+def test_shipped_drapes_recover_every_edge():
+    """The five shipped drapes, from clean particles: every matched panel has its true edge count (thin darts,
+    straps and tight crotch curves included), and the stitches are found (measured: 0.9368 of 95)."""
+    scores = []
+    for folder in sorted((DATA / "sim").iterdir()):
+        g, _, layout, parts = garment_particles(folder)
+        scores.append(_packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)))
+    s = M.summarize_patterns(scores)
+    assert s["panel_acc"] == 1.0 and s["edge_acc"] == 1.0 and s["panel_iou"] > 0.99, s
+    assert s["stitch_acc"] >= 0.93, s
+
+
+def test_reorder_restores_scrambled_stretches(shirt):
+    """Stretches of a real loop scrambled the ways a region ring goes wrong (a piece run backwards, two pieces
+    swapped, two sides interleaved) are put back exactly by the local re-ordering, and a right loop is left
+    alone."""
+    from gp_data.pattern.loops import Loops, panel_loops, reorder
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
+
+    g, _, layout, parts = shirt
+    uv, labels, regions, s, _ = _panels(parts.uv.astype(np.float64), parts.xyz.astype(np.float64), parts.boundary,
+                                        DEFAULT_VECTORIZE)
+    lp = panel_loops(regions, uv, parts.boundary, labels, s)
+    assert np.array_equal(reorder(lp, uv, s).idx, lp.idx)
+    k = int(np.argmax(np.diff(lp.start)))
+    a = int(lp.start[k]) + 10
+    for scramble in (lambda x: x[::-1], lambda x: np.r_[x[4:], x[:4][::-1]], lambda x: np.r_[x[0::2], x[1::2]]):
+        idx = lp.idx.copy()
+        idx[a:a + 8] = scramble(idx[a:a + 8])
+        assert not np.array_equal(idx, lp.idx)
+        assert np.array_equal(reorder(Loops(idx, lp.loop, lp.start), uv, s).idx, lp.idx)
+
+
+def test_arc_factor_turns_circle_chords_into_arcs():
+    """On a circle sampled at equal arcs, chord x arc factor is the arc length exactly; a corner's turning is not
+    taken for curvature (the segments beside it keep the factor of their other end)."""
+    from gp_data.pattern.loops import _arc_factor, turning
+
+    n, r = 24, 5.0
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    p = r * np.c_[np.cos(t), np.sin(t)]
+    nxt, prv = np.roll(np.arange(n), -1), np.roll(np.arange(n), 1)
+    ang = turning(p, prv, nxt)
+    chord = np.linalg.norm(p[nxt] - p, axis=1)
+    corner = np.zeros(n, dtype=bool)
+    assert np.allclose(chord * _arc_factor(ang, corner, nxt), r * 2 * np.pi / n, rtol=1e-12)
+    corner[3] = True
+    ang2 = ang.copy()
+    ang2[3] = 90.0
+    f = _arc_factor(ang2, corner, nxt)
+    assert np.allclose(f * chord, r * 2 * np.pi / n, rtol=1e-12)

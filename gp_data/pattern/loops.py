@@ -106,18 +106,23 @@ def _permutations(n: int) -> np.ndarray:
     return np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
 
 
+def path_costs(q: np.ndarray, spacing: float) -> np.ndarray:
+    """(...,) cost of polylines q (..., k, 2): their total turning (radians) plus 0.1 x their length in
+    spacings (to break ties). An outline runs straight along its edges and turns at a few corners; a wrong
+    order zigzags, turns back or jumps, and costs more."""
+    d = np.diff(q, axis=-2)
+    u, w = d[..., :-1, :], d[..., 1:, :]
+    turn = np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=-1))).sum(axis=-1)
+    return turn + 0.1 * np.linalg.norm(d, axis=-1).sum(axis=-1) / spacing
+
+
 def _straightest_path(a0, a, b, b1, pts: np.ndarray, spacing: float) -> np.ndarray:
-    """(m,) order of pts on the path a0 -> a -> pts -> b -> b1 with the least turning (radians, plus 0.1 x its
-    length in spacings to break ties), exact over all orders (m <= _MAX_EXACT). An outline runs straight
-    along its edges and turns at a few corners; a wrong order zigzags."""
+    """(m,) order of pts on the path a0 -> a -> pts -> b -> b1 of least :func:`path_costs`, exact over all
+    orders (m <= _MAX_EXACT)."""
     perm = _permutations(len(pts))
     q = np.concatenate([np.broadcast_to(np.stack([a0, a]), (len(perm), 2, 2)), pts[perm],
                         np.broadcast_to(np.stack([b, b1]), (len(perm), 2, 2))], axis=1)  # (P, m + 4, 2)
-    d = np.diff(q, axis=1)
-    u, w = d[:, :-1], d[:, 1:]
-    turn = np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=2))).sum(axis=1)
-    cost = turn + 0.1 * np.linalg.norm(d, axis=2).sum(axis=1) / spacing
-    return perm[int(np.argmin(cost))]
+    return perm[int(np.argmin(path_costs(q, spacing)))]
 
 
 def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:
@@ -170,9 +175,115 @@ def untangle(lp: Loops, uv: np.ndarray, rounds: int = 3) -> Loops:
     return Loops(idx, lp.loop, lp.start)
 
 
+# Local re-ordering (:func:`reorder`): the window of loop positions re-solved around a suspect position, the
+# turning angle (degrees) and the link length (x spacing) that make a position suspect, the rounds, and the
+# share of suspect positions above which a loop is left as it is.
+REORDER_WINDOW = 14
+SUSPECT_TURN_DEG = 30.0
+SUSPECT_LINK = 1.3
+REORDER_ROUNDS = 6
+MAX_SUSPECT_SHARE = 0.25
+
+
+@lru_cache(maxsize=2)
+def _block_moves(w: int) -> np.ndarray:
+    """(n, w) int64 orders of a window of w loop positions: the identity first, then every exchange of two
+    adjacent blocks B = [i, j), C = [j, k) (C before B), each block kept or reversed; an empty C with B
+    reversed is a plain reversal (2-opt), a one-position C a move (or-opt)."""
+    ar = np.arange(w)
+    out = [ar]
+    for i, j, k in itertools.combinations_with_replacement(range(w + 1), 3):
+        if j == i:
+            continue
+        b, c = ar[i:j], ar[j:k]
+        for rb, rc in itertools.product((False, True), repeat=2):
+            if (k == j and (rc or not rb)) or (rc and k - j == 1):
+                continue
+            out.append(np.concatenate([ar[:i], c[::-1] if rc else c, b[::-1] if rb else b, ar[k:]]))
+    moves = np.unique(np.asarray(out[1:]), axis=0)
+    return np.vstack([ar, moves[(moves != ar).any(axis=1)]])
+
+
+def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WINDOW,
+            rounds: int = REORDER_ROUNDS) -> Loops:
+    """Re-solve each loop locally where its order is suspect: around every position that turns by more than
+    ``SUSPECT_TURN_DEG`` or links to the next by more than ``SUSPECT_LINK`` x spacing, the window of
+    ``window`` positions takes the block exchange (:func:`_block_moves`) of least :func:`path_costs`, with two
+    fixed positions on each side. Non-overlapping improvements at once, a few rounds. Loops shorter than the
+    window plus four, and loops suspect at more than ``MAX_SUSPECT_SHARE`` of their positions, are left as
+    they are.
+
+    Where a panel is thinner than about the spacing (a dart near its tip, a strap, a slit) the region's ring
+    interleaves the two sides or runs a piece backwards; the block exchanges undo that (measured in
+    docs/patterns.md).
+    """
+    idx = lp.idx.copy()
+    mv = _block_moves(window)
+    size = np.diff(lp.start)
+    todo = np.ones(len(idx), dtype=bool)
+    for _ in range(rounds):
+        cur = Loops(idx, lp.loop, lp.start)
+        p = uv[idx]
+        prv, nxt = cur.prv, cur.nxt
+        ang = turning(p, prv, nxt)
+        link = np.linalg.norm(p[nxt] - p, axis=1)
+        steady = np.abs(link - link[prv]) <= 0.05 * np.maximum(link, link[prv])  # chords agree at a position
+        clean = steady[prv] & steady[nxt] & (ang[prv] < 10) & (ang[nxt] < 10)  # a corner between two regular runs
+        sus = (((ang > SUSPECT_TURN_DEG) & ~clean) | (link > SUSPECT_LINK * spacing)) & todo
+        sus &= size[lp.loop] >= window + 4
+        # a loop suspect almost everywhere is wrong as a whole (long slits the ring crosses): local exchanges
+        # would only churn through it, at a cost that grows with its length
+        share = np.bincount(lp.loop, weights=sus, minlength=len(size)) / np.maximum(size, 1)
+        sus &= share[lp.loop] <= MAX_SUSPECT_SHARE
+        t = np.repeat(np.flatnonzero(sus), 3)
+        if not len(t):
+            break
+        off = np.tile([window // 2, window // 4, 3 * window // 4], len(t) // 3)
+        pos = _around(lp, t, np.arange(-2, window + 2)[None] - off[:, None])  # (W, window + 4)
+        best, gain = _best_moves(uv[idx[pos]], mv, spacing)
+        used = np.zeros(len(idx), dtype=bool)
+        todo[:] = False
+        for wi in np.argsort(-gain, kind="stable"):
+            if gain[wi] <= 1e-6:
+                break
+            inner = pos[wi, 2:-2]
+            if used[pos[wi]].any():
+                continue
+            idx[inner] = idx[inner][mv[best[wi]]]
+            used[pos[wi]] = True
+            todo[_around(lp, inner[:1], np.arange(-window, 2 * window))] = True  # look again around what changed
+        if not used.any():
+            break
+    return Loops(idx, lp.loop, lp.start)
+
+
+def _around(lp: Loops, at: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(len(at), k) loop positions at + offsets (offsets (k,) or (len(at), k)), wrapping inside the loop of
+    each position ``at``."""
+    s0 = lp.start[lp.loop[at]][:, None]
+    m = np.diff(lp.start)[lp.loop[at]][:, None]
+    return s0 + (at[:, None] - s0 + offsets) % m
+
+
+def _best_moves(q: np.ndarray, mv: np.ndarray, spacing: float, chunk: int = 24):
+    """For windows q (W, w + 4, 2): the index into ``mv`` of each window's cheapest order and its gain over
+    the identity (in chunks of windows: W x moves x (w + 4) points at once would be large)."""
+    best, gain = np.zeros(len(q), dtype=np.int64), np.zeros(len(q))
+    for c in range(0, len(q), chunk):
+        w = q[c:c + chunk]
+        inner = w[:, 2:-2][:, mv]  # (c, n, w, 2)
+        seqs = np.concatenate([np.broadcast_to(w[:, None, :2], inner.shape[:2] + (2, 2)), inner,
+                               np.broadcast_to(w[:, None, -2:], inner.shape[:2] + (2, 2))], axis=2)
+        cost = path_costs(seqs, spacing)
+        best[c:c + chunk] = np.argmin(cost, axis=1)
+        gain[c:c + chunk] = cost[:, 0] - cost[np.arange(len(w)), best[c:c + chunk]]
+    return best, gain
+
+
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
     """The outline loop of every recovered panel: its region's exterior ring completed with the
-    panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`."""
+    panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle` and
+    :func:`reorder`."""
     tree = cKDTree(uv)
     loops = []
     for k, r in enumerate(regions):
@@ -182,7 +293,7 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
     lp = Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
                np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
-    return untangle(lp, uv)
+    return reorder(untangle(lp, uv), uv, spacing)
 
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
@@ -209,11 +320,29 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     if not spacing_steps:
         return corner
     ch = np.linalg.norm(p[nxt] - p, axis=1)
-    before = ch[prv]
-    jump = np.abs(before - ch) / np.maximum(np.maximum(before, ch), 1e-12)
-    step = (jump > config.step_sure) | (
-        (jump > config.step_tol) & (jump > config.step_ratio * np.maximum(jump[prv], jump[nxt])))
+    jump = _change(ch, prv)
+    # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
+    sure = _change(ch * _arc_factor(ang, corner, nxt), prv) > config.step_sure
+    step = sure | ((jump > config.step_tol) & (jump > config.step_ratio * np.maximum(jump[prv], jump[nxt])))
     return corner | step
+
+
+def _change(x: np.ndarray, prv: np.ndarray) -> np.ndarray:
+    """(L,) relative change of a per-segment length at each position (from the segment before to the one after)."""
+    return np.abs(x[prv] - x) / np.maximum(np.maximum(x[prv], x), 1e-12)
+
+
+def _arc_factor(ang: np.ndarray, corner: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """(L,) arc length / chord of each loop segment (position -> next) on a curve sampled at equal arc length.
+
+    A circle sampled at equal arcs turns by the arcs' central angle phi at every sample and its chords are
+    2 R sin(phi / 2) for arcs R phi: on tight curves (hoods, crotches) chords shrink with the curvature by
+    about phi^2 / 24 (1% at 30 degrees a step), enough to look like a spacing step. phi of a segment is the
+    mean turning of its two ends, a corner's turning left out (it is not curvature)."""
+    a = np.radians(np.where(corner, 0.0, ang))
+    n = (~corner).astype(np.float64) + (~corner[nxt])
+    half = np.maximum(0.5 * (a + a[nxt]) / np.maximum(n, 1.0), 1e-9)
+    return half / np.sin(half)
 
 
 def seam_pairs(lp: Loops, uv: np.ndarray, xyz: np.ndarray, tol: float, spacing: float):

@@ -264,12 +264,36 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         chain = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
         if chain is None or len(chain) < 2 or size[chain].sum() < min_cover * (n - 1):
             continue
-        if any(np.mean(partner[interior(int(r))] == e) < 0.25 for r in runs[chain]):
-            continue  # each partner must see this edge as its own nearest too (a quarter of its particles)
+        x = interior(e)
+        near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges before and after it
+        if not _mutual(near, runs[chain], interior, pos, p, lo, edge_of):
+            continue  # each partner must see this edge as its own nearest too
         k0 = lp.loop[first[e]]
         cut = np.cumsum(segments[runs[chain]])[:-1]
         out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
     return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
+
+
+def _mutual(near: np.ndarray, chain: np.ndarray, interior, pos: np.ndarray, p: np.ndarray, lo: np.ndarray,
+            edge_of: np.ndarray) -> bool:
+    """Each partner of a chain sees the edge (or an edge beside it: a stretch's end is uncertain by about a
+    particle on a rigid placement) as its own particles' nearest free edge, for a quarter of them at least,
+    the partners' own panels left out: the two halves of a split torso touch each other, and each would
+    otherwise see the other first.
+
+    near : the edge and its neighbours; chain : partner edges; interior : edge -> its interior loop
+    positions; pos : (f,) sorted free loop positions, p : (f, 3) their z-scaled positions, lo : (f,) loops
+    """
+    inner = [interior(int(r)) for r in chain.tolist()]
+    rest = np.flatnonzero(~np.isin(lo, lo[np.searchsorted(pos, [x[0] for x in inner])]))
+    if not len(rest):
+        return False
+    tree = cKDTree(p[rest])
+    for x in inner:
+        _, j = tree.query(p[np.searchsorted(pos, x)])
+        if np.mean(np.isin(edge_of[pos[rest[j]]], near)) < 0.25:
+            return False
+    return True
 
 
 def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: np.ndarray, n: int):

@@ -75,7 +75,7 @@ class VectorizeConfig:
     spike_deg: float = 8.0
     step_tol: float = 1e-3
     step_ratio: float = 3.0
-    step_sure: float = 1e-2
+    step_sure: float = 2e-2
     coincide: float = 0.05
     rigid_share: float = 0.22
     fit_tol: float = 0.03
