@@ -319,7 +319,13 @@ def signed_area(panel: Panel) -> float:
     counter-clockwise; cached on the panel."""
     cache = _panel_cache(panel, "_area")
     if "signed" not in cache:
-        cache["signed"] = sum(edge_area_term(panel, i) for i in range(len(panel.edges)))
+        # straight edges' shoelace terms all at once (edge_area_term's arithmetic), summed in
+        # edge order with the others, as ``sum`` of the per-edge terms would
+        s = panel.vertices[[e.start for e in panel.edges]]
+        e = panel.vertices[[e.end for e in panel.edges]]
+        shoelace = (0.5 * (s[:, 0] * e[:, 1] - s[:, 1] * e[:, 0])).tolist()
+        cache["signed"] = sum(shoelace[i] if edge.kind not in _CURVED else edge_area_term(panel, i)
+                              for i, edge in enumerate(panel.edges))
     return cache["signed"]
 
 
