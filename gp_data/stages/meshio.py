@@ -90,6 +90,8 @@ def _uv_vertex(faces: np.ndarray, face_uv: np.ndarray, n_uv: int, path) -> np.nd
 
 
 def _check_finite(a: np.ndarray, what: str, path, line_of_row=None) -> None:
+    if np.isfinite(a).all():  # the usual case, in one flat pass (a reduction over rows of 2-3 is slow)
+        return
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         row = int(np.argmax(bad))
@@ -530,9 +532,9 @@ def _reweld(split_positions: np.ndarray, uv: np.ndarray, face_uv: np.ndarray, re
     w = reference.uv_vertex[used]
     pos = np.zeros((reference.n_vertices, 3), dtype=np.float32)
     pos[w] = split_positions[used]
-    bad = (pos[w] != split_positions[used]).any(axis=1)
-    if bad.any():
-        row = int(np.flatnonzero(used)[np.argmax(bad)])
+    differs = pos[w] != split_positions[used]
+    if differs.any():  # rows only then (a reduction over rows of 3 is slow)
+        row = int(np.flatnonzero(used)[np.argmax(differs.any(axis=1))])
         raise _err("vertex_count_mismatch", f"seam copies of welded vertex {int(reference.uv_vertex[row])} are "
                    "at different positions", path, f"vertex {row}")
     vertices = pos.astype(np.float64)
