@@ -134,7 +134,7 @@ def _panel_rows(box: meshio.Mesh, face_panel: np.ndarray, n_panels: int):
     row_panel[fu] = face_panel[:, None]
     used = np.flatnonzero(row_panel >= 0)
     key = row_panel[used] * max(box.n_vertices, 1) + box.uv_vertex[used]  # (panel, welded vertex)
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(_small(key), kind="stable")
     sk = key[order]
     if (sk[1:] == sk[:-1]).any():  # a welded vertex with two rows in one panel: its uv decides
         uv = box.uv[used]
@@ -143,9 +143,15 @@ def _panel_rows(box: meshio.Mesh, face_panel: np.ndarray, n_panels: int):
     row_bounds = np.searchsorted(row_panel[rows], np.arange(n_panels + 1))
     local = np.empty(box.uv.shape[0], dtype=np.int64)
     local[rows] = np.arange(rows.size) - np.repeat(row_bounds[:-1], np.diff(row_bounds))
-    order = np.argsort(face_panel, kind="stable")
+    order = np.argsort(_small(face_panel), kind="stable")
     face_bounds = np.searchsorted(face_panel[order], np.arange(n_panels + 1))
     return rows, row_bounds, local[fu[order]], face_bounds
+
+
+def _small(key: np.ndarray) -> np.ndarray:
+    """``key`` (non-negative int64) as uint16 when it fits: numpy's stable sort of 16-bit keys is a
+    radix sort (several times faster), and the same stable order."""
+    return key.astype(np.uint16) if key.size and 0 <= key.min() and key.max() < 2**16 else key
 
 
 def _panel_mesh(panel: Panel, rows: np.ndarray, faces: np.ndarray, box: meshio.Mesh, xyz_source: meshio.Mesh,
