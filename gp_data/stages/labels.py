@@ -64,18 +64,20 @@ def read_segmentation(path: str | Path) -> Segmentation:
         lines.pop()
     if not lines:
         raise GarmentError("segmentation_mismatch", "segmentation file is empty", file=str(path))
-    # np.unique on the label strings keeps the work in C; labels are re-ordered by first use.
-    arr = np.array(lines)
-    uniq, first, inv = np.unique(arr, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty(order.size, dtype=np.int32)
-    rank[order] = np.arange(order.size, dtype=np.int32)
-    labels = tuple(str(uniq[k]).strip() for k in order)
+    if "\x00" in text:  # the labels are the lines as numpy strings hold them: trailing NULs dropped
+        lines = [ln.rstrip("\x00") for ln in lines]
+    # distinct lines in order of first use (a dict keeps insertion order), each line's number
+    # among them: C loops over the lines, ~3x faster than np.unique on the strings
+    number = dict.fromkeys(lines)
+    for k, key in enumerate(number):
+        number[key] = k
+    index = np.fromiter(map(number.__getitem__, lines), dtype=np.int32, count=len(lines))
+    labels = tuple(key.strip() for key in number)
     stitches = []
-    for j, lab in enumerate(labels):
-        line = int(first[order[j]]) + 1
+    for lab, key in zip(labels, number):
         if not lab:
-            raise GarmentError("segmentation_mismatch", "empty label", file=str(path), field=f"line {line}")
+            raise GarmentError("segmentation_mismatch", "empty label", file=str(path),
+                               field=f"line {lines.index(key) + 1}")  # the label's first line
         if lab.startswith("stitch_"):
             try:
                 ids = tuple(int(p.strip()[len("stitch_"):]) for p in lab.split(","))
@@ -83,11 +85,10 @@ def read_segmentation(path: str | Path) -> Segmentation:
                     raise ValueError
             except ValueError:
                 raise GarmentError("segmentation_mismatch", f"malformed stitch label {lab!r}", file=str(path),
-                                   field=f"line {line}") from None
+                                   field=f"line {lines.index(key) + 1}") from None
             stitches.append(ids)
         else:
             stitches.append(())
-    index = rank[inv.reshape(-1)]
     freeze(index)
     return Segmentation(labels, index, tuple(stitches), str(path))
 
