@@ -70,15 +70,20 @@ def assign_panels(box: meshio.Mesh, seg: Segmentation, panel_of_label: np.ndarra
     comp = geometry.connected_components(box.uv.shape[0], fu.ravel(), fu[:, [1, 2, 0]].ravel())
     # Compact component ids over the texture rows that faces use.
     used = np.flatnonzero(box.uv_vertex >= 0)
-    comp_ids, comp_used = np.unique(comp[used], return_inverse=True)
-    n_comp = comp_ids.size
+    # np.unique's sorted ids and inverse, by marking: the labels are small dense integers
+    present = np.zeros(box.uv.shape[0], dtype=bool)
+    present[comp[used]] = True
+    compact = np.cumsum(present) - 1  # component label -> its rank among the used ones
+    n_comp = int(present.sum())
+    comp_used = compact[comp[used]]
     lab = seg.index[box.uv_vertex[used]].astype(np.int64)
     panel = panel_of_label[lab]
     named = panel >= 0  # non-seam texture rows
-    pairs = np.unique(comp_used[named] * len(pattern.panels) + panel[named])
+    pairs = np.flatnonzero(np.bincount(comp_used[named] * len(pattern.panels) + panel[named],
+                                       minlength=1))  # the distinct (component, panel), sorted
     pc, pp = pairs // len(pattern.panels), pairs % len(pattern.panels)
     count = np.bincount(pc, minlength=n_comp)
-    face_comp = np.searchsorted(comp_ids, comp[fu[:, 0]])
+    face_comp = compact[comp[fu[:, 0]]]
     comp_panel = np.full(n_comp, -1, dtype=np.int64)
     comp_panel[pc[count[pc] == 1]] = pp[count[pc] == 1]
     for c in np.flatnonzero(count == 0):
