@@ -108,12 +108,12 @@ def nearest_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, p_group: np.nd
     """Exact nearest of the segments a[j] -> b[j] to every point (of the same group).
 
     Each segment is listed on a uniform grid (:class:`gp_data.grid.GroupGrid`, one per group,
-    cells of side 2 h) under its bounding box grown by ``h`` (about the median segment length); a
-    point is measured against the segments of its cell. Every segment within ``h`` of the point is
-    among them, so a nearest distance <= h is exact; the few points farther than ``h`` from
-    every candidate are measured against all segments of their group (in blocks of ~1M
-    pairs). Ties go to the smaller segment index. (Any h > 0 gives the same results: it only
-    decides which segments are candidates.)
+    cells of side 2 h) under its bounding box grown by ``h``; a point is measured against the
+    segments of its cell. Every segment within ``h`` of the point is among them, so a nearest
+    distance <= h is exact. h is half the median segment length, then, for the points farther
+    than that from every candidate, the median length; the few points left are measured against
+    all segments of their group (in blocks of ~1M pairs). Ties go to the smaller segment index.
+    (Any h gives the same results: it only decides which segments are candidates.)
 
     Parameters
     ----------
@@ -140,25 +140,23 @@ def _nearest(p, a, b, p_group, s_group, n_groups: int, with_segment: bool):
     seg, t, dist = np.zeros(n, dtype=np.int64), np.zeros(n), np.full(n, np.inf)
     if n == 0 or m == 0:
         return (seg, t, dist) if with_segment else (None, None, dist)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    d = b - a
+    d, box = b - a, (np.minimum(a, b), np.maximum(a, b))
     # per segment once, gathered per pair: the terms segment_projection computes per pair
     den = np.maximum(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1], 1e-300)
-    h = float(np.sqrt(np.partition(den, m // 2)[m // 2]))  # the median length (a partition, not np.median)
-    h = h if h > 1e-150 else 1.0
-    g = GroupGrid.cover(lo - h, hi + h, sg, n_groups, 2 * h)
-    h = max(h, g.cell / 2)
-    pi, sj = g.pairs(p, pg, *g.buckets(lo - h, hi + h, sg))  # same group by construction
-    tt, dd = _project(p[pi], a[sj], d[sj], den[sj])
-    if with_segment:
-        best = first_per_group(pi, dd, sj, n)
-        seg[pi[best]], t[pi[best]], dist[pi[best]] = sj[best], tt[best], dd[best]
-    else:
-        np.minimum.at(dist, pi, dd)
-    far = np.flatnonzero(~(dist <= h))
-    for grp in np.unique(pg[far]).tolist():  # not settled by the grid: every segment of the group
+    med = float(np.sqrt(np.partition(den, m // 2)[m // 2]))  # the median length (a partition)
+    med = med if med > 1e-150 else 1.0
+    # Two grids: one for h = half the median length first (~40 % fewer candidates than the
+    # median; the polylines compared on the build path are ~0.03 cm apart), then one for the
+    # median length for the points it did not settle, then all segments of their group.
+    todo = np.arange(n)
+    for h in (0.5 * med, med):
+        h = _grid_pass(p, todo, a, d, den, box, (pg, sg, n_groups), h, with_segment, (seg, t, dist))
+        todo = todo[~(dist[todo] <= h)]
+        if not todo.size:
+            break
+    for grp in np.unique(pg[todo]).tolist():  # not settled by the grids: every segment of the group
         segs = np.flatnonzero(sg == grp)
-        pts = far[pg[far] == grp]
+        pts = todo[pg[todo] == grp]
         if segs.size == 0:
             continue
         block = max(1, 2**20 // segs.size)
@@ -169,6 +167,28 @@ def _nearest(p, a, b, p_group, s_group, n_groups: int, with_segment: bool):
             r = np.arange(idx.size)
             seg[idx], t[idx], dist[idx] = segs[j], tt[r, j], dd[r, j]
     return (seg, t, dist) if with_segment else (None, None, dist)
+
+
+def _grid_pass(p, idx, a, d, den, box, groups, h: float, with_segment: bool, out) -> float:
+    """Nearest segment of each point ``p[idx]`` among those of its cell on a grid for distance
+    ``h`` (segment boxes ``box`` = (lo, hi) grown by h, cells of 2 h): exact where the distance
+    is <= h. ``groups`` = (point groups, segment groups, n_groups). Writes ``out`` = (seg, t,
+    dist) at ``idx`` (dist inf without a candidate); returns the h used (larger when the grid's
+    cell limit coarsened it)."""
+    seg, t, dist = out
+    (lo, hi), (pg, sg, n_groups) = box, groups
+    g = GroupGrid.cover(lo - h, hi + h, sg, n_groups, 2 * h)
+    h = max(h, g.cell / 2)
+    qi, sj = g.pairs(p[idx], pg[idx], *g.buckets(lo - h, hi + h, sg))  # same group by construction
+    pi = idx[qi]
+    tt, dd = _project(p[pi], a[sj], d[sj], den[sj])
+    dist[idx] = np.inf
+    if with_segment:
+        best = first_per_group(qi, dd, sj, idx.size)
+        seg[pi[best]], t[pi[best]], dist[pi[best]] = sj[best], tt[best], dd[best]
+    else:
+        np.minimum.at(dist, pi, dd)
+    return h
 
 
 def points_to_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -322,10 +322,10 @@ def _parse_edge(raw: dict, verts: np.ndarray, source: str, where: list, rel: boo
     curv = raw.get("curvature")
     label = raw.get("label")
     label = None if label in (None, "") else str(label)
-    cpath = _json_path(where + ["curvature"])
-    conv = (lambda p: _rel_to_abs(s, e, p)) if rel else (lambda p: np.asarray(p, dtype=np.float64).reshape(-1, 2))
     if curv is None:
         return Edge(i, j, "straight", np.zeros((0, 2)), None, label)
+    cpath = _json_path(where + ["curvature"])
+    conv = (lambda p: _rel_to_abs(s, e, p)) if rel else (lambda p: np.asarray(p, dtype=np.float64).reshape(-1, 2))
     if isinstance(curv, list):  # old data: a bare quadratic control point
         if len(curv) != 2:
             raise GarmentError("unknown_curvature", f"bare-list curvature must be [a, b], got {curv}", source, cpath)
