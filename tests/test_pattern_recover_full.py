@@ -305,6 +305,10 @@ def test_reorder_restores_scrambled_stretches(shirt):
         idx[a:a + 8] = scramble(idx[a:a + 8])
         assert not np.array_equal(idx, lp.idx)
         assert np.array_equal(reorder(Loops(idx, lp.loop, lp.start), uv, s).idx, lp.idx)
+    # one particle taken far along the loop (a dart tip the ring gave to a nearby edge): put back
+    idx = lp.idx.copy()
+    idx[a:a + 41] = np.r_[idx[a + 1:a + 41], idx[a]]
+    assert np.array_equal(reorder(Loops(idx, lp.loop, lp.start), uv, s).idx, lp.idx)
 
 
 def test_arc_factor_turns_circle_chords_into_arcs():

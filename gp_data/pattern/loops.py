@@ -209,7 +209,8 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
     """Re-solve each loop locally where its order is suspect: around every position that turns by more than
     ``SUSPECT_TURN_DEG`` or links to the next by more than ``SUSPECT_LINK`` x spacing, the window of
     ``window`` positions takes the block exchange (:func:`_block_moves`) of least :func:`path_costs`, with two
-    fixed positions on each side. Non-overlapping improvements at once, a few rounds. Loops shorter than the
+    fixed positions on each side. Non-overlapping improvements at once, then per loop the best move of one
+    suspect position anywhere in its loop (:func:`_relocate`), a few rounds. Loops shorter than the
     window plus four, and loops suspect at more than ``MAX_SUSPECT_SHARE`` of their positions, are left as
     they are.
 
@@ -252,9 +253,56 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
             idx[inner] = idx[inner][mv[best[wi]]]
             used[pos[wi]] = True
             todo[_around(lp, inner[:1], np.arange(-window, 2 * window))] = True  # look again around what changed
-        if not used.any():
+        moved = _relocate(idx, lp, uv, spacing, sus & ~used)
+        todo[moved] = True
+        if not used.any() and not moved.any():
             break
     return Loops(idx, lp.loop, lp.start)
+
+
+def _turn(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(...,) turning (radians) at b of the polylines a -> b -> c (points (..., 2))."""
+    u, w = b - a, c - b
+    return np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=-1)))
+
+
+def _relocate(idx: np.ndarray, lp: Loops, uv: np.ndarray, spacing: float, sus: np.ndarray) -> np.ndarray:
+    """Move single suspect positions anywhere in their loop where that lowers :func:`path_costs` (a dart tip
+    the ring took to a nearby edge it does not belong to, far along the loop from its own sides): per loop the
+    best such move, ``idx`` changed in place. Returns (L,) bool, the positions around each move."""
+    out = np.zeros(len(idx), dtype=bool)
+    wl = 0.1 / spacing
+    for k in np.unique(lp.loop[sus]).tolist():  # Python loop over loops with a suspect position
+        a, c = int(lp.start[k]), int(lp.start[k + 1])
+        m = c - a
+        if m < 6:
+            continue
+        p = uv[idx[a:c]]
+        r = np.arange(m)
+        best = (-1e-6, -1, -1)
+        for i in np.flatnonzero(sus[a:c]).tolist():
+            pp, pv, nx, nn = p[(i - 2) % m], p[(i - 1) % m], p[(i + 1) % m], p[(i + 2) % m]
+            gain_out = (_turn(pp, pv, p[i]) + _turn(pv, p[i], nx) + _turn(p[i], nx, nn)
+                        + wl * (np.linalg.norm(p[i] - pv) + np.linalg.norm(nx - p[i]))
+                        - _turn(pp, pv, nx) - _turn(pv, nx, nn) - wl * np.linalg.norm(nx - pv))
+            # gaps (j, j + 1) whose cost terms do not share a turning with the removal's: j = i + 2 .. i - 3
+            j = r[((r - i) % m >= 2) & ((r - i) % m <= m - 3)]
+            q0, q1, q2, q3 = p[(j - 1) % m], p[j], p[(j + 1) % m], p[(j + 2) % m]
+            x = np.broadcast_to(p[i], q1.shape)
+            cost_in = (_turn(q0, q1, x) + _turn(q1, x, q2) + _turn(x, q2, q3)
+                       + wl * (np.linalg.norm(x - q1, axis=1) + np.linalg.norm(q2 - x, axis=1))
+                       - _turn(q0, q1, q2) - _turn(q1, q2, q3) - wl * np.linalg.norm(q2 - q1, axis=1))
+            t = int(np.argmin(cost_in))
+            if cost_in[t] - gain_out < best[0]:
+                best = (cost_in[t] - gain_out, i, int(j[t]))
+        if best[1] < 0:
+            continue
+        _, i, j = best
+        order = np.delete(r, i)
+        at = int(np.flatnonzero(order == j)[0]) + 1
+        idx[a:c] = idx[a:c][np.insert(order, at, i)]
+        out[a + ((np.r_[i, at][:, None] + np.arange(-3, 4)) % m).ravel()] = True
+    return out
 
 
 def _around(lp: Loops, at: np.ndarray, offsets: np.ndarray) -> np.ndarray:
