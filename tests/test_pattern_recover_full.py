@@ -329,3 +329,31 @@ def test_arc_factor_turns_circle_chords_into_arcs():
     ang2[3] = 90.0
     f = _arc_factor(ang2, corner, nxt)
     assert np.allclose(f * chord, r * 2 * np.pi / n, rtol=1e-12)
+
+
+def test_strand_cycle_orders_shuffled_outlines():
+    """From the boundary particles alone, shuffled, the regular triples of gp_data's even sampling give back
+    every loop of the five shipped drapes exactly (the order recovery keeps, counter-clockwise); two separate
+    outlines are not one cycle (None)."""
+    from gp_data.pattern.loops import panel_loops
+    from gp_data.pattern.strands import strand_cycle
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
+
+    rng = np.random.default_rng(0)
+    n = 0
+    for folder in sorted((DATA / "sim").iterdir()):
+        _, _, _, parts = garment_particles(folder)
+        uv, labels, regions, s, _ = _panels(parts.uv.astype(np.float64), parts.xyz.astype(np.float64),
+                                            parts.boundary, DEFAULT_VECTORIZE)
+        lp = panel_loops(regions, uv, parts.boundary, labels, s)
+        for k in range(len(lp.start) - 1):
+            ids = lp.idx[lp.start[k]:lp.start[k + 1]]
+            shuffled = ids[rng.permutation(len(ids))]
+            got = shuffled[strand_cycle(uv[shuffled], s)]
+            assert np.array_equal(np.roll(got, -int(np.flatnonzero(got == ids[0])[0])), ids), (folder.name, k)
+            n += 1
+    assert n == 39
+    t = np.linspace(0, 4, 41)[:-1]
+    square = np.c_[np.clip(t, 0, 1) - np.clip(t - 2, 0, 1), np.clip(t - 1, 0, 1) - np.clip(t - 3, 0, 1)] * 10
+    assert strand_cycle(square, 1.0) is not None
+    assert strand_cycle(np.vstack([square, square + 50]), 1.0) is None

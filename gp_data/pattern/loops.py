@@ -15,6 +15,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from gp_data.pattern.strands import strand_cycle
+
 
 @dataclass(frozen=True)
 class Loops:
@@ -328,10 +330,31 @@ def _best_moves(q: np.ndarray, mv: np.ndarray, spacing: float, chunk: int = 24):
     return best, gain
 
 
+def cycle_cost(q: np.ndarray, spacing: float) -> float:
+    """:func:`path_costs` of the closed outline q (m, 2): turning at every point, every link once."""
+    ext = np.vstack([q[-1:], q, q[:1]])
+    return float(path_costs(ext, spacing) - 0.1 * np.linalg.norm(q[0] - q[-1]) / spacing)
+
+
+def prefer_strands(lp: Loops, uv: np.ndarray, spacing: float) -> Loops:
+    """Each loop in the order of :func:`gp_data.pattern.strands.strand_cycle` where that order exists and
+    costs less (:func:`cycle_cost`), started at the loop's own first particle."""
+    idx = lp.idx.copy()
+    for k in range(len(lp.start) - 1):  # Python loop over loops
+        ids = idx[lp.start[k]:lp.start[k + 1]]
+        order = strand_cycle(uv[ids], spacing)
+        if order is None:
+            continue
+        cand = ids[order]
+        if cycle_cost(uv[cand], spacing) < cycle_cost(uv[ids], spacing) - 1e-6:
+            idx[lp.start[k]:lp.start[k + 1]] = np.roll(cand, -int(np.flatnonzero(order == 0)[0]))
+    return Loops(idx, lp.loop, lp.start)
+
+
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
     """The outline loop of every recovered panel: its region's exterior ring completed with the
-    panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle` and
-    :func:`reorder`."""
+    panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`,
+    :func:`reorder` and :func:`prefer_strands`."""
     tree = cKDTree(uv)
     loops = []
     for k, r in enumerate(regions):
@@ -341,7 +364,7 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
     lp = Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
                np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
-    return reorder(untangle(lp, uv), uv, spacing)
+    return prefer_strands(reorder(untangle(lp, uv), uv, spacing), uv, spacing)
 
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
