@@ -308,6 +308,7 @@ def load_yaml(data: bytes):
 _PLAIN = r"(?:[A-Za-z0-9_/\\]|\.[A-Za-z0-9]|-\.?[0-9])[A-Za-z0-9_./\\+-]*"
 _BLOCK_LINE = re.compile(rf"( *)(?:- ({_PLAIN})|({_PLAIN}):(?: ({_PLAIN}))?)")
 _SCALARS: dict = {}  # plain scalar text -> its value (PyYAML's resolver and constructor)
+_LINES: dict = {}  # line -> (indentation, item, key, value) of its _BLOCK_LINE match (most lines recur)
 
 
 class _Resolve(yaml.constructor.SafeConstructor, yaml.resolver.Resolver):
@@ -349,10 +350,16 @@ def _block_yaml(data: bytes):
     opened = None  # (mapping, key, indentation) of a ``key:`` line whose value starts on the next line
     try:
         for line in lines:
-            m = _BLOCK_LINE.fullmatch(line)
-            if m is None:
-                return _MISSING
-            ind, item, key, val = len(m.group(1)), m.group(2), m.group(3), m.group(4)
+            parsed = _LINES.get(line)
+            if parsed is None:
+                m = _BLOCK_LINE.fullmatch(line)
+                if m is None:
+                    return _MISSING
+                parsed = (len(m.group(1)), m.group(2), m.group(3), m.group(4))
+                if len(_LINES) > 1 << 14:
+                    _LINES.clear()
+                _LINES[line] = parsed
+            ind, item, key, val = parsed
             if opened is not None:
                 parent, pkey, pind = opened
                 opened = None
