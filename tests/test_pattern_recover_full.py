@@ -207,7 +207,7 @@ def test_rigid_pairs_on_true_patterns():
     (end vertices given) refuses almost none of the true stitches (2 of 135: a collar joined the wrong way round
     first, by its placed ends, leaves a torso shoulder no valid orientation) and costs the rule little."""
     from gp_data.config import DEFAULT
-    from gp_data.pattern.seams import _same_direction, _VertexMerge, loop_adjacency, pattern_edges, rigid_pairs
+    from gp_data.pattern.seams import same_direction, _VertexMerge, loop_adjacency, pattern_edges, rigid_pairs
     from gp_data.stages.remesh import spacing_for_density
 
     hit = {"z 1": 0, "z 0.3": 0, "valid": 0}
@@ -220,7 +220,7 @@ def test_rigid_pairs_on_true_patterns():
         # both sides of every stitch carry the same segment count, whatever their lengths
         assert (seg[stitched[:, 0]] == seg[stitched[:, 1]]).all()
         merge = _VertexMerge(ends, panel)
-        refused += sum(merge.add(a, b, _same_direction(pts[a], pts[b])) is None for a, b in stitched.tolist())
+        refused += sum(merge.add(a, b, same_direction(pts[a], pts[b])) is None for a, b in stitched.tolist())
         for case, z, v in (("z 1", 1.0, None), ("z 0.3", 0.3, None), ("valid", 0.3, ends)):
             got, same = rigid_pairs(seg, lens, pts, out, panel, loop_adjacency(panel), z_weight=z, ends=v)
             assert len(np.unique(got)) == got.size and len(same) == len(got)  # one-to-one
@@ -357,3 +357,27 @@ def test_strand_cycle_orders_shuffled_outlines():
     square = np.c_[np.clip(t, 0, 1) - np.clip(t - 2, 0, 1), np.clip(t - 1, 0, 1) - np.clip(t - 3, 0, 1)] * 10
     assert strand_cycle(square, 1.0) is not None
     assert strand_cycle(np.vstack([square, square + 50]), 1.0) is None
+
+
+def test_uncross_makes_loops_simple(shirt, tmp_path):
+    """A loop whose stretch runs backwards crosses itself; uncross puts it back exactly. The recovered patterns of
+    the shipped rigid specs are written and read back by our own spec parser (which refuses a self-intersecting
+    panel)."""
+    from gp_data.pattern.loops import Loops, panel_loops, uncross
+    from gp_data.pattern.tensor import write_specification
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
+
+    g, _, layout, parts = shirt
+    uv, labels, regions, s, _ = _panels(parts.uv.astype(np.float64), parts.xyz.astype(np.float64), parts.boundary,
+                                        DEFAULT_VECTORIZE)
+    lp = panel_loops(regions, uv, parts.boundary, labels, s)
+    k = int(np.argmax(np.diff(lp.start)))
+    a = int(lp.start[k]) + 5
+    idx = lp.idx.copy()
+    idx[a:a + 10] = idx[a:a + 10][::-1]
+    assert np.array_equal(uncross(Loops(idx, lp.loop, lp.start), uv).idx, lp.idx)
+    for folder in sorted((DATA / "specs").iterdir()):
+        g, _, _, parts = garment_particles(folder)
+        rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+        back = load_pattern(write_specification(rp.pattern, tmp_path / f"{g.name}_specification.json"))
+        assert len(back.panels) == len(rp.pattern.panels) and len(back.stitches) == len(rp.pattern.stitches)

@@ -351,10 +351,32 @@ def prefer_strands(lp: Loops, uv: np.ndarray, spacing: float) -> Loops:
     return Loops(idx, lp.loop, lp.start)
 
 
+def uncross(lp: Loops, uv: np.ndarray, rounds: int = 32) -> Loops:
+    """Each loop made simple: while two of its links cross, the stretch between them is reversed (a 2-opt
+    move: it shortens the loop, so it ends). A loop that crosses itself is wrong somewhere in any case, and
+    its panel would be refused by our spec parser and GarmentCode's mesher alike."""
+    idx = lp.idx.copy()
+    for k in range(len(lp.start) - 1):  # Python loop over loops, then over crossings
+        a, c = int(lp.start[k]), int(lp.start[k + 1])
+        m = c - a
+        for _ in range(rounds if m >= 4 else 0):
+            q = uv[idx[a:c]]
+            if shapely.LinearRing(q).is_simple:
+                break
+            links = shapely.linestrings(np.stack([q, np.roll(q, -1, axis=0)], axis=1))
+            i, j = shapely.STRtree(links).query(links, predicate="intersects")
+            apart = (i < j) & ((j - i) % m > 1) & ((i - j) % m > 1)
+            if not apart.any():
+                break
+            x, y = int(i[apart][0]), int(j[apart][0])
+            idx[a + x + 1:a + y + 1] = idx[a + x + 1:a + y + 1][::-1]
+    return Loops(idx, lp.loop, lp.start)
+
+
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
     """The outline loop of every recovered panel: its region's exterior ring completed with the
     panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`,
-    :func:`reorder` and :func:`prefer_strands`."""
+    :func:`reorder`, :func:`prefer_strands` and :func:`uncross`."""
     tree = cKDTree(uv)
     loops = []
     for k, r in enumerate(regions):
@@ -364,7 +386,7 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
     lp = Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
                np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
-    return prefer_strands(reorder(untangle(lp, uv), uv, spacing), uv, spacing)
+    return uncross(prefer_strands(reorder(untangle(lp, uv), uv, spacing), uv, spacing), uv)
 
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:

@@ -68,7 +68,8 @@ def loop_adjacency(loop: np.ndarray) -> np.ndarray:
 
 def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, outward: np.ndarray,
                 loop: np.ndarray, adjacent: np.ndarray, z_weight: float = 0.3,
-                dart_length: float = 0.02, ends: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                dart_length: float = 0.02, ends: np.ndarray | None = None,
+                seed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Edge pairs for a rigidly placed garment, each edge in at most one stitch, and their orientations.
 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
@@ -90,6 +91,8 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     ends : (e, 2) int64 vertex ids (start, end) of each edge, optional: then a pair GarmentCode's box mesher
         would refuse (an edge collapsing to one vertex, two vertices of one panel joined, :class:`_VertexMerge`)
         is passed over, and a pair whose placed ends give an invalid orientation is joined the other way
+    seed : (ends (q, 2, 2), loops (q, 2), same (q,)) of stitches already made (by coincidence), optional: the
+        validity starts from what they join (GarmentCode joins all stitches at once)
 
     Returns
     -------
@@ -116,13 +119,19 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     first = sorted(zip(r[keep].tolist(), s[keep].tolist()), key=lambda q: cost[q])
     a, b = np.nonzero(np.triu(ok, k=1))
     rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
-    merge = _VertexMerge(ends, loop) if ends is not None else None
+    merge = None
+    if ends is not None:
+        q_ends, q_loop, q_same = seed if seed is not None else (np.zeros((0, 2, 2), np.int64), np.zeros((0, 2), np.int64),
+                                                                 np.zeros(0, bool))
+        merge = _VertexMerge(np.vstack([ends, q_ends.reshape(-1, 2)]), np.r_[loop, q_loop.reshape(-1)])
+        for i, sm in enumerate(q_same.tolist()):  # what the coincident stitches join comes first
+            merge.add(e + 2 * i, e + 2 * i + 1, bool(sm))
     used = np.zeros(e, dtype=bool)
     out, same = [], []
     for x, y in first + rest:  # the assignment's pairs, then greedy over the candidate pairs left (edges)
         if used[x] or used[y]:
             continue
-        geo = _same_direction(samples[x], samples[y])
+        geo = same_direction(samples[x], samples[y])
         if merge is not None:
             geo = merge.add(x, y, geo)
             if geo is None:
@@ -134,7 +143,7 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
 
 
-def _same_direction(pa: np.ndarray, pb: np.ndarray) -> bool:
+def same_direction(pa: np.ndarray, pb: np.ndarray) -> bool:
     """Whether two placed edges (k, 3) run the same way: start near start and end near end."""
     (sa, ea), (sb, eb) = pa[[0, -1]], pb[[0, -1]]
     return bool(np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb))
@@ -205,7 +214,7 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
     same : the orientation when it is known otherwise (:func:`rigid_pairs`' choice), else from the ends
     """
     if same is None:
-        same = _same_direction(np.asarray(ends_a), np.asarray(ends_b))
+        same = same_direction(np.asarray(ends_a), np.asarray(ends_b))
     return bool(same) ^ (not outward_a) ^ (not outward_b)
 
 

@@ -36,7 +36,14 @@ from gp_data.pattern.recover import (
     recover_panels,
     recover_triangles,
 )
-from gp_data.pattern.seams import chain_splits, coincidence_pairs, loop_adjacency, right_wrong, rigid_pairs
+from gp_data.pattern.seams import (
+    chain_splits,
+    coincidence_pairs,
+    loop_adjacency,
+    right_wrong,
+    rigid_pairs,
+    same_direction,
+)
 from gp_data.pattern.tensor import faces_outward, write_specification
 from gp_data.records import Edge, Panel, Pattern, Stitch, freeze
 
@@ -303,7 +310,11 @@ def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool):
         length, samples, outward = _rigid_inputs(lp, ed, uv, xyz, free)
         adj = loop_adjacency(ed.loop)[np.ix_(free, free)]
         ends = np.stack([ed.first[free], ed.last[free]], axis=1)
-        got, s = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj, ends=ends)
+        ends_c = np.stack([ed.first[pairs], ed.last[pairs]], axis=2)  # (q, 2, 2) the coincident pairs' ends
+        placed = xyz[lp.idx[ends_c]]  # (q, 2, 2, 3)
+        same_c = np.array([same_direction(a, b) for a, b in zip(placed[:, 0], placed[:, 1])], dtype=bool)
+        got, s = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj, ends=ends,
+                             seed=(ends_c, ed.loop[pairs], same_c))
         got = free[got].reshape(-1, 2)
         same = {(int(a), int(c)): bool(x) for (a, c), x in zip(got.tolist(), s.tolist())}
         pairs = np.vstack([pairs, got])
