@@ -207,14 +207,14 @@ def _block_moves(w: int) -> np.ndarray:
 
 
 def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WINDOW,
-            rounds: int = REORDER_ROUNDS) -> Loops:
+            rounds: int = REORDER_ROUNDS, loops: np.ndarray | None = None) -> Loops:
     """Re-solve each loop locally where its order is suspect: around every position that turns by more than
     ``SUSPECT_TURN_DEG`` or links to the next by more than ``SUSPECT_LINK`` x spacing, the window of
     ``window`` positions takes the block exchange (:func:`_block_moves`) of least :func:`path_costs`, with two
     fixed positions on each side. Non-overlapping improvements at once, then per loop the best move of one
     suspect position anywhere in its loop (:func:`_relocate`), a few rounds. Loops shorter than the
     window plus four, and loops suspect at more than ``MAX_SUSPECT_SHARE`` of their positions, are left as
-    they are.
+    they are. ``loops``: only these loops (default all).
 
     Where a panel is thinner than about the spacing (a dart near its tip, a strap, a slit) the region's ring
     interleaves the two sides or runs a piece backwards; the block exchanges undo that (measured in
@@ -223,7 +223,7 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
     idx = lp.idx.copy()
     mv = _block_moves(window)
     size = np.diff(lp.start)
-    todo = np.ones(len(idx), dtype=bool)
+    todo = np.ones(len(idx), dtype=bool) if loops is None else np.isin(lp.loop, loops)
     for _ in range(rounds):
         cur = Loops(idx, lp.loop, lp.start)
         p = uv[idx]
@@ -238,11 +238,10 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
         # would only churn through it, at a cost that grows with its length
         share = np.bincount(lp.loop, weights=sus, minlength=len(size)) / np.maximum(size, 1)
         sus &= share[lp.loop] <= MAX_SUSPECT_SHARE
-        t = np.repeat(np.flatnonzero(sus), 3)
+        t = np.flatnonzero(sus)
         if not len(t):
             break
-        off = np.tile([window // 2, window // 4, 3 * window // 4], len(t) // 3)
-        pos = _around(lp, t, np.arange(-2, window + 2)[None] - off[:, None])  # (W, window + 4)
+        pos = _around(lp, t, np.arange(-2, window + 2) - window // 2)  # (W, window + 4), centred on each
         best, gain = _best_moves(uv[idx[pos]], mv, spacing)
         used = np.zeros(len(idx), dtype=bool)
         todo[:] = False
@@ -256,7 +255,7 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
             used[pos[wi]] = True
             todo[_around(lp, inner[:1], np.arange(-window, 2 * window))] = True  # look again around what changed
         moved = _relocate(idx, lp, uv, spacing, sus & ~used)
-        todo[moved] = True
+        todo |= np.isin(lp.loop, lp.loop[moved])  # one move a loop a round: its other suspects wait for the next
         if not used.any() and not moved.any():
             break
     return Loops(idx, lp.loop, lp.start)
@@ -376,7 +375,7 @@ def uncross(lp: Loops, uv: np.ndarray, rounds: int = 32) -> Loops:
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
     """The outline loop of every recovered panel: its region's exterior ring completed with the
     panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`,
-    :func:`reorder`, :func:`prefer_strands` and :func:`uncross`."""
+    :func:`reorder`, :func:`prefer_strands` and :func:`uncross` (the loops it changed re-ordered once more)."""
     tree = cKDTree(uv)
     loops = []
     for k, r in enumerate(regions):
@@ -386,7 +385,10 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
     lp = Loops(np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
                np.repeat(np.arange(len(loops)), sizes), np.r_[0, np.cumsum(sizes)])
-    return uncross(prefer_strands(reorder(untangle(lp, uv), uv, spacing), uv, spacing), uv)
+    lp = prefer_strands(reorder(untangle(lp, uv), uv, spacing), uv, spacing)
+    simple = uncross(lp, uv)
+    changed = np.unique(lp.loop[simple.idx != lp.idx])  # a 2-opt reversal can leave a point astray: polish those
+    return uncross(reorder(simple, uv, spacing, loops=changed), uv) if len(changed) else simple
 
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
