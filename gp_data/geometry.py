@@ -16,6 +16,12 @@ def cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
+def turn_angle(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(...,) unsigned angle (radians, 0..pi) by which direction u turns into direction w (2D vectors,
+    broadcast over leading axes): the turning of a polyline at a point with incoming u, outgoing w."""
+    return np.abs(np.arctan2(cross2(u, w), (u * w).sum(axis=-1)))
+
+
 def polygon_area(points: np.ndarray) -> float:
     """Shoelace area of a closed polygon (n, 2), first point not repeated: positive when
     counter-clockwise."""

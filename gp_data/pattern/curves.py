@@ -32,6 +32,17 @@ def _endpoints(panel: Panel, edge: Edge) -> tuple[np.ndarray, np.ndarray]:
     return panel.vertices[edge.start], panel.vertices[edge.end]
 
 
+def _edge_ends(panel: Panel) -> tuple[np.ndarray, np.ndarray]:
+    """(e, 2) start and (e, 2) end vertices of every edge (cm), read-only, cached on the panel."""
+    cache = _panel_cache(panel, "_edge_ends")
+    if "all" not in cache:
+        s = panel.vertices[[edge.start for edge in panel.edges]]
+        e = panel.vertices[[edge.end for edge in panel.edges]]
+        s.flags.writeable = e.flags.writeable = False
+        cache["all"] = (s, e)
+    return cache["all"]
+
+
 def _bezier(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Bernstein evaluation. ctrl (k+1, 2), t (m,) -> (m, 2)."""
     k = ctrl.shape[0] - 1
@@ -152,6 +163,7 @@ def _controls(panel: Panel, i: int) -> np.ndarray:
         edge = panel.edges[i]
         s, e = _endpoints(panel, edge)
         cache[i] = np.vstack([s, edge.controls, e])
+        cache[i].flags.writeable = False  # shared by every later call
     return cache[i]
 
 
@@ -171,6 +183,7 @@ def _arc_table(panel: Panel, i: int) -> np.ndarray:
     if i not in cache:
         p = _bezier(_controls(panel, i), _GRID)
         cache[i] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+        cache[i].flags.writeable = False  # shared by every later call
     return cache[i]
 
 
@@ -273,8 +286,7 @@ def _outline(panel: Panel, order: np.ndarray, counts: list) -> tuple[np.ndarray,
     if straight.any():
         rows = np.flatnonzero(np.repeat(straight, n))
         e_of = ids[rows]
-        s = panel.vertices[[panel.edges[i].start for i in range(len(panel.edges))]]
-        e = panel.vertices[[panel.edges[i].end for i in range(len(panel.edges))]]
+        s, e = _edge_ends(panel)
         t = np.concatenate([_unit_steps(counts[i])[:-1] for i in order[straight]])
         pts[rows] = s[e_of] + t[:, None] * (e[e_of] - s[e_of])
         first = start[straight]
@@ -321,8 +333,7 @@ def signed_area(panel: Panel) -> float:
     if "signed" not in cache:
         # straight edges' shoelace terms all at once (edge_area_term's arithmetic), summed in
         # edge order with the others, as ``sum`` of the per-edge terms would
-        s = panel.vertices[[e.start for e in panel.edges]]
-        e = panel.vertices[[e.end for e in panel.edges]]
+        s, e = _edge_ends(panel)
         shoelace = (0.5 * (s[:, 0] * e[:, 1] - s[:, 1] * e[:, 0])).tolist()
         cache["signed"] = sum(shoelace[i] if edge.kind not in _CURVED else edge_area_term(panel, i)
                               for i, edge in enumerate(panel.edges))

@@ -15,6 +15,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from gp_data.geometry import turn_angle
 from gp_data.pattern.strands import strand_cycle
 
 
@@ -114,7 +115,7 @@ def path_costs(q: np.ndarray, spacing: float) -> np.ndarray:
     order zigzags, turns back or jumps, and costs more."""
     d = np.diff(q, axis=-2)
     u, w = d[..., :-1, :], d[..., 1:, :]
-    turn = np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=-1))).sum(axis=-1)
+    turn = turn_angle(u, w).sum(axis=-1)
     return turn + 0.1 * np.linalg.norm(d, axis=-1).sum(axis=-1) / spacing
 
 
@@ -263,8 +264,7 @@ def reorder(lp: Loops, uv: np.ndarray, spacing: float, window: int = REORDER_WIN
 
 def _turn(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """(...,) turning (radians) at b of the polylines a -> b -> c (points (..., 2))."""
-    u, w = b - a, c - b
-    return np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=-1)))
+    return turn_angle(b - a, c - b)
 
 
 def _relocate(idx: np.ndarray, lp: Loops, uv: np.ndarray, spacing: float, sus: np.ndarray) -> np.ndarray:
@@ -393,8 +393,7 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
 
 def turning(p: np.ndarray, prv: np.ndarray, nxt: np.ndarray) -> np.ndarray:
     """(L,) turning angle (degrees) at each loop position."""
-    a, c = p - p[prv], p[nxt] - p
-    return np.degrees(np.abs(np.arctan2(a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0], (a * c).sum(axis=1))))
+    return np.degrees(turn_angle(p - p[prv], p[nxt] - p))
 
 
 def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = True) -> np.ndarray:

@@ -143,10 +143,13 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
 
 
-def same_direction(pa: np.ndarray, pb: np.ndarray) -> bool:
-    """Whether two placed edges (k, 3) run the same way: start near start and end near end."""
-    (sa, ea), (sb, eb) = pa[[0, -1]], pb[[0, -1]]
-    return bool(np.linalg.norm(sa - sb) + np.linalg.norm(ea - eb) < np.linalg.norm(sa - eb) + np.linalg.norm(ea - sb))
+def same_direction(pa: np.ndarray, pb: np.ndarray):
+    """Whether placed edges pa, pb (..., k, 3) run the same way: start near start and end near end.
+    bool for one pair, (...,) bool array for a stack of pairs."""
+    sa, ea, sb, eb = pa[..., 0, :], pa[..., -1, :], pb[..., 0, :], pb[..., -1, :]
+    d = lambda x, y: np.linalg.norm(x - y, axis=-1)
+    out = d(sa, sb) + d(ea, eb) < d(sa, eb) + d(ea, sb)
+    return bool(out) if out.ndim == 0 else out
 
 
 class _VertexMerge:

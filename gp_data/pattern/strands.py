@@ -14,6 +14,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, depth_first_order
 from scipy.spatial import cKDTree
 
+from gp_data.geometry import turn_angle
+
 # A regular triple: chords equal to this relative tolerance, turning below this (degrees), candidate
 # neighbours within this radius (x spacing), at most this many of them; at most this many path ends.
 CHORD_TOL = 2e-3
@@ -71,7 +73,7 @@ def _triple_links(p: np.ndarray, spacing: float) -> np.ndarray:
     ia0, ib0 = np.where(ok, ia, 0), np.where(ok, ib, 0)
     da, db = np.where(ok, d[:, a], 1.0), np.where(ok, d[:, b], 1.0)
     u, w = p[:, None] - p[ia0], p[ib0] - p[:, None]
-    turn = np.degrees(np.abs(np.arctan2(u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0], (u * w).sum(axis=-1))))
+    turn = np.degrees(turn_angle(u, w))
     regular = ok & (np.abs(da - db) <= CHORD_TOL * np.maximum(da, db)) & (turn < MAX_TURN_DEG)
     regular &= np.minimum(da, db) > 0.2 * spacing
     score = np.where(regular, turn, np.inf)

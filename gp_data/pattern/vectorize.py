@@ -298,12 +298,12 @@ def _rigid_inputs(lp: L.Loops, ed: _Edges, uv, xyz, edges: np.ndarray, k: int = 
     return length, samples, outward
 
 
-def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool):
-    """Stitched edge pairs: coincidence, then (rigid placement) the rigid rule on the edges left.
+def _edge_pairs(lp, ed: _Edges, pairs, uv, xyz, rigid: bool):
+    """Stitched edge pairs: the coincident ones (``pairs`` (q, 2), :func:`coincidence_pairs`), then (rigid
+    placement) the rigid rule on the edges left.
 
     Returns (pairs (s, 2) int64, {(a, c): start-to-start} for the rigid pairs: their orientation, chosen so that
     GarmentCode's mesher can join them)."""
-    pairs = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
     same: dict = {}
     if rigid:
         free = np.setdiff1d(np.arange(len(ed.first)), pairs.reshape(-1))
@@ -312,7 +312,7 @@ def _edge_pairs(lp, v, ed: _Edges, pa, pb, uv, xyz, rigid: bool):
         ends = np.stack([ed.first[free], ed.last[free]], axis=1)
         ends_c = np.stack([ed.first[pairs], ed.last[pairs]], axis=2)  # (q, 2, 2) the coincident pairs' ends
         placed = xyz[lp.idx[ends_c]]  # (q, 2, 2, 3)
-        same_c = np.array([same_direction(a, b) for a, b in zip(placed[:, 0], placed[:, 1])], dtype=bool)
+        same_c = same_direction(placed[:, 0], placed[:, 1])
         got, s = rigid_pairs(ed.segments[free], length, samples, outward, ed.loop[free], adj, ends=ends,
                              seed=(ends_c, ed.loop[pairs], same_c))
         got = free[got].reshape(-1, 2)
@@ -366,15 +366,17 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by segment
     # counts and placed samples
     rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx)
+    touching = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
     if rigid:  # strips sewn to several edges split where their partner changes (collinear, equal spacing)
         free = np.ones(len(ed.first), dtype=bool)
-        free[coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb).reshape(-1)] = False
+        free[touching.reshape(-1)] = False
         cuts = chain_splits(lp, ed.edge_of, ed.first, ed.segments, xyz, free)
         if len(cuts):
             v = v.copy()
             v[cuts] = True
             ed = _edges(lp, v)
-    pairs, same = _edge_pairs(lp, v, ed, pa, pb, uv, xyz, rigid)
+            touching = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)  # of the re-split edges
+    pairs, same = _edge_pairs(lp, ed, touching, uv, xyz, rigid)
     panels, offsets, panel_of = _build_panels(lp, ed, uv, xyz, labels, s, config)
     stitches = _stitches(lp, ed, pairs, same, xyz, panels, panel_of)
     pat = Pattern(name, tuple(panels), stitches, "", 100.0)
