@@ -234,6 +234,82 @@ def test_rigid_pairs_on_true_patterns():
     assert refused <= 2 and hit["valid"] >= hit["z 0.3"] - 0.05 * total, (refused, hit, total)  # 111 vs 117
 
 
+def _true_rigid(folder):
+    """A true pattern's edges as the rigid rule sees recovered ones, and its stitches as a set of pairs."""
+    from gp_data.config import DEFAULT
+    from gp_data.pattern.seams import pattern_edges
+    from gp_data.stages.remesh import spacing_for_density
+
+    pat = load_pattern(spec_file(folder))
+    seg, lens, pts, out, panel, stitched, ends = pattern_edges(pat, spacing_for_density(DEFAULT.density_cm2))
+    return pat, (seg, lens, pts, out, panel, ends), {(min(a, b), max(a, b)) for a, b in stitched.tolist()}
+
+
+def _rigid(edges, **kw):
+    from gp_data.pattern.seams import loop_adjacency, rigid_pairs
+
+    seg, lens, pts, out, panel, ends = edges
+    got, _ = rigid_pairs(seg, lens, pts, out, panel, loop_adjacency(panel), ends=ends, **kw)
+    return got
+
+
+def test_rigid_pairs_join_the_garment_into_one_piece():
+    """Every one of the 300 gcd-specs is one piece (its stitch graph over panels is connected); on two shipped
+    specs the cheapest pairing is not: a hood sewn only to its twin (rand_00YONAPXZE), a waistband front and
+    back sewn to each other (rand_03EQU44RFB). ``seams.connect`` joins the pieces by the cheapest valid moves,
+    and finds true stitches doing it (measured 46 -> 48 of 54, 20 -> 22 of 22)."""
+    from gp_data.pattern.seams import _components
+
+    for name, gain in (("rand_00YONAPXZE", 2), ("rand_03EQU44RFB", 2)):
+        pat, edges, true = _true_rigid(DATA / "specs" / name)
+        panel = edges[4]
+        hits, pieces = {}, {}
+        for joined in (False, True):
+            got = _rigid(edges, connected=joined)
+            assert len(np.unique(got)) == got.size  # one-to-one
+            hits[joined] = len({tuple(p) for p in got.tolist()} & true)
+            pieces[joined] = len(np.unique(_components(panel[got], len(pat.panels))))
+        assert pieces == {False: 2, True: 1}, (name, pieces)
+        assert hits[True] >= hits[False] + gain, (name, hits)
+
+
+def test_rigid_pairs_keep_long_edges_first():
+    """Validity conflicts refuse the short edge's pair: on rand_00YONAPXZE a cuff's 5 cm side paired, cheaply
+    and wrongly, with the torso's 5 cm edge below the armhole used to leave the sleeve caps no valid way into
+    the armholes (taken in cost order), so each cap went to its front/back twin. Longer edges first, the four
+    armhole stitches are found with the validity step as without it."""
+    pat, edges, true = _true_rigid(DATA / "specs" / "rand_00YONAPXZE")
+    panel = edges[4]
+    names = [pat.panels[j].name for j in panel.tolist()]
+    arm = {p for p in true if {names[p[0]], names[p[1]]} in ({"right_sleeve_b", "right_btorso"},
+                                                              {"right_sleeve_f", "right_ftorso"},
+                                                              {"left_sleeve_b", "left_btorso"},
+                                                              {"left_sleeve_f", "left_ftorso"})}
+    assert len(arm) == 4
+    got = {tuple(p) for p in _rigid(edges).tolist()}
+    assert arm <= got
+
+
+def test_godet_inserts_fill_their_slits():
+    """GarmentCode lays godet inserts out in a row wider than the skirt: by placed distance an insert's sides
+    go to its front/back twin and the slit's two sides to each other, as a dart. A slit that a wedge of another
+    panel fills (equal segment counts and lengths; no dart of the 300 gcd-specs has one) takes the wedge:
+    rand_04IMMO8WDD's 16 insert stitches are all found (0 without the rule), rand_2IOVWQGJNP's 20 (4 without)."""
+    from conftest import SHARED
+
+    for name, n, without in (("rand_04IMMO8WDD", 16, 0), ("rand_2IOVWQGJNP", 20, 4)):
+        folder = SHARED / "gcd-specs" / name
+        if not folder.is_dir():
+            pytest.skip("../shared/data/gcd-specs not present")
+        pat, edges, true = _true_rigid(folder)
+        names = [pat.panels[j].name for j in edges[4].tolist()]
+        godet = {p for p in true if names[p[0]].startswith("ins_") != names[p[1]].startswith("ins_")}
+        assert len(godet) == n
+        for rule, want in ((True, n), (False, without)):
+            got = {tuple(p) for p in _rigid(edges, godets=rule).tolist()}
+            assert len(godet & got) == want, (name, rule, len(godet & got))
+
+
 def test_coincidence_pairs_need_a_majority():
     """Two 12-particle loops touching at one interior particle: no stitch (and no crash when no vote is left)."""
     from gp_data.pattern.loops import Loops, edge_ids

@@ -15,6 +15,8 @@ import itertools
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from gp_data.pattern import curves
@@ -69,7 +71,8 @@ def loop_adjacency(loop: np.ndarray) -> np.ndarray:
 def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, outward: np.ndarray,
                 loop: np.ndarray, adjacent: np.ndarray, z_weight: float = 0.3,
                 dart_length: float = 0.02, ends: np.ndarray | None = None,
-                seed: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+                seed: tuple | None = None, godets: bool = True,
+                connected: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Edge pairs for a rigidly placed garment, each edge in at most one stitch, and their orientations.
 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
@@ -110,13 +113,28 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     cost[i, j] = np.minimum(np.linalg.norm((samples[i] - samples[j]) * w, axis=-1).mean(-1),
                             np.linalg.norm((samples[i] - samples[j][:, ::-1]) * w, axis=-1).mean(-1))
     rel = np.abs(lengths[:, None] - lengths[None]) / np.maximum(np.maximum(lengths[:, None], lengths[None]), 1e-9)
-    dart = adjacent & (rel < dart_length) & (outward @ outward.T < -0.5)
+    # a dart is a notch: its sides' outward normals oppose and face each other across the gap (a narrow
+    # convex wedge, a godet insert's tip, has opposing normals too, facing away)
+    mid = samples[:, samples.shape[1] // 2]
+    ai, aj = np.nonzero(adjacent & (outward @ outward.T < -0.5))
+    notch = np.zeros((e, e), dtype=bool)
+    notch[ai, aj] = ((mid[aj] - mid[ai]) * outward[ai]).sum(1) > 0  # b lies on a's outer side
+    notch &= notch.T
+    dart = notch & (rel < dart_length)
     ok = pairable & ((loop[:, None] != loop[None]) | dart)
+    godet = _godets(dart, adjacent & ~notch, loop, segments, rel, cost, ok) if godets else []
+    if godet:  # their edges are taken: out of the assignment, and their notches are no darts
+        taken = np.zeros(e, dtype=bool)
+        taken[np.asarray(godet).reshape(-1)] = True
+        ok = ok & ~taken[:, None] & ~taken[None]
     c = np.where(ok, cost, 1e9)
     np.fill_diagonal(c, 1e8)
     r, s = linear_sum_assignment(c)
     keep = (r < s) & (s[s] == r) & ok[r, s]
-    first = sorted(zip(r[keep].tolist(), s[keep].tolist()), key=lambda q: cost[q])
+    # longer edges first: their pair is the surer one (a short edge has many partners at about the same
+    # cost), so a validity conflict refuses the short edge's pair (Stitch Acc on the true patterns of every
+    # 3rd gcd-spec 0.880 -> 0.888, against 0.889 without the validity step)
+    first = godet + sorted(zip(r[keep].tolist(), s[keep].tolist()), key=lambda q: (-segments[q[0]], cost[q]))
     a, b = np.nonzero(np.triu(ok, k=1))
     rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
     merge = None
@@ -139,8 +157,149 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
         used[x] = used[y] = True
         out.append((x, y))
         same.append(geo)
+    seed_loops = seed[1] if seed is not None else np.zeros((0, 2), np.int64)
+
+    def replay(pairs: list):  # the orientations of pairs joined in this order, or None if one is refused
+        if ends is None:
+            return [same_direction(samples[x], samples[y]) for x, y in pairs]
+        m = _VertexMerge(merge.ends, merge.loop)
+        for i, sm in enumerate(q_same.tolist()):
+            m.add(e + 2 * i, e + 2 * i + 1, bool(sm))
+        got = [m.add(x, y, same_direction(samples[x], samples[y])) for x, y in pairs]
+        return None if any(g is None for g in got) else got
+
+    if connected:
+        out, same = connect(out, same, cost, ok, loop, np.asarray(seed_loops).reshape(-1, 2), replay)
     order = np.lexsort(np.asarray(out, dtype=np.int64).reshape(-1, 2).T[::-1])
     return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
+
+
+def connect(pairs: list, same: list, cost: np.ndarray, ok: np.ndarray, loop: np.ndarray, seed_loops: np.ndarray,
+            replay, tries: int = 64) -> tuple[list, list]:
+    """Change the rigid pairs until the panels they and the coincident stitches join are one piece.
+
+    Every one of the 300 gcd-specs is one connected garment (its stitch graph over panels), while the
+    cheapest pairing leaves 46 of them in pieces: a sleeve's front and back caps sewn to each other instead of
+    to the torso's armholes, whose front and back are sewn to each other in turn (the front/back twins are as
+    near as the true partners); a godet insert sewn to its twin. While there is more than one piece, the
+    cheapest move (added cost) that joins two pieces is made, among: pairing two free edges of different pieces;
+    re-pairing one end of a pair with a free edge of another piece (its old partner is freed); exchanging the
+    partners of two pairs of different pieces (both ways). A move is taken only when it lowers the number of
+    pieces and ``replay`` (the validity of the whole new list, in order) accepts it; of each round's moves the
+    ``tries`` cheapest are tried. Python over rounds and tried moves; the moves themselves are numpy.
+
+    pairs : list of (a, b) edge pairs; same : their orientations; cost, ok : (e, e) the pair costs and the
+    candidate mask of :func:`rigid_pairs`; loop : (e,) int64 each edge's loop; seed_loops : (q, 2) the loops
+    the coincident stitches join; replay : callable(list of pairs) -> list of orientations, or None when
+    GarmentCode's mesher would refuse the list
+    """
+    present = np.unique(np.r_[loop, seed_loops.reshape(-1)])
+    n = int(present.max()) + 1 if len(present) else 0
+    while pairs:
+        links = np.vstack([seed_loops, loop[np.asarray(pairs)]])
+        comp = _components(links, n)
+        pieces = len(np.unique(comp[present]))
+        if pieces == 1:
+            break
+        moves = _connecting_moves(pairs, cost, ok, comp[loop])
+        for _, drop, add in moves[:tries]:
+            new = [p for i, p in enumerate(pairs) if i not in drop] + add
+            if len(np.unique(_components(np.vstack([seed_loops, loop[np.asarray(new)]]), n)[present])) >= pieces:
+                continue
+            got = replay(new)
+            if got is not None:
+                pairs, same = new, got
+                break
+        else:
+            break
+    return pairs, same
+
+
+def _components(links: np.ndarray, n: int) -> np.ndarray:
+    """(n,) int component label of each loop joined by ``links`` (k, 2) loop pairs."""
+    g = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(n, n))
+    return connected_components(g, directed=False)[1]
+
+
+def _connecting_moves(pairs: list, cost: np.ndarray, ok: np.ndarray, piece: np.ndarray) -> list:
+    """Moves joining two pieces, cheapest first: (added cost, indices of the pairs dropped, pairs added)."""
+    p = np.asarray(pairs, dtype=np.int64)
+    used = np.zeros(len(piece), dtype=bool)
+    used[p.reshape(-1)] = True
+    free = np.flatnonzero(~used)
+    c = np.where(ok, cost, np.inf)
+    old = c[p[:, 0], p[:, 1]]
+    fixed = ~np.isfinite(old)  # pairs made outside the candidates (godets) stay as they are
+    out = []
+    # two free edges of different pieces
+    fa, fb = np.nonzero(np.triu(ok[np.ix_(free, free)] & (piece[free][:, None] != piece[free][None]), k=1))
+    out += [(c[free[i], free[j]], (), [_sorted(free[i], free[j])]) for i, j in zip(fa.tolist(), fb.tolist())]
+    # one end of a pair re-paired with a free edge of another piece
+    end, other = p.reshape(-1), p[:, ::-1].reshape(-1)
+    m = ok[np.ix_(end, free)] & (piece[end][:, None] != piece[free][None]) & ~np.repeat(fixed, 2)[:, None]
+    ia, jb = np.nonzero(m)
+    out += [(c[end[i], free[j]] - old[i // 2], (i // 2,), [_sorted(end[i], free[j])])
+            for i, j in zip(ia.tolist(), jb.tolist())]
+    # the partners of two pairs of different pieces exchanged, either way
+    x, y = p[:, 0], p[:, 1]
+    apart = np.triu((piece[x][:, None] != piece[x][None]) & ~fixed[:, None] & ~fixed[None], k=1)
+    for u, v in ((x, y), (y, x)):  # (x_i, x_j) + (y_i, y_j), or (x_i, y_j) + (y_i, x_j)
+        with np.errstate(invalid="ignore"):  # inf - inf where a pair is fixed: left out by ``apart``
+            d = c[np.ix_(x, u)] + c[np.ix_(y, v)] - old[:, None] - old[None]
+        i, j = np.nonzero(apart & np.isfinite(d))
+        out += [(d[a, b], (a, b), [_sorted(x[a], u[b]), _sorted(y[a], v[b])]) for a, b in zip(i.tolist(), j.tolist())]
+    out.sort(key=lambda m: m[0])  # stable: ties keep the order above
+    return out
+
+
+def _godets(dart: np.ndarray, convex: np.ndarray, loop: np.ndarray, segments: np.ndarray, rel: np.ndarray,
+            cost: np.ndarray, ok: np.ndarray, tol: float = 1e-2) -> list:
+    """Godet inserts: the notches (two adjacent equal edges of a panel whose outward normals oppose, a dart's
+    shape) that a wedge of another panel fills, as edge pairs [(notch side, wedge side), ...].
+
+    A wedge is two adjacent edges of another panel whose normals do not oppose, with the notch sides' segment
+    counts and lengths (relative difference under ``tol``; stitched sides of equal length are equal to
+    rounding). On the true patterns of the 300 gcd-specs no dart has such a wedge at 1e-3 (1,404 darts; 8 at
+    1e-2), and 81 of the 387 other notches do: GarmentCode's godet slits, whose inserts it lays out in a row
+    wider than the skirt, so that the placed distance pairs an insert with its front/back twin and the slit's
+    sides with each other. Notches are matched to wedges one-to-one by a linear assignment on the squared sum
+    of the two sides' pair costs (the inserts' row keeps the slits' order; squared, the matching keeps it too).
+    Python over notches and wedges (a few per garment).
+    """
+    na, nb = np.nonzero(np.triu(dart, k=1))
+    if not len(na):
+        return []
+    wa, wb = np.nonzero(convex)  # both orders of each adjacent pair
+    fill = []  # (notch k, wedge (c, d)) with c sewn to na[k], d to nb[k]
+    for k, (a, b) in enumerate(zip(na.tolist(), nb.tolist())):
+        m = ((loop[wa] != loop[a]) & (segments[wa] == segments[a]) & (segments[wb] == segments[b])
+             & (rel[a, wa] < tol) & (rel[b, wb] < tol) & ok[a, wa] & ok[b, wb])
+        fill += [(k, int(c), int(d)) for c, d in zip(wa[m].tolist(), wb[m].tolist())]
+    if not fill:
+        return []
+    wedges = sorted({tuple(sorted((c, d))) for _, c, d in fill})
+    col = {w: i for i, w in enumerate(wedges)}
+    rows = sorted({k for k, _, _ in fill})
+    row = {k: i for i, k in enumerate(rows)}
+    big = 1e18
+    m = np.full((len(rows), len(wedges)), big)
+    side = {}
+    for k, c, d in fill:
+        i, j = row[k], col[tuple(sorted((c, d)))]
+        v = (cost[na[k], c] + cost[nb[k], d]) ** 2
+        if v < m[i, j]:
+            m[i, j], side[(i, j)] = v, (c, d)
+    r, q = linear_sum_assignment(m)
+    out = []
+    for i, j in zip(r.tolist(), q.tolist()):
+        if m[i, j] < big:
+            c, d = side[(i, j)]
+            out += [_sorted(na[rows[i]], c), _sorted(nb[rows[i]], d)]
+    return out
+
+
+def _sorted(a, b) -> tuple:
+    return (int(min(a, b)), int(max(a, b)))
 
 
 def same_direction(pa: np.ndarray, pb: np.ndarray):
@@ -163,7 +322,7 @@ class _VertexMerge:
     """
 
     def __init__(self, ends: np.ndarray, loop: np.ndarray):
-        self.ends = ends
+        self.ends, self.loop = ends, loop
         self.loop_of = {}
         for (u, v), q in zip(ends.tolist(), loop.tolist()):
             self.loop_of[u] = self.loop_of[v] = q
