@@ -290,6 +290,18 @@ def test_rigid_pairs_keep_long_edges_first():
     assert arm <= got
 
 
+def test_rigid_pairs_respect_the_mirror_symmetry():
+    """A pants cuff's front and back (twins: the same x, y) are sewn at their sides; the other leg's cuff
+    mirrors them across the body's plane, nearer than the twin. Mirror pairs off the plane whose edges have
+    twins are no candidates (on the 300 gcd-specs never a stitch): on rand_033UAN6C0K both cuffs' side seams
+    are found (measured 26 -> 28 of 32 true stitches)."""
+    pat, edges, true = _true_rigid(DATA / "specs" / "rand_033UAN6C0K")
+    names = [f"{pat.panels[j].name}:{k}" for j in range(len(pat.panels)) for k in range(len(pat.panels[j].edges))]
+    got = {(names[a], names[b]) for a, b in _rigid(edges).tolist() if (a, b) in true}
+    assert {("pant_r_cuff_b:2", "pant_r_cuff_f:1"), ("pant_l_cuff_b:1", "pant_l_cuff_f:3")} <= got
+    assert len(got) >= 28
+
+
 def test_godet_inserts_fill_their_slits():
     """GarmentCode lays godet inserts out in a row wider than the skirt: by placed distance an insert's sides
     go to its front/back twin and the slit's two sides to each other, as a dart. A slit that a wedge of another
