@@ -77,15 +77,20 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
     the other panels near where they attach (in x, y). The cost of a candidate pair is the mean distance of
-    the two edges' aligned samples (best of both orientations) with z scaled by ``z_weight``: measured on the
-    true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``) this rule finds 0.890 of the
-    stitches (0.62 for the greedy placed-midpoint rule before it, 0.74 for this rule with z unscaled).
-    Candidates: edges of equal segment count (gp_data samples both sides of a seam with the same count,
-    whatever their lengths: gathers), on different loops, or on one loop only as a dart (adjacent edges of
-    equal length, relative difference under ``dart_length``, whose outward normals oppose: every same-panel
-    stitch of the gcd-specs is one). The assignment: scipy's ``linear_sum_assignment`` on the symmetric cost,
-    its mutual pairs first, then the candidate pairs left, greedily by increasing cost (a symmetric assignment
-    may return longer cycles); with ``ends``, a pair GarmentCode's mesher would refuse is passed over.
+    the two edges' aligned samples (best of both orientations) with z scaled by ``z_weight``. Candidates: edges
+    of equal segment count (gp_data samples both sides of a seam with the same count, whatever their lengths:
+    gathers), on different loops, or on one loop only as a dart (adjacent edges of equal length, relative
+    difference under ``dart_length``, whose outward normals oppose and face each other across the gap: every
+    same-panel stitch of the gcd-specs is one); not mirror images off the symmetry plane whose edges have
+    front/back twins (:func:`_crossed_twins`). A notch that a wedge of another panel fills is a godet slit,
+    sewn to the wedge (:func:`_godets`), not a dart. The assignment: scipy's ``linear_sum_assignment`` on the
+    symmetric cost, its mutual pairs first (longer edges first: a short edge has many partners at about the
+    same cost, so a validity conflict refuses the short edge's pair), then the candidate pairs left, greedily
+    by increasing cost (a symmetric assignment may return longer cycles); with ``ends``, a pair GarmentCode's
+    mesher would refuse is passed over. Last, the pairing is changed until the garment is one piece
+    (:func:`connect`). Measured on the true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``):
+    0.918 of the stitches with the validity step, 0.924 without (0.883 / 0.890 before the godets, the order, the pieces and the mirror rule; 0.62 for the
+    greedy placed-midpoint rule before them all, 0.74 for the sample distance with z unscaled).
 
     segments : (e,) int64; lengths : (e,) float64 cm
     samples : (e, k, 3) float64 cm, each edge's placed points at k equal arc-length fractions, start to end
@@ -96,6 +101,7 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
         is passed over, and a pair whose placed ends give an invalid orientation is joined the other way
     seed : (ends (q, 2, 2), loops (q, 2), same (q,)) of stitches already made (by coincidence), optional: the
         validity starts from what they join (GarmentCode joins all stitches at once)
+    godets, connected : the godet rule and :func:`connect` (off only to measure them)
 
     Returns
     -------
@@ -202,8 +208,7 @@ def connect(pairs: list, same: list, cost: np.ndarray, ok: np.ndarray, loop: np.
         pieces = len(np.unique(comp[present]))
         if pieces == 1:
             break
-        moves = _connecting_moves(pairs, cost, ok, comp[loop])
-        for _, drop, add in moves[:tries]:
+        for _, drop, add in _connecting_moves(pairs, cost, ok, comp[loop], tries):
             new = [p for i, p in enumerate(pairs) if i not in drop] + add
             if len(np.unique(_components(np.vstack([seed_loops, loop[np.asarray(new)]]), n)[present])) >= pieces:
                 continue
@@ -222,8 +227,8 @@ def _components(links: np.ndarray, n: int) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
-def _connecting_moves(pairs: list, cost: np.ndarray, ok: np.ndarray, piece: np.ndarray) -> list:
-    """Moves joining two pieces, cheapest first: (added cost, indices of the pairs dropped, pairs added)."""
+def _connecting_moves(pairs: list, cost: np.ndarray, ok: np.ndarray, piece: np.ndarray, k: int) -> list:
+    """The k cheapest moves joining two pieces: [(added cost, indices of the pairs dropped, pairs added)]."""
     p = np.asarray(pairs, dtype=np.int64)
     used = np.zeros(len(piece), dtype=bool)
     used[p.reshape(-1)] = True
@@ -231,25 +236,39 @@ def _connecting_moves(pairs: list, cost: np.ndarray, ok: np.ndarray, piece: np.n
     c = np.where(ok, cost, np.inf)
     old = c[p[:, 0], p[:, 1]]
     fixed = ~np.isfinite(old)  # pairs made outside the candidates (godets) stay as they are
-    out = []
-    # two free edges of different pieces
-    fa, fb = np.nonzero(np.triu(ok[np.ix_(free, free)] & (piece[free][:, None] != piece[free][None]), k=1))
-    out += [(c[free[i], free[j]], (), [_sorted(free[i], free[j])]) for i, j in zip(fa.tolist(), fb.tolist())]
-    # one end of a pair re-paired with a free edge of another piece
-    end, other = p.reshape(-1), p[:, ::-1].reshape(-1)
-    m = ok[np.ix_(end, free)] & (piece[end][:, None] != piece[free][None]) & ~np.repeat(fixed, 2)[:, None]
-    ia, jb = np.nonzero(m)
-    out += [(c[end[i], free[j]] - old[i // 2], (i // 2,), [_sorted(end[i], free[j])])
-            for i, j in zip(ia.tolist(), jb.tolist())]
-    # the partners of two pairs of different pieces exchanged, either way
+    delta, kind, first, second = [], [], [], []
+
+    def collect(d, m, code):  # candidate moves (i, j) where m holds
+        i, j = np.nonzero(m & np.isfinite(d))
+        delta.append(d[i, j])
+        kind.append(np.full(len(i), code))
+        first.append(i)
+        second.append(j)
+
+    # 0: two free edges of different pieces
+    collect(c[np.ix_(free, free)], np.triu(ok[np.ix_(free, free)] & (piece[free][:, None] != piece[free][None]), k=1), 0)
+    # 1: one end of a pair re-paired with a free edge of another piece (its partner freed)
+    end = p.reshape(-1)
+    with np.errstate(invalid="ignore"):  # inf - inf where a pair is fixed: left out by the mask
+        collect(c[np.ix_(end, free)] - np.repeat(old, 2)[:, None],
+                ok[np.ix_(end, free)] & (piece[end][:, None] != piece[free][None]) & ~np.repeat(fixed, 2)[:, None], 1)
+    # 2, 3: the partners of two pairs of different pieces exchanged, (x_i, x_j) + (y_i, y_j) or (x_i, y_j) + (y_i, x_j)
     x, y = p[:, 0], p[:, 1]
     apart = np.triu((piece[x][:, None] != piece[x][None]) & ~fixed[:, None] & ~fixed[None], k=1)
-    for u, v in ((x, y), (y, x)):  # (x_i, x_j) + (y_i, y_j), or (x_i, y_j) + (y_i, x_j)
-        with np.errstate(invalid="ignore"):  # inf - inf where a pair is fixed: left out by ``apart``
-            d = c[np.ix_(x, u)] + c[np.ix_(y, v)] - old[:, None] - old[None]
-        i, j = np.nonzero(apart & np.isfinite(d))
-        out += [(d[a, b], (a, b), [_sorted(x[a], u[b]), _sorted(y[a], v[b])]) for a, b in zip(i.tolist(), j.tolist())]
-    out.sort(key=lambda m: m[0])  # stable: ties keep the order above
+    for code, (u, v) in ((2, (x, y)), (3, (y, x))):
+        with np.errstate(invalid="ignore"):
+            collect(c[np.ix_(x, u)] + c[np.ix_(y, v)] - old[:, None] - old[None], apart, code)
+    delta, kind, first, second = map(np.concatenate, (delta, kind, first, second))
+    out = []
+    for t in np.argsort(delta, kind="stable")[:k].tolist():  # ties keep the order above
+        a, b = int(first[t]), int(second[t])
+        if kind[t] == 0:
+            out.append((delta[t], (), [_sorted(free[a], free[b])]))
+        elif kind[t] == 1:
+            out.append((delta[t], (a // 2,), [_sorted(end[a], free[b])]))
+        else:
+            u, v = (x, y) if kind[t] == 2 else (y, x)
+            out.append((delta[t], (a, b), [_sorted(x[a], u[b]), _sorted(y[a], v[b])]))
     return out
 
 
