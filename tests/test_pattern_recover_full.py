@@ -469,3 +469,32 @@ def test_uncross_makes_loops_simple(shirt, tmp_path):
         rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
         back = load_pattern(write_specification(rp.pattern, tmp_path / f"{g.name}_specification.json"))
         assert len(back.panels) == len(rp.pattern.panels) and len(back.stitches) == len(rp.pattern.stitches)
+
+
+def test_tight_curves_and_thin_wedges_make_no_extra_vertices():
+    """A gcd-spec with hoods (U-turn tips sampled at 20-40 degrees a step, where turning and chords vary along
+    the curve) and back torsos with a thin dart whose region ring passed an interior particle: the loops hold
+    boundary particles only, and the hoods and back torsos recover their true edge counts (before 2026-12-24:
+    hoods 10 edges of 5, from spikes, turning maxima and chord-ratio steps on the curve; back torsos 15 of 13)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    from gp_data.pattern.loops import panel_loops
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
+
+    folder = shared_dir("gcd-specs") / "rand_0MB6TJ5KYI"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    uv, labels, regions, s, _ = _panels(parts.uv.astype(np.float64), parts.xyz.astype(np.float64), parts.boundary,
+                                        DEFAULT_VECTORIZE)
+    lp = panel_loops(regions, uv, parts.boundary, labels, s)
+    assert parts.boundary[lp.idx].all()
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    for name in ("right_hood", "left_hood", "right_btorso", "left_btorso"):
+        assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)

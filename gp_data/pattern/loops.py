@@ -380,6 +380,7 @@ def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray
     loops = []
     for k, r in enumerate(regions):
         ring = ring_loop(r, uv, tree)
+        ring = ring[b[ring]]  # the ring can pass an interior particle where the region lost a thin wedge's triangles
         missing = np.setdiff1d(np.flatnonzero(b & (labels == k)), ring)
         loops.append(complete_loop(ring, missing, uv, spacing))
     sizes = np.array([len(x) for x in loops], dtype=np.int64)
@@ -403,8 +404,18 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
       ``corner_deg`` and a local maximum;
     * a spacing step (``spacing_steps``, clean particles): gp_data samples every edge at equal arc
       length, ``round(L / h)`` segments, so the chord to the next particle changes at a vertex:
-      a relative change above ``step_sure``, or above ``step_tol`` and ``step_ratio`` x the changes
-      at both neighbours (curved edges change their chords slowly).
+      a relative change of the arc lengths (:func:`_arc_factor`) above ``step_sure``, or of the chords
+      above ``step_tol`` and ``step_ratio`` x the changes at both neighbours. That small step counts only
+      where the chords are otherwise steady (both neighbours' changes under ``step_tol``: lines and
+      circle arcs, exact to ~1e-5) or where the arcs change by more than ``step_curve``: on a Bezier
+      curve the chords change with the curvature, by ~1e-3 to 1e-2 a step, and a local maximum of that
+      change is no vertex;
+    * on a tight curve (clean particles; both neighbours turn by more than ``curve_deg``) a corner by
+      turning alone is ambiguous: a curve sampled at 20-40 degrees a step turns unevenly where its
+      curvature varies (hood tips, U-turns), enough for the spike and local-maximum tests. There a
+      corner that turns less than twice its neighbours' mean must be a spacing step as well.
+
+    config : :class:`gp_data.pattern.vectorize.VectorizeConfig` (the thresholds named above)
     """
     prv, nxt = lp.prv, lp.nxt
     p = uv[lp.idx]
@@ -416,9 +427,13 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     ch = np.linalg.norm(p[nxt] - p, axis=1)
     jump = _change(ch, prv)
     # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
-    sure = _change(ch * _arc_factor(ang, corner, nxt), prv) > config.step_sure
-    step = sure | ((jump > config.step_tol) & (jump > config.step_ratio * np.maximum(jump[prv], jump[nxt])))
-    return corner | step
+    arc = _change(ch * _arc_factor(ang, corner, nxt), prv)
+    near = np.maximum(jump[prv], jump[nxt])
+    step = arc > config.step_sure
+    step |= ((jump > config.step_tol) & (jump > config.step_ratio * near)
+             & ((near < config.step_tol) | (arc > config.step_curve)))
+    tight = (np.minimum(ang[prv], ang[nxt]) > config.curve_deg) & (ang < ang[prv] + ang[nxt])
+    return (corner & (step | ~tight)) | step
 
 
 def _change(x: np.ndarray, prv: np.ndarray) -> np.ndarray:

@@ -68,6 +68,10 @@ class VectorizeConfig:
     step_tol, step_ratio, step_sure : spacing steps (clean particles, see
         :func:`gp_data.pattern.loops.geometric_vertices`): a relative chord change above ``step_sure``,
         or above ``step_tol`` and ``step_ratio`` x its neighbours' changes, is a vertex
+    step_curve : ... the latter only where the neighbours' changes are under ``step_tol`` or the arc lengths
+        change by more than this (Bezier curves change their chords with the curvature)
+    curve_deg : on a tight curve (both neighbours turn by more than this, degrees) a turning corner under
+        twice its neighbours' mean needs a spacing step too
     coincide : boundary particles closer than this x s in 3D are on the same seam point
     rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
         the 3D side is taken as a rigid placement and the edges nothing coincides with are paired by
@@ -83,6 +87,8 @@ class VectorizeConfig:
     step_tol: float = 1e-3
     step_ratio: float = 3.0
     step_sure: float = 2e-2
+    step_curve: float = 1e-2
+    curve_deg: float = 12.0
     coincide: float = 0.05
     rigid_share: float = 0.22
     fit_tol: float = 0.03
