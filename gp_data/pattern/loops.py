@@ -373,7 +373,8 @@ def uncross(lp: Loops, uv: np.ndarray, rounds: int = 32) -> Loops:
 
 
 def panel_loops(regions: list, uv: np.ndarray, b: np.ndarray, labels: np.ndarray, spacing: float) -> Loops:
-    """The outline loop of every recovered panel: its region's exterior ring completed with the
+    """The outline loop of every recovered panel: its region's exterior ring (boundary particles only: where the
+    region lost a thin dart's triangles the ring can pass an interior particle) completed with the
     panel's boundary particles the ring missed (:func:`complete_loop`), then :func:`untangle`,
     :func:`reorder`, :func:`prefer_strands` and :func:`uncross` (the loops it changed re-ordered once more)."""
     tree = cKDTree(uv)
