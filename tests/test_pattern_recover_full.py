@@ -498,3 +498,25 @@ def test_tight_curves_and_thin_wedges_make_no_extra_vertices():
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
     for name in ("right_hood", "left_hood", "right_btorso", "left_btorso"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
+
+
+def test_strands_replace_a_crossing_loop():
+    """A back torso whose thin dart the local re-ordering joins to the armhole curve above it (a loop cheaper than
+    the true outline but crossing itself): the strand cycle, simple, is taken instead, and both back torsos
+    recover their true edge counts (before 2026-12-24, session 7: the left one 18 edges of 13, after the
+    uncrossing had made its loop simple the wrong way)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    folder = shared_dir("gcd-specs") / "rand_2EJ1B8VRYH"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    for name in ("right_btorso", "left_btorso"):
+        assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
