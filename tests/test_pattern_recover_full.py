@@ -520,3 +520,26 @@ def test_strands_replace_a_crossing_loop():
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
     for name in ("right_btorso", "left_btorso"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
+
+
+@pytest.mark.parametrize("name, panels", [("rand_265AEA87Y9", ("right_hood", "left_hood")),
+                                          ("rand_1YMR466YTG", ("right_ftorso", "left_ftorso"))])
+def test_no_second_vertex_beside_a_spacing_step(name, panels):
+    """A curve meeting a corner turns most at the particle before the corner, where the spacing steps; that
+    turning, under 45 degrees and without a step of its own, is the same vertex seen twice (before 2026-12-24,
+    session 7: one edge too many on each of these panels)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    folder = shared_dir("gcd-specs") / name
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    for p in panels:
+        assert got[p] == len(g.pattern.panels[g.pattern.panel_index(p)].edges), (p, got)

@@ -417,7 +417,11 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     * on a tight curve (clean particles; both neighbours turn by more than ``curve_deg``) a corner by
       turning alone is ambiguous: a curve sampled at 20-40 degrees a step turns unevenly where its
       curvature varies (hood tips, U-turns), enough for the spike and local-maximum tests. There a
-      corner that turns less than twice its neighbours' mean must be a spacing step as well.
+      corner that turns less than twice its neighbours' mean must be a spacing step as well;
+    * a corner by turning alone (clean particles) that turns less than ``beside_deg`` beside a spacing step is
+      that vertex seen twice: a curve meeting a corner turns most at the particle before it (on the 300
+      gcd-specs 6 such false vertices and no true one; a one-segment edge between right-angle corners, common,
+      turns more).
 
     config : :class:`gp_data.pattern.vectorize.VectorizeConfig` (the thresholds named above)
     """
@@ -437,7 +441,10 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     step |= ((jump > config.step_tol) & (jump > config.step_ratio * near)
              & ((near < config.step_tol) | (arc > config.step_curve)))
     tight = (np.minimum(ang[prv], ang[nxt]) > config.curve_deg) & (ang < ang[prv] + ang[nxt])
-    return (corner & (step | ~tight)) | step
+    corner &= step | ~tight
+    # a curve's own turning beside the corner where the spacing steps: the same corner seen twice
+    corner &= step | (ang >= config.beside_deg) | ~(step[prv] | step[nxt])
+    return corner | step
 
 
 def _change(x: np.ndarray, prv: np.ndarray) -> np.ndarray:
