@@ -302,6 +302,37 @@ def test_rigid_pairs_respect_the_mirror_symmetry():
     assert len(got) >= 28
 
 
+def test_rigid_pairs_sew_no_vees():
+    """Two edges of two panels that meet at one end only and part (a V) are never a stitch on the 300 gcd-specs,
+    yet the nearest pairing took 389 of them. No pair of the rule is one on the shipped specs, and on
+    rand_00YONAPXZE the edges they held find their partners (measured 48 -> 50 of 54)."""
+    from gp_data.pattern.seams import _vees
+
+    for folder in sorted((DATA / "specs").iterdir()):
+        pat, edges, true = _true_rigid(folder)
+        got = _rigid(edges)
+        pts, panel = edges[2], edges[4]
+        i, j = got.T
+        vee = _vees(pts, np.r_[i, j], np.r_[j, i])[i, j] & (panel[i] != panel[j])
+        assert not vee.any(), folder.name
+        if folder.name == "rand_00YONAPXZE":
+            assert len({tuple(p) for p in got.tolist()} & true) >= 50
+
+
+def test_rigid_assignment_leaves_unsewn_edges_single():
+    """Forced to pair every edge, the assignment crowds true pairs out with hems and necklines; an edge may
+    stay single at the cost of a pair 30 cm apart (the greedy fill pairs what is left afterwards). On the
+    300 gcd-specs' true patterns 0.9137 -> 0.9255; rand_1ZDEOMUKAJ's 41 stitches are all found (34 when forced)."""
+    from conftest import SHARED
+
+    folder = SHARED / "gcd-specs" / "rand_1ZDEOMUKAJ"
+    if not folder.is_dir():
+        pytest.skip("../shared/data/gcd-specs not present")
+    pat, edges, true = _true_rigid(folder)
+    hits = {sg: len({tuple(p) for p in _rigid(edges, single=sg).tolist()} & true) for sg in (30.0, 1e8)}
+    assert hits == {30.0: 41, 1e8: 34}, hits
+
+
 def test_godet_inserts_fill_their_slits():
     """GarmentCode lays godet inserts out in a row wider than the skirt: by placed distance an insert's sides
     go to its front/back twin and the slit's two sides to each other, as a dart. A slit that a wedge of another

@@ -72,7 +72,7 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
                 loop: np.ndarray, adjacent: np.ndarray, z_weight: float = 0.3,
                 dart_length: float = 0.02, ends: np.ndarray | None = None,
                 seed: tuple | None = None, godets: bool = True,
-                connected: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                connected: bool = True, single: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
     """Edge pairs for a rigidly placed garment, each edge in at most one stitch, and their orientations.
 
     GarmentCode's box placement puts a front and a back panel at about the same (x, y) with different z, and
@@ -128,14 +128,16 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     notch &= notch.T
     dart = notch & (rel < dart_length)
     ok = pairable & ((loop[:, None] != loop[None]) | dart)
-    ok &= ~_crossed_twins(samples, i, j)
+    ok &= ~_crossed_twins(samples, i, j) & ~(_vees(samples, i, j) & (loop[:, None] != loop[None]))
     godet = _godets(dart, adjacent & ~notch, loop, segments, rel, cost, ok) if godets else []
     if godet:  # their edges are taken: out of the assignment, and their notches are no darts
         taken = np.zeros(e, dtype=bool)
         taken[np.asarray(godet).reshape(-1)] = True
         ok = ok & ~taken[:, None] & ~taken[None]
     c = np.where(ok, cost, 1e9)
-    np.fill_diagonal(c, 1e8)
+    # an edge may stay single in the assignment at the cost of a pair ``single`` cm apart: unsewn edges (hems,
+    # necklines) no longer crowd true pairs out, and the greedy fill below pairs what is left anyway
+    np.fill_diagonal(c, single)
     r, s = linear_sum_assignment(c)
     keep = (r < s) & (s[s] == r) & ok[r, s]
     # longer edges first: their pair is the surer one (a short edge has many partners at about the same
@@ -316,6 +318,27 @@ def _godets(dart: np.ndarray, convex: np.ndarray, loop: np.ndarray, segments: np
             c, d = side[(i, j)]
             out += [_sorted(na[rows[i]], c), _sorted(nb[rows[i]], d)]
     return out
+
+
+def _vees(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.02) -> np.ndarray:
+    """Candidate pairs (i, j) of two panels that meet at one end only (within ``tol`` cm) and part: a V.
+
+    Sewing them would fold the two panels onto each other from the point they share (a dart across two panels):
+    on the true patterns of the 300 gcd-specs no stitch is one (434 stitches meet at both ends, the centre seams
+    of halves placed side by side; of the 1,179 pairs of equal segment counts that meet at one end, none is a
+    stitch, and the rule without this test took 389 of them). Darts, on one panel, are left to the dart rule.
+
+    samples : (e, k, 3) float64 cm placed edge samples; i, j : (c,) int64 the candidate pairs
+    Returns (e, e) bool.
+    """
+    e = len(samples)
+    ends = samples[:, [0, -1]]  # (e, 2, 3)
+    d = np.linalg.norm(ends[i][:, :, None] - ends[j][:, None], axis=-1).reshape(-1, 4)  # (c, 4): ss, se, es, ee
+    near = d.argmin(1)
+    other = d[np.arange(len(d)), 3 - near]  # the distance of the two other ends
+    out = np.zeros((e, e), dtype=bool)
+    out[i, j] = (d.min(1) < tol) & (other > 5 * tol)
+    return out & out.T
 
 
 def _crossed_twins(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.1) -> np.ndarray:
