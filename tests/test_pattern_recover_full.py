@@ -254,13 +254,13 @@ def _rigid(edges, **kw):
 
 
 def test_rigid_pairs_join_the_garment_into_one_piece():
-    """Every one of the 300 gcd-specs is one piece (its stitch graph over panels is connected); on two shipped
-    specs the cheapest pairing is not: a hood sewn only to its twin (rand_00YONAPXZE), a waistband front and
-    back sewn to each other (rand_03EQU44RFB). ``seams.connect`` joins the pieces by the cheapest valid moves,
-    and finds true stitches doing it (measured 46 -> 48 of 54, 20 -> 22 of 22)."""
+    """Every one of the 300 gcd-specs is one piece (its stitch graph over panels is connected); on a shipped
+    spec the cheapest pairing is not: a waistband front and back sewn to each other (rand_03EQU44RFB; before
+    the V rule a hood sewn only to its twin on rand_00YONAPXZE too). ``seams.connect`` joins the pieces by the
+    cheapest valid moves, and finds true stitches doing it (measured 20 -> 22 of 22)."""
     from gp_data.pattern.seams import _components
 
-    for name, gain in (("rand_00YONAPXZE", 2), ("rand_03EQU44RFB", 2)):
+    for name, gain in (("rand_03EQU44RFB", 2),):
         pat, edges, true = _true_rigid(DATA / "specs" / name)
         panel = edges[4]
         hits, pieces = {}, {}
