@@ -303,9 +303,10 @@ def test_rigid_pairs_respect_the_mirror_symmetry():
 
 
 def test_rigid_pairs_sew_no_vees():
-    """Two edges of two panels that meet at one end only and part (a V) are never a stitch on the 300 gcd-specs,
-    yet the nearest pairing took 389 of them. No pair of the rule is one on the shipped specs, and on
-    rand_00YONAPXZE the edges they held find their partners (measured 48 -> 50 of 54)."""
+    """Two edges of two panels that meet at one end only and part (a V), or two straight ones on one line apart
+    (stacked strips' sides), are never a stitch on the 300 gcd-specs, yet the nearest pairing took 389 and 112
+    of them. No pair of the rule is one on the shipped specs, and the edges they held find their partners:
+    rand_00YONAPXZE 48 -> 50 of 54 (the V), rand_033UAN6C0K 28 -> 30 of 32 (pants cuffs on one line)."""
     from gp_data.pattern.seams import _vees
 
     for folder in sorted((DATA / "specs").iterdir()):
@@ -315,8 +316,23 @@ def test_rigid_pairs_sew_no_vees():
         i, j = got.T
         vee = _vees(pts, np.r_[i, j], np.r_[j, i])[i, j] & (panel[i] != panel[j])
         assert not vee.any(), folder.name
-        if folder.name == "rand_00YONAPXZE":
-            assert len({tuple(p) for p in got.tolist()} & true) >= 50
+        want = {"rand_00YONAPXZE": 50, "rand_033UAN6C0K": 30}.get(folder.name, 0)
+        assert len({tuple(p) for p in got.tolist()} & true) >= want, folder.name
+
+
+def test_rigid_pairs_take_coincident_edges_first():
+    """Edges that coincide in the placement (a collar's centre seam, its halves placed side by side) are sewn
+    before any other pair: taken in length order, a longer pair joined their ends first and the validity step
+    refused them (19 times on the 300 gcd-specs' true patterns, 2 after)."""
+    from conftest import SHARED
+
+    folder = SHARED / "gcd-specs" / "rand_05V1M7JE75"
+    if not folder.is_dir():
+        pytest.skip("../shared/data/gcd-specs not present")
+    pat, edges, true = _true_rigid(folder)
+    names = [f"{pat.panels[j].name}:{k}" for j in range(len(pat.panels)) for k in range(len(pat.panels[j].edges))]
+    got = {(names[a], names[b]) for a, b in _rigid(edges).tolist()}
+    assert {("right_collar_back:2", "left_collar_back:1"), ("right_collar_front:1", "left_collar_front:2")} <= got
 
 
 def test_rigid_assignment_leaves_unsewn_edges_single():

@@ -143,7 +143,9 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     # longer edges first: their pair is the surer one (a short edge has many partners at about the same
     # cost), so a validity conflict refuses the short edge's pair (Stitch Acc on the true patterns of every
     # 3rd gcd-spec 0.880 -> 0.888, against 0.889 without the validity step)
-    first = godet + sorted(zip(r[keep].tolist(), s[keep].tolist()), key=lambda q: (-segments[q[0]], cost[q]))
+    # (coincident pairs before all: a collar's centre seam refused after a longer pair joined its ends 19 times)
+    first = godet + sorted(zip(r[keep].tolist(), s[keep].tolist()),
+                           key=lambda q: (cost[q] > 0.05, -segments[q[0]], cost[q]))
     a, b = np.nonzero(np.triu(ok, k=1))
     rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
     merge = None
@@ -321,12 +323,14 @@ def _godets(dart: np.ndarray, convex: np.ndarray, loop: np.ndarray, segments: np
 
 
 def _vees(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.02) -> np.ndarray:
-    """Candidate pairs (i, j) of two panels that meet at one end only (within ``tol`` cm) and part: a V.
+    """Candidate pairs (i, j) of two panels that meet at one end only (within ``tol`` cm) and part (a V), or
+    straight ones on one line that do not overlap.
 
     Sewing them would fold the two panels onto each other from the point they share (a dart across two panels):
     on the true patterns of the 300 gcd-specs no stitch is one (434 stitches meet at both ends, the centre seams
     of halves placed side by side; of the 1,179 pairs of equal segment counts that meet at one end, none is a
-    stitch, and the rule without this test took 389 of them). Darts, on one panel, are left to the dart rule.
+    stitch, and the rule without this test took 389 of them; of the 711 straight pairs on one line apart, none
+    is a stitch, and the rule took 112 of them). Darts, on one panel, are left to the dart rule.
 
     samples : (e, k, 3) float64 cm placed edge samples; i, j : (c,) int64 the candidate pairs
     Returns (e, e) bool.
@@ -338,6 +342,20 @@ def _vees(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.02) 
     other = d[np.arange(len(d)), 3 - near]  # the distance of the two other ends
     out = np.zeros((e, e), dtype=bool)
     out[i, j] = (d.min(1) < tol) & (other > 5 * tol)
+    # two straight edges on one line that do not overlap (stacked strips' sides): the same fold
+    chord = ends[:, 1] - ends[:, 0]
+    length = np.linalg.norm(chord, axis=1)
+    t = chord / np.maximum(length, 1e-9)[:, None]
+    rel = samples - ends[:, :1]
+    straight = np.linalg.norm(rel - (rel @ t[:, :, None]) * t[:, None], axis=-1).max(1) < tol
+    m = straight[i] & straight[j]
+    a, b = i[m], j[m]
+    rb = samples[b] - ends[a, :1]  # (c', k, 3) b's samples from a's start
+    along = np.einsum("cki,ci->ck", rb, t[a])
+    online = np.linalg.norm(rb - along[..., None] * t[a][:, None], axis=-1).max(1) < 2 * tol
+    lo, hi = along[:, [0, -1]].min(1), along[:, [0, -1]].max(1)
+    apart = (np.minimum(length[a], hi) - np.maximum(0.0, lo)) < -tol
+    out[a, b] |= online & apart
     return out & out.T
 
 
