@@ -110,6 +110,65 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     e = len(segments)
     if e < 2:
         return np.zeros((0, 2), np.int64), np.zeros(0, bool)
+    cost, ok, dart, notch, rel = _candidates(segments, lengths, samples, outward, loop, adjacent, z_weight,
+                                             dart_length)
+    godet = _godets(dart, adjacent & ~notch, loop, segments, rel, cost, ok) if godets else []
+    if godet:  # their edges are taken: out of the assignment, and their notches are no darts
+        taken = np.zeros(e, dtype=bool)
+        taken[np.asarray(godet).reshape(-1)] = True
+        ok = ok & ~taken[:, None] & ~taken[None]
+    c = np.where(ok, cost, 1e9)
+    # an edge may stay single in the assignment at the cost of a pair ``single`` cm apart: unsewn edges (hems,
+    # necklines) no longer crowd true pairs out, and the greedy fill below pairs what is left anyway
+    np.fill_diagonal(c, single)
+    r, s = linear_sum_assignment(c)
+    keep = (r < s) & (s[s] == r) & ok[r, s]
+    # coincident pairs first, then longer edges: their pair is the surer one (a short edge has many partners at
+    # about the same cost), so a validity conflict refuses the short edge's pair (Stitch Acc on the true
+    # patterns of every 3rd gcd-spec 0.880 -> 0.888, against 0.889 without the validity step; a collar's
+    # centre seam was refused after a longer pair had joined its ends 19 times on the 300)
+    first = godet + sorted(zip(r[keep].tolist(), s[keep].tolist()),
+                           key=lambda q: (cost[q] > 0.05, -segments[q[0]], cost[q]))
+    a, b = np.nonzero(np.triu(ok, k=1))
+    rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
+    seed = seed if seed is not None else (np.zeros((0, 2, 2), np.int64), np.zeros((0, 2), np.int64),
+                                          np.zeros(0, bool))
+
+    def join(order: list, greedy: bool):
+        """The pairs of ``order`` joined in turn (an edge once; with ``ends``, what the mesher accepts): greedy,
+        (pairs, orientations); else the orientations, or None as soon as one is refused."""
+        merge = _VertexMerge.seeded(ends, loop, seed) if ends is not None else None
+        used = np.zeros(e, dtype=bool)
+        out, same = [], []
+        for x, y in order:
+            if used[x] or used[y]:
+                continue
+            geo = same_direction(samples[x], samples[y])
+            if merge is not None:
+                geo = merge.add(x, y, geo)
+                if geo is None:
+                    if not greedy:
+                        return None
+                    continue
+            used[x] = used[y] = True
+            out.append((x, y))
+            same.append(geo)
+        return (out, same) if greedy else same
+
+    out, same = join(first + rest, greedy=True)  # the assignment's pairs, then greedy over the candidates left
+    if connected:
+        out, same = connect(out, same, cost, ok, loop, seed[1].reshape(-1, 2), lambda q: join(q, greedy=False))
+    order = np.lexsort(np.asarray(out, dtype=np.int64).reshape(-1, 2).T[::-1])
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
+
+
+def _candidates(segments, lengths, samples, outward, loop, adjacent, z_weight: float, dart_length: float):
+    """The pair costs and candidate masks of :func:`rigid_pairs` (its parameters).
+
+    Returns cost (e, e) float64 cm (inf where the segment counts differ), ok (e, e) bool the candidates,
+    dart and notch (e, e) bool, rel (e, e) float64 the relative length differences.
+    """
+    e = len(segments)
     w = np.array([1.0, 1.0, z_weight])
     # sample distances only for the (ordered) pairs of equal segment count, the only candidates: an (e, e, k, 3)
     # difference array would be ~400 MB for a garment of 37 panels of 37 edges
@@ -127,62 +186,9 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     notch[ai, aj] = ((mid[aj] - mid[ai]) * outward[ai]).sum(1) > 0  # b lies on a's outer side
     notch &= notch.T
     dart = notch & (rel < dart_length)
-    ok = pairable & ((loop[:, None] != loop[None]) | dart)
-    ok &= ~_crossed_twins(samples, i, j) & ~(_vees(samples, i, j) & (loop[:, None] != loop[None]))
-    godet = _godets(dart, adjacent & ~notch, loop, segments, rel, cost, ok) if godets else []
-    if godet:  # their edges are taken: out of the assignment, and their notches are no darts
-        taken = np.zeros(e, dtype=bool)
-        taken[np.asarray(godet).reshape(-1)] = True
-        ok = ok & ~taken[:, None] & ~taken[None]
-    c = np.where(ok, cost, 1e9)
-    # an edge may stay single in the assignment at the cost of a pair ``single`` cm apart: unsewn edges (hems,
-    # necklines) no longer crowd true pairs out, and the greedy fill below pairs what is left anyway
-    np.fill_diagonal(c, single)
-    r, s = linear_sum_assignment(c)
-    keep = (r < s) & (s[s] == r) & ok[r, s]
-    # longer edges first: their pair is the surer one (a short edge has many partners at about the same
-    # cost), so a validity conflict refuses the short edge's pair (Stitch Acc on the true patterns of every
-    # 3rd gcd-spec 0.880 -> 0.888, against 0.889 without the validity step)
-    # (coincident pairs before all: a collar's centre seam refused after a longer pair joined its ends 19 times)
-    first = godet + sorted(zip(r[keep].tolist(), s[keep].tolist()),
-                           key=lambda q: (cost[q] > 0.05, -segments[q[0]], cost[q]))
-    a, b = np.nonzero(np.triu(ok, k=1))
-    rest = [(int(a[i]), int(b[i])) for i in np.argsort(cost[a, b], kind="stable").tolist()]
-    merge = None
-    if ends is not None:
-        q_ends, q_loop, q_same = seed if seed is not None else (np.zeros((0, 2, 2), np.int64), np.zeros((0, 2), np.int64),
-                                                                 np.zeros(0, bool))
-        merge = _VertexMerge(np.vstack([ends, q_ends.reshape(-1, 2)]), np.r_[loop, q_loop.reshape(-1)])
-        for i, sm in enumerate(q_same.tolist()):  # what the coincident stitches join comes first
-            merge.add(e + 2 * i, e + 2 * i + 1, bool(sm))
-    used = np.zeros(e, dtype=bool)
-    out, same = [], []
-    for x, y in first + rest:  # the assignment's pairs, then greedy over the candidate pairs left (edges)
-        if used[x] or used[y]:
-            continue
-        geo = same_direction(samples[x], samples[y])
-        if merge is not None:
-            geo = merge.add(x, y, geo)
-            if geo is None:
-                continue
-        used[x] = used[y] = True
-        out.append((x, y))
-        same.append(geo)
-    seed_loops = seed[1] if seed is not None else np.zeros((0, 2), np.int64)
-
-    def replay(pairs: list):  # the orientations of pairs joined in this order, or None if one is refused
-        if ends is None:
-            return [same_direction(samples[x], samples[y]) for x, y in pairs]
-        m = _VertexMerge(merge.ends, merge.loop)
-        for i, sm in enumerate(q_same.tolist()):
-            m.add(e + 2 * i, e + 2 * i + 1, bool(sm))
-        got = [m.add(x, y, same_direction(samples[x], samples[y])) for x, y in pairs]
-        return None if any(g is None for g in got) else got
-
-    if connected:
-        out, same = connect(out, same, cost, ok, loop, np.asarray(seed_loops).reshape(-1, 2), replay)
-    order = np.lexsort(np.asarray(out, dtype=np.int64).reshape(-1, 2).T[::-1])
-    return np.asarray(out, dtype=np.int64).reshape(-1, 2)[order], np.asarray(same, dtype=bool)[order]
+    apart = loop[:, None] != loop[None]
+    ok = pairable & (apart | dart) & ~_crossed_twins(samples, i, j) & ~(_vees(samples, i, j) & apart)
+    return cost, ok, dart, notch, rel
 
 
 def connect(pairs: list, same: list, cost: np.ndarray, ok: np.ndarray, loop: np.ndarray, seed_loops: np.ndarray,
@@ -415,8 +421,19 @@ class _VertexMerge:
     ends : (e, 2) int64 vertex ids (start, end) of each edge; loop : (e,) int64
     """
 
+    @classmethod
+    def seeded(cls, ends: np.ndarray, loop: np.ndarray, seed: tuple) -> "_VertexMerge":
+        """A merge of edges ``ends`` (e, 2) on ``loop`` (e,) that has joined the seed stitches (ends (q, 2, 2),
+        loops (q, 2), same (q,)) first; the seed's edges get ids e, e + 1, ..."""
+        q_ends, q_loop, q_same = seed
+        e = len(ends)
+        m = cls(np.vstack([ends, q_ends.reshape(-1, 2)]), np.r_[loop, q_loop.reshape(-1)])
+        for i, sm in enumerate(q_same.tolist()):
+            m.add(e + 2 * i, e + 2 * i + 1, bool(sm))
+        return m
+
     def __init__(self, ends: np.ndarray, loop: np.ndarray):
-        self.ends, self.loop = ends, loop
+        self.ends = ends
         self.loop_of = {}
         for (u, v), q in zip(ends.tolist(), loop.tolist()):
             self.loop_of[u] = self.loop_of[v] = q
