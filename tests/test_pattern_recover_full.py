@@ -590,3 +590,24 @@ def test_no_second_vertex_beside_a_spacing_step(name, panels):
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
     for p in panels:
         assert got[p] == len(g.pattern.panels[g.pattern.panel_index(p)].edges), (p, got)
+
+
+def test_vertex_one_segment_from_a_corner():
+    """On a straight run, a vertex one segment from a corner steps the chord (here by 0.8-1.5%) while the
+    corner's own change beside it is ten times larger: the chord-ratio test compares with the other side only
+    (before 2026-12-24, session 7: 8 panels of this spec one edge short, skirt panels and front torsos)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    folder = shared_dir("gcd-specs") / "rand_1ZTLDGVYXC"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    for name in ("skirt_panel_1", "skirt_panel_2", "skirt_panel_3", "skirt_panel_7", "right_ftorso", "left_ftorso"):
+        assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)

@@ -413,7 +413,8 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
       where the chords are otherwise steady (both neighbours' changes under ``step_tol``: lines and
       circle arcs, exact to ~1e-5) or where the arcs change by more than ``step_curve``: on a Bezier
       curve the chords change with the curvature, by ~1e-3 to 1e-2 a step, and a local maximum of that
-      change is no vertex;
+      change is no vertex. On a straight run (turning under ``straight_deg``) a corner neighbour's change is
+      left out of the comparison (it is that corner's own step: a vertex one segment from a corner);
     * on a tight curve (clean particles; both neighbours turn by more than ``curve_deg``) a corner by
       turning alone is ambiguous: a curve sampled at 20-40 degrees a step turns unevenly where its
       curvature varies (hood tips, U-turns), enough for the spike and local-maximum tests. There a
@@ -436,7 +437,10 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     jump = _change(ch, prv)
     # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
     arc = _change(ch * _arc_factor(ang, corner, nxt), prv)
-    near = np.maximum(jump[prv], jump[nxt])
+    # on a straight run a corner beside it changes the chord by its own step: compare with the other side only
+    straight = ang < config.straight_deg
+    near = np.maximum(np.where(corner[prv] & straight, 0.0, jump[prv]),
+                      np.where(corner[nxt] & straight, 0.0, jump[nxt]))
     step = arc > config.step_sure
     step |= ((jump > config.step_tol) & (jump > config.step_ratio * near)
              & ((near < config.step_tol) | (arc > config.step_curve)))

@@ -72,6 +72,8 @@ class VectorizeConfig:
         change by more than this (Bezier curves change their chords with the curvature)
     curve_deg : on a tight curve (both neighbours turn by more than this, degrees) a turning corner under
         twice its neighbours' mean needs a spacing step too
+    straight_deg : ... and on a straight run (turning under this, degrees) a corner neighbour's change is not
+        compared with
     beside_deg : a turning corner under this (degrees) beside a spacing step, itself without one, is no vertex
     coincide : boundary particles closer than this x s in 3D are on the same seam point
     rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
@@ -91,6 +93,7 @@ class VectorizeConfig:
     step_curve: float = 1e-2
     curve_deg: float = 12.0
     beside_deg: float = 45.0
+    straight_deg: float = 1.0
     coincide: float = 0.05
     rigid_share: float = 0.22
     fit_tol: float = 0.03
