@@ -611,3 +611,24 @@ def test_vertex_one_segment_from_a_corner():
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
     for name in ("skirt_panel_1", "skirt_panel_2", "skirt_panel_3", "skirt_panel_7", "right_ftorso", "left_ftorso"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
+
+
+def test_small_bend_between_straight_runs():
+    """A skirt whose sides bend by 7.5 degrees between two straight edges (under the 8 degree spike test): on
+    clean particles both neighbours of the bend turn by ~0, so 3 degrees are enough for a corner (before
+    2026-12-24, session 7: skirt front and back one edge short)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    folder = shared_dir("gcd-specs") / "rand_1LVXR8X01T"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    for name in ("skirt_front", "skirt_back"):
+        assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)

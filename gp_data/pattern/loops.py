@@ -406,6 +406,9 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
 
     * a corner: the turning angle is a spike above its neighbours' mean by ``spike_deg``, or above
       ``corner_deg`` and a local maximum;
+    * on clean particles, a turning above ``straight_corner_deg`` between two straight runs (both neighbours
+      turning under ``straight_deg``; lines are exact there) is a corner too (a 7.5 degree bend of a skirt's
+      side, under ``spike_deg``);
     * a spacing step (``spacing_steps``, clean particles): gp_data samples every edge at equal arc
       length, ``round(L / h)`` segments, so the chord to the next particle changes at a vertex:
       a relative change of the arc lengths (:func:`_arc_factor`) above ``step_sure``, or of the chords
@@ -433,12 +436,14 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     corner |= ang - 0.5 * (ang[prv] + ang[nxt]) > config.spike_deg
     if not spacing_steps:
         return corner
+    # between two straight runs (exact on clean particles) a small turning is a corner already
+    straight = ang < config.straight_deg
+    corner |= (ang > config.straight_corner_deg) & straight[prv] & straight[nxt]
     ch = np.linalg.norm(p[nxt] - p, axis=1)
     jump = _change(ch, prv)
     # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
     arc = _change(ch * _arc_factor(ang, corner, nxt), prv)
     # on a straight run a corner beside it changes the chord by its own step: compare with the other side only
-    straight = ang < config.straight_deg
     near = np.maximum(np.where(corner[prv] & straight, 0.0, jump[prv]),
                       np.where(corner[nxt] & straight, 0.0, jump[nxt]))
     step = arc > config.step_sure

@@ -74,6 +74,7 @@ class VectorizeConfig:
         twice its neighbours' mean needs a spacing step too
     straight_deg : ... and on a straight run (turning under this, degrees) a corner neighbour's change is not
         compared with
+    straight_corner_deg : a turning above this (degrees) between two straight runs is a corner (clean particles)
     beside_deg : a turning corner under this (degrees) beside a spacing step, itself without one, is no vertex
     coincide : boundary particles closer than this x s in 3D are on the same seam point
     rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
@@ -94,6 +95,7 @@ class VectorizeConfig:
     curve_deg: float = 12.0
     beside_deg: float = 45.0
     straight_deg: float = 1.0
+    straight_corner_deg: float = 3.0
     coincide: float = 0.05
     rigid_share: float = 0.22
     fit_tol: float = 0.03
