@@ -547,16 +547,19 @@ def test_tight_curves_and_thin_wedges_make_no_extra_vertices():
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
 
 
-def test_strands_replace_a_crossing_loop():
+@pytest.mark.parametrize("name, panels", [("rand_2EJ1B8VRYH", ("right_btorso", "left_btorso")),
+                                          ("rand_0734NLMRN9", ("right_ftorso", "left_ftorso"))])
+def test_strands_replace_a_crossing_loop(name, panels):
     """A back torso whose thin dart the local re-ordering joins to the armhole curve above it (a loop cheaper than
-    the true outline but crossing itself): the strand cycle, simple, is taken instead, and both back torsos
-    recover their true edge counts (before 2026-12-24, session 7: the left one 18 edges of 13, after the
-    uncrossing had made its loop simple the wrong way)."""
+    the true outline but crossing itself): the strand cycle, simple and cheaper than the uncrossed loop, is taken
+    instead (before 2026-12-24, session 7: the left back torso 18 edges of 13, after the uncrossing had made its
+    loop simple the wrong way); where the uncrossed loop is the cheaper (a front torso, the strand cycle 20% dearer
+    and wrong: 9 edges of 6 when taken), it is kept."""
     from scipy.optimize import linear_sum_assignment
 
     from conftest import shared_dir
 
-    folder = shared_dir("gcd-specs") / "rand_2EJ1B8VRYH"
+    folder = shared_dir("gcd-specs") / name
     if not folder.is_dir():
         pytest.skip(f"{folder} not present")
     g, _, layout, parts = garment_particles(folder)
@@ -565,8 +568,8 @@ def test_strands_replace_a_crossing_loop():
     pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
     r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
-    for name in ("right_btorso", "left_btorso"):
-        assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
+    for p in panels:
+        assert got[p] == len(g.pattern.panels[g.pattern.panel_index(p)].edges), (p, got)
 
 
 @pytest.mark.parametrize("name, panels", [("rand_265AEA87Y9", ("right_hood", "left_hood")),

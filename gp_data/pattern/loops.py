@@ -337,9 +337,9 @@ def cycle_cost(q: np.ndarray, spacing: float) -> float:
 
 def prefer_strands(lp: Loops, uv: np.ndarray, spacing: float) -> Loops:
     """Each loop in the order of :func:`gp_data.pattern.strands.strand_cycle` where that order exists and
-    costs less (:func:`cycle_cost`), or where the loop crosses itself and the strand cycle does not (a crossing
-    loop is wrong somewhere, however cheap: a thin dart whose sides the re-ordering joined to the curve above
-    it), started at the loop's own first particle."""
+    costs less (:func:`cycle_cost`), started at the loop's own first particle. A loop that crosses itself is
+    compared as :func:`uncross` would leave it (it is wrong somewhere, however cheap): a simple strand cycle
+    cheaper than that is taken (a thin dart whose sides the re-ordering joined to the curve above it)."""
     idx = lp.idx.copy()
     for k in range(len(lp.start) - 1):  # Python loop over loops
         ids = idx[lp.start[k]:lp.start[k + 1]]
@@ -347,8 +347,12 @@ def prefer_strands(lp: Loops, uv: np.ndarray, spacing: float) -> Loops:
         if order is None:
             continue
         cand = ids[order]
-        if (cycle_cost(uv[cand], spacing) < cycle_cost(uv[ids], spacing) - 1e-6
-                or (not shapely.LinearRing(uv[ids]).is_simple and shapely.LinearRing(uv[cand]).is_simple)):
+        cost = cycle_cost(uv[cand], spacing)
+        better = cost < cycle_cost(uv[ids], spacing) - 1e-6
+        if not better and shapely.LinearRing(uv[cand]).is_simple and not shapely.LinearRing(uv[ids]).is_simple:
+            alone = Loops(ids, np.zeros(len(ids), dtype=np.int64), np.array([0, len(ids)]))
+            better = cost < cycle_cost(uv[uncross(alone, uv).idx], spacing) - 1e-6
+        if better:
             idx[lp.start[k]:lp.start[k + 1]] = np.roll(cand, -int(np.flatnonzero(order == 0)[0]))
     return Loops(idx, lp.loop, lp.start)
 
