@@ -173,6 +173,27 @@ def test_recovers_a_rigid_placement(tmp_path):
     assert len(rp.pattern.panels[int(r[list(c).index(wb)])].edges) == len(g.pattern.panels[wb].edges) == 7
 
 
+@pytest.mark.parametrize("name, panel", [("rand_0DJ4LQD99C", "wb_back"), ("rand_166TVX8TI3", "wb_back"),
+                                         ("rand_1CC1X5R0NR", "wb_front"), ("rand_258W5BARKH", "right_sleeve_b")])
+def test_chain_splits(name, panel):
+    """Rigid waistbands whose top is sewn to several edges get every split (seams.chain_splits): a circle-arc
+    waistband over four skirt panels, whose particles by the panels' corners are nearest to the panels' sides
+    (the partner's panel counts), one over four torso pieces of 2, 3, 3 and 2 segments (a two-segment piece
+    is not asked whether it sees the waistband), and one over two torso halves; and a sleeve's hem placed
+    beside a torso's pieces, across them, is not split (their chords are not parallel)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    g, _, layout, parts = garment_particles(shared_dir("gcd-specs") / name)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    k = g.pattern.panel_index(panel)
+    assert len(rp.pattern.panels[int(r[list(c).index(k)])].edges) == len(g.pattern.panels[k].edges)
+
+
 def test_garmentcode_meshes_recovered_rigid_specs(tmp_path):
     """GarmentCode's box mesher accepts the specs recovered from rigidly placed particles (two of the four rigid
     test specs, the quick ones; all four mesh: before the stitch validity rule 0/4, and 1/4 before the z-scaled

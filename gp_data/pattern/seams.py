@@ -492,7 +492,8 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
 
 
 def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np.ndarray, xyz: np.ndarray,
-                 free: np.ndarray, z_weight: float = 0.3, min_cover: float = 0.7) -> np.ndarray:
+                 free: np.ndarray, z_weight: float = 0.3, min_cover: float = 0.7,
+                 min_parallel: float = 0.8) -> np.ndarray:
     """Loop positions where a rigidly placed edge should split because its stitch partner changes.
 
     A strip (a waistband, a cuff) is sewn along one side to several edges of other panels; that side is one
@@ -501,12 +502,22 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     on another loop (3D distance with z scaled by ``z_weight``, the cue of :func:`rigid_pairs`); when some
     of the partners' runs along the edge, in order, are two or more distinct edges whose segment counts add
     up exactly to the edge's (gp_data gives both sides of a seam the same count), each run lying in the
-    stretch its count assigns it, covering at least ``min_cover`` of its interior particles and more than
-    any single partner of equal count, and each of those partners sees this edge as its own particles'
-    nearest (for at least a quarter of them), the edge is split after each of those partners' counts.
+    stretch its count assigns it and covering more particles than any single partner of equal count, the
+    edge is split after each of those partners' counts if
+
+    * at least ``min_cover`` of its interior particles have their nearest particle on the *panel* of the
+      partner whose stretch holds them (a panel's particles next to a corner are often nearest to the edge
+      beside the partner, the side of a skirt panel below a waistband; before 2026-12-24: on the partner
+      edge itself),
+    * each stretch's chord and its partner's chord are parallel, ``|cos| >= min_parallel`` (a sleeve's or
+      a cuff's end placed beside a torso's hem meets it at an angle; a waistband lies along its pieces), and
+    * each partner sees this edge (or an edge beside it) as its own particles' nearest, for at least a
+      quarter of them, the partners' own panels left out (:func:`_mutual`); partners of two segments are not
+      asked (their one interior particle often sees the piece beside them) as long as another partner is.
 
     lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
-    each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched
+    each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched;
+    min_cover : share of interior particles; min_parallel : |cos| of the chords' angle
 
     Returns
     -------
@@ -519,12 +530,18 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     p = xyz[lp.idx[pos]] * w
     lo = lp.loop[pos]
     partner = np.full(len(lp.idx), -1, dtype=np.int64)
+    partner_loop = np.full(len(lp.idx), -1, dtype=np.int64)
     for q in np.unique(lo).tolist():  # one tree per loop, of the other loops' particles (Python loop over panels)
         mine, rest = lo == q, np.flatnonzero(lo != q)
         if len(rest):
             _, j = cKDTree(p[rest]).query(p[mine])
             partner[pos[mine]] = edge_of[pos[rest[j]]]
+            partner_loop[pos[mine]] = lo[rest[j]]
     m = np.diff(lp.start)
+
+    def lp_last(es: np.ndarray) -> np.ndarray:  # the end loop positions of edges es
+        k = lp.loop[first[es]]
+        return lp.start[k] + (first[es] - lp.start[k] + segments[es]) % m[k]
 
     def interior(e: int) -> np.ndarray:  # an edge's interior loop positions, in order (wrapping in its loop)
         k0 = lp.loop[first[e]]
@@ -544,38 +561,80 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         runs, size = seq[head], np.diff(np.r_[at, len(seq)])
         mid = 1 + at + 0.5 * (size - 1)  # each run's middle, in segments from the edge's start
         chain = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
-        if chain is None or len(chain) < 2 or size[chain].sum() < min_cover * (n - 1):
+        if chain is None or len(chain) < 2:
             continue
         x = interior(e)
-        near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges before and after it
-        if not _mutual(near, runs[chain], interior, pos, p, lo, edge_of):
-            continue  # each partner must see this edge as its own nearest too
         k0 = lp.loop[first[e]]
         cut = np.cumsum(segments[runs[chain]])[:-1]
+        lcov = _loop_cover(partner_loop[x], lp.loop[first[runs[chain]]], segments[runs[chain]])
+        near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges before and after it
+        ends = lp.start[k0] + (first[e] - lp.start[k0] + np.r_[0, cut, n]) % m[k0]
+        ang = _parallel(xyz[lp.idx[ends]] * w, xyz[lp.idx[np.c_[first[runs[chain]], lp_last(runs[chain])]]] * w)
+        shares = _mutual(near, runs[chain], interior, pos, p, lo, edge_of)
+        if lcov < min_cover or ang.min() < min_parallel:
+            continue
+        asked = segments[runs[chain]] > 2  # a two-segment partner's one interior particle often sees the piece beside it
+        if not asked.any() or (shares[asked] < 0.25).any():
+            continue  # each partner must see this edge as its own nearest too
         out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
     return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
 
 
-def _mutual(near: np.ndarray, chain: np.ndarray, interior, pos: np.ndarray, p: np.ndarray, lo: np.ndarray,
-            edge_of: np.ndarray) -> bool:
-    """Each partner of a chain sees the edge (or an edge beside it: a stretch's end is uncertain by about a
-    particle on a rigid placement) as its own particles' nearest free edge, for a quarter of them at least,
-    the partners' own panels left out: the two halves of a split torso touch each other, and each would
-    otherwise see the other first.
+def _parallel(stretch: np.ndarray, partner: np.ndarray) -> np.ndarray:
+    """|cos| of the angle between each stretch's chord and its partner edge's chord.
 
-    near : the edge and its neighbours; chain : partner edges; interior : edge -> its interior loop
+    stretch : (r + 1, 3) the edge's split points (its ends included), in order; partner : (r, 2, 3) each partner
+    edge's end points; all z-scaled, cm
+
+    Returns
+    -------
+    (r,) float64 in [0, 1]
+    """
+    a = np.diff(stretch, axis=0)
+    b = partner[:, 1] - partner[:, 0]
+    den = np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+    return np.abs(np.einsum("ij,ij->i", a, b)) / den
+
+
+def _loop_cover(seen: np.ndarray, loops: np.ndarray, counts: np.ndarray) -> float:
+    """Share of an edge's interior particles whose nearest other-panel particle lies on the panel of the chain
+    partner whose stretch holds them (either partner at a split point).
+
+    seen : (n - 1,) int64 partner loop of each interior particle, in order; loops, counts : (r,) int64 loop and
+    segment count of each chain partner, in order (counts add up to n)
+    """
+    at = np.arange(1, len(seen) + 1)
+    cum = np.cumsum(counts)
+    j = np.searchsorted(cum, at)  # the stretch holding each particle (the earlier one at a split point)
+    ok = seen == loops[j]
+    cut = np.flatnonzero(np.isin(at, cum[:-1]))
+    ok[cut] |= seen[cut] == loops[j[cut] + 1]
+    return float(ok.mean())
+
+
+def _mutual(near: np.ndarray, chain: np.ndarray, interior, pos: np.ndarray, p: np.ndarray, lo: np.ndarray,
+            edge_of: np.ndarray) -> np.ndarray:
+    """Share of each chain partner's interior particles whose nearest free particle, the partners' own panels left
+    out, lies on the edge or an edge beside it (a stretch's end is uncertain by about a particle on a rigid
+    placement): the two halves of a split torso touch each other, and each would otherwise see the other first.
+
+    near : the edge and its neighbours; chain : (r,) partner edges; interior : edge -> its interior loop
     positions; pos : (f,) sorted free loop positions, p : (f, 3) their z-scaled positions, lo : (f,) loops
+
+    Returns
+    -------
+    (r,) float64 shares (0 when no particle is left to see)
     """
     inner = [interior(int(r)) for r in chain.tolist()]
     rest = np.flatnonzero(~np.isin(lo, lo[np.searchsorted(pos, [x[0] for x in inner])]))
     if not len(rest):
-        return False
+        return np.zeros(len(inner))
     tree = cKDTree(p[rest])
-    for x in inner:
+    out = np.zeros(len(inner))
+    for i, x in enumerate(inner):
         _, j = tree.query(p[np.searchsorted(pos, x)])
-        if np.mean(np.isin(edge_of[pos[rest[j]]], near)) < 0.25:
-            return False
-    return True
+        out[i] = np.mean(np.isin(edge_of[pos[rest[j]]], near))
+    return out
 
 
 def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: np.ndarray, n: int):
