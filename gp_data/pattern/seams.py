@@ -493,13 +493,14 @@ def right_wrong(ends_a: np.ndarray, ends_b: np.ndarray, outward_a: bool, outward
 
 def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np.ndarray, xyz: np.ndarray,
                  free: np.ndarray, z_weight: float = 0.3, min_cover: float = 0.7,
-                 min_parallel: float = 0.8) -> np.ndarray:
+                 min_parallel: float = 0.8, knn: int = 8) -> np.ndarray:
     """Loop positions where a rigidly placed edge should split because its stitch partner changes.
 
     A strip (a waistband, a cuff) is sewn along one side to several edges of other panels; that side is one
     tangent-continuous, evenly sampled run of particles, so neither corners nor spacing steps split it.
     Each interior particle of a free edge takes as partner the edge of the nearest free boundary particle
-    on another loop (3D distance with z scaled by ``z_weight``, the cue of :func:`rigid_pairs`); when some
+    on another loop (3D distance with z scaled by ``z_weight``, the cue of :func:`rigid_pairs`) among its
+    ``knn`` nearest whose edge has no more segments than its own (none: no partner); when some
     of the partners' runs along the edge, in order, are two or more distinct edges whose segment counts add
     up exactly to the edge's (gp_data gives both sides of a seam the same count), each run lying in the
     stretch its count assigns it and covering more particles than any single partner of equal count, the
@@ -517,7 +518,8 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
 
     lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
     each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched;
-    min_cover : share of interior particles; min_parallel : |cos| of the chords' angle
+    min_cover : share of interior particles; min_parallel : |cos| of the chords' angle; knn : neighbours
+    searched for a short enough partner
 
     Returns
     -------
@@ -531,12 +533,20 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     lo = lp.loop[pos]
     partner = np.full(len(lp.idx), -1, dtype=np.int64)
     partner_loop = np.full(len(lp.idx), -1, dtype=np.int64)
+    own = segments[edge_of[pos]]
     for q in np.unique(lo).tolist():  # one tree per loop, of the other loops' particles (Python loop over panels)
-        mine, rest = lo == q, np.flatnonzero(lo != q)
+        mine, rest = np.flatnonzero(lo == q), np.flatnonzero(lo != q)
         if len(rest):
-            _, j = cKDTree(p[rest]).query(p[mine])
-            partner[pos[mine]] = edge_of[pos[rest[j]]]
-            partner_loop[pos[mine]] = lo[rest[j]]
+            _, j = cKDTree(p[rest]).query(p[mine], k=min(knn, len(rest)))
+            j = j.reshape(len(mine), -1)
+            # the nearest of the k whose edge has no more segments than this particle's: a piece sewn to a stretch
+            # of an edge has fewer (a sleeve's 21-segment side beside an 18-segment waistband's middle)
+            ok = segments[edge_of[pos[rest[j]]]] <= own[mine][:, None]
+            pick = np.argmax(ok, axis=1)
+            has = ok[np.arange(len(mine)), pick]
+            jj = rest[j[np.arange(len(mine)), pick]]
+            partner[pos[mine[has]]] = edge_of[pos[jj[has]]]
+            partner_loop[pos[mine[has]]] = lo[jj[has]]
     m = np.diff(lp.start)
 
     def lp_last(es: np.ndarray) -> np.ndarray:  # the end loop positions of edges es
@@ -553,13 +563,14 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         if n < 3:
             continue
         seq = partner[interior(e)]
-        seq = seq[seq >= 0]
-        if len(seq) == 0:
+        if (seq < 0).all():
             continue
         head = np.r_[True, seq[1:] != seq[:-1]]
         at = np.flatnonzero(head)
         runs, size = seq[head], np.diff(np.r_[at, len(seq)])
         mid = 1 + at + 0.5 * (size - 1)  # each run's middle, in segments from the edge's start
+        seen = runs >= 0  # particles with no partner (none near enough is short enough) are gaps
+        runs, size, mid = runs[seen], size[seen], mid[seen]
         chain = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
         if chain is None or len(chain) < 2:
             continue
