@@ -516,6 +516,10 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
       quarter of them, the partners' own panels left out (:func:`_mutual`); partners of two segments are not
       asked (their one interior particle often sees the piece beside them) as long as another partner is.
 
+    When the best chain fails these tests, one more is tried (:func:`_chain_beside`) in which a one-particle
+    run at either end of the chain may stand for an edge beside its own on its loop (a strip's end particle by
+    a partner's corner sees the edge round that corner), under the same tests.
+
     lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
     each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched;
     min_cover : share of interior particles; min_parallel : |cos| of the chords' angle; knn : neighbours
@@ -571,22 +575,35 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         mid = 1 + at + 0.5 * (size - 1)  # each run's middle, in segments from the edge's start
         seen = runs >= 0  # particles with no partner (none near enough is short enough) are gaps
         runs, size, mid = runs[seen], size[seen], mid[seen]
-        chain = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
-        if chain is None or len(chain) < 2:
-            continue
         x = interior(e)
         k0 = lp.loop[first[e]]
-        cut = np.cumsum(segments[runs[chain]])[:-1]
-        lcov = _loop_cover(partner_loop[x], lp.loop[first[runs[chain]]], segments[runs[chain]])
-        near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges before and after it
-        ends = lp.start[k0] + (first[e] - lp.start[k0] + np.r_[0, cut, n]) % m[k0]
-        ang = _parallel(xyz[lp.idx[ends]] * w, xyz[lp.idx[np.c_[first[runs[chain]], lp_last(runs[chain])]]] * w)
-        shares = _mutual(near, runs[chain], interior, pos, p, lo, edge_of)
-        if lcov < min_cover or ang.min() < min_parallel:
-            continue
-        asked = segments[runs[chain]] > 2  # a two-segment partner's one interior particle often sees the piece beside it
-        if not asked.any() or (shares[asked] < 0.25).any():
-            continue  # each partner must see this edge as its own nearest too
+
+        def accepted(chain: np.ndarray) -> bool:  # chain: (r,) partner edges in order, counts adding up to n
+            cut = np.cumsum(segments[chain])[:-1]
+            if _loop_cover(partner_loop[x], lp.loop[first[chain]], segments[chain]) < min_cover:
+                return False
+            ends = lp.start[k0] + (first[e] - lp.start[k0] + np.r_[0, cut, n]) % m[k0]
+            if _parallel(xyz[lp.idx[ends]] * w, xyz[lp.idx[np.c_[first[chain], lp_last(chain)]]] * w).min() \
+                    < min_parallel:
+                return False
+            near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges beside it
+            shares = _mutual(near, chain, interior, pos, p, lo, edge_of)
+            asked = segments[chain] > 2  # a two-segment partner's one interior particle often sees the next piece
+            return bool(asked.any() and (shares[asked] >= 0.25).all())  # each partner sees this edge too
+
+        pick = _best_chain(runs, size, mid, segments, n) if len(runs) <= 8 else None
+        chain = runs[pick] if pick is not None and len(pick) >= 2 else None
+        if chain is None or not accepted(chain):
+            # a one-particle run at either end of the chain may stand for an edge beside its own on its loop:
+            # a strip's end particle by a partner's corner sees the next edge round it (a skirt panel's side,
+            # the dart side beside a torso's outer piece)
+            alt = np.stack([runs, edge_of[lp.prv[first[runs]]], edge_of[lp_last(runs)]], axis=1)
+            alt[~free[alt] | (segments[alt] >= n) | (size[:, None] > 1)] = -1
+            alt[:, 0] = runs
+            chain = _chain_beside(alt, size, mid, segments, n) if len(runs) <= 12 else None
+            if chain is None or not accepted(chain):
+                continue
+        cut = np.cumsum(segments[chain])[:-1]
         out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
     return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
 
@@ -646,6 +663,37 @@ def _mutual(near: np.ndarray, chain: np.ndarray, interior, pos: np.ndarray, p: n
         _, j = tree.query(p[np.searchsorted(pos, x)])
         out[i] = np.mean(np.isin(edge_of[pos[rest[j]]], near))
     return out
+
+
+def _chain_beside(alt: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: np.ndarray, n: int):
+    """As :func:`_best_chain`, the first or last run of the chain standing for its own edge or for one of the
+    edges beside it on its loop: the distinct edges, in order, whose counts add up to ``n``, each run's middle
+    inside its stretch, covering the most particles (then the fewest stand-ins); None when there is no such
+    chain of two or more.
+
+    alt : (r, 3) int64 each run's edge and the edges before and after it on its loop (-1: not a candidate);
+    size, mid : (r,) run lengths and middles; dynamic programming over (run, segments so far): r x n x 3 steps
+
+    Returns
+    -------
+    (q,) int64 partner edges, in order, or None
+    """
+    best = {0: (0, 0, ())}  # segments covered so far -> (particles, -stand-ins, chosen edges)
+    for i in range(len(alt)):  # Python loop over runs and counts (at most 12 x n x 3)
+        new = dict(best)
+        for c, (cover, subs, path) in best.items():
+            for k, ed in enumerate(alt[i].tolist()):
+                if ed < 0 or ed in path or not (c < mid[i] < c + segments[ed] <= n):
+                    continue
+                if k > 0 and path and c + segments[ed] != n:
+                    continue  # stand-ins at the chain's two ends only
+                cand = (cover + int(size[i]), subs - (k > 0), path + (ed,))
+                got = new.get(c + int(segments[ed]))
+                if got is None or cand[:2] > got[:2]:
+                    new[c + int(segments[ed])] = cand
+        best = new
+    got = best.get(n)
+    return np.asarray(got[2], dtype=np.int64) if got is not None and len(got[2]) >= 2 else None
 
 
 def _best_chain(runs: np.ndarray, size: np.ndarray, mid: np.ndarray, segments: np.ndarray, n: int):
