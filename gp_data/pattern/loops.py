@@ -121,11 +121,20 @@ def path_costs(q: np.ndarray, spacing: float) -> np.ndarray:
 
 def _straightest_path(a0, a, b, b1, pts: np.ndarray, spacing: float) -> np.ndarray:
     """(m,) order of pts on the path a0 -> a -> pts -> b -> b1 of least :func:`path_costs`, exact over all
-    orders (m <= _MAX_EXACT)."""
-    perm = _permutations(len(pts))
-    q = np.concatenate([np.broadcast_to(np.stack([a0, a]), (len(perm), 2, 2)), pts[perm],
-                        np.broadcast_to(np.stack([b, b1]), (len(perm), 2, 2))], axis=1)  # (P, m + 4, 2)
-    return perm[int(np.argmin(path_costs(q, spacing)))]
+    orders (m <= _MAX_EXACT). The turnings of all (m + 4)^3 triples and the lengths of all pairs are computed
+    once and looked up per order (8! orders of 12 points: 20x fewer arctangents), the same values summed in
+    the same order as :func:`path_costs`."""
+    m = len(pts)
+    perm = _permutations(m)
+    nodes = np.concatenate([np.stack([a0, a]), pts, np.stack([b, b1])])  # (m + 4, 2)
+    d = nodes[None, :] - nodes[:, None]  # d[x, y] = nodes[y] - nodes[x]
+    turn = turn_angle(d[:, :, None], d[None])  # turn[x, y, z]: at y, from x -> y into y -> z
+    length = np.linalg.norm(d, axis=-1)
+    seq = np.concatenate([np.broadcast_to([0, 1], (len(perm), 2)), perm + 2,
+                          np.broadcast_to([m + 2, m + 3], (len(perm), 2))], axis=1)  # (P, m + 4)
+    cost = (turn[seq[:, :-2], seq[:, 1:-1], seq[:, 2:]].sum(axis=-1)
+            + 0.1 * length[seq[:, :-1], seq[:, 1:]].sum(axis=-1) / spacing)
+    return perm[int(np.argmin(cost))]
 
 
 def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:
