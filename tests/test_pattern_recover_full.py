@@ -198,6 +198,22 @@ def test_chain_splits(name, panel):
     assert len(rp.pattern.panels[int(r[list(c).index(k)])].edges) == len(g.pattern.panels[k].edges)
 
 
+def test_chain_splits_circle_skirt():
+    """A circle skirt's back waist, two quarter-circle arcs sewn to the two back torso halves' straight hems, is
+    split where they meet (seams.chain_splits: each stretch runs parallel to its partner somewhere along it;
+    its chord, at 45 degrees to the partner's, is not). (The front waist is not: its middle is nearest to the
+    back skirt's.)"""
+    from scipy.optimize import linear_sum_assignment
+
+    g, _, layout, parts = garment_particles(DATA / "specs" / "rand_023FMIGQK0")
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    k = g.pattern.panel_index("skirt_back")
+    assert len(rp.pattern.panels[int(r[list(c).index(k)])].edges) == len(g.pattern.panels[k].edges) == 5
+
+
 def test_garmentcode_meshes_recovered_rigid_specs(tmp_path):
     """GarmentCode's box mesher accepts the specs recovered from rigidly placed particles (two of the four rigid
     test specs, the quick ones; all four mesh: before the stitch validity rule 0/4, and 1/4 before the z-scaled

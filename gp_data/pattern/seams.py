@@ -510,8 +510,10 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
       partner whose stretch holds them (a panel's particles next to a corner are often nearest to the edge
       beside the partner, the side of a skirt panel below a waistband; before 2026-12-24: on the partner
       edge itself),
-    * each stretch's chord and its partner's chord are parallel, ``|cos| >= min_parallel`` (a sleeve's or
-      a cuff's end placed beside a torso's hem meets it at an angle; a waistband lies along its pieces), and
+    * each stretch runs parallel to its partner's chord somewhere along it, ``|cos| >= min_parallel`` for one
+      of its segments at least (:func:`_parallel`; a sleeve's or a cuff's end placed beside a torso's hem
+      meets it at an angle; a waistband lies along its pieces, a circle skirt's waist arc touches the
+      direction of a torso's straight hem), and
     * each partner sees this edge (or an edge beside it) as its own particles' nearest, for at least a
       quarter of them, the partners' own panels left out (:func:`_mutual`); partners of two segments are not
       asked (their one interior particle often sees the piece beside them) as long as another partner is.
@@ -582,9 +584,9 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
             cut = np.cumsum(segments[chain])[:-1]
             if _loop_cover(partner_loop[x], lp.loop[first[chain]], segments[chain]) < min_cover:
                 return False
-            ends = lp.start[k0] + (first[e] - lp.start[k0] + np.r_[0, cut, n]) % m[k0]
-            if _parallel(xyz[lp.idx[ends]] * w, xyz[lp.idx[np.c_[first[chain], lp_last(chain)]]] * w).min() \
-                    < min_parallel:
+            along = lp.start[k0] + (first[e] - lp.start[k0] + np.arange(n + 1)) % m[k0]
+            if _parallel(xyz[lp.idx[along]] * w, segments[chain],
+                         xyz[lp.idx[np.c_[first[chain], lp_last(chain)]]] * w).min() < min_parallel:
                 return False
             near = np.unique(edge_of[[lp.prv[first[e]], x[0], lp.nxt[x[-1]]]])  # e, and the edges beside it
             shares = _mutual(near, chain, interior, pos, p, lo, edge_of)
@@ -608,20 +610,22 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
 
 
-def _parallel(stretch: np.ndarray, partner: np.ndarray) -> np.ndarray:
-    """|cos| of the angle between each stretch's chord and its partner edge's chord.
+def _parallel(points: np.ndarray, counts: np.ndarray, partner: np.ndarray) -> np.ndarray:
+    """How parallel each stretch of an edge runs to its partner: the largest |cos| of the angle between one of
+    the stretch's segments and the partner edge's chord (a straight stretch: its chord's; an arc meets a
+    straight partner somewhere along it: a circle skirt's waist, a quarter circle, over a torso's straight hem).
 
-    stretch : (r + 1, 3) the edge's split points (its ends included), in order; partner : (r, 2, 3) each partner
-    edge's end points; all z-scaled, cm
+    points : (n + 1, 3) the edge's particles, in order; counts : (r,) int64 segments of each stretch (adding up
+    to n); partner : (r, 2, 3) each partner edge's end points; all z-scaled, cm
 
     Returns
     -------
     (r,) float64 in [0, 1]
     """
-    a = np.diff(stretch, axis=0)
-    b = partner[:, 1] - partner[:, 0]
+    a = np.diff(points, axis=0)
+    b = np.repeat(partner[:, 1] - partner[:, 0], counts, axis=0)
     den = np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
-    return np.abs(np.einsum("ij,ij->i", a, b)) / den
+    return np.maximum.reduceat(np.abs(np.einsum("ij,ij->i", a, b)) / den, np.r_[0, np.cumsum(counts)[:-1]])
 
 
 def _loop_cover(seen: np.ndarray, loops: np.ndarray, counts: np.ndarray) -> float:
