@@ -676,3 +676,18 @@ def test_small_bend_between_straight_runs():
     got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
     for name in ("skirt_front", "skirt_back"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
+
+
+def test_order_costs_equal_path_costs_bitwise():
+    """The loop steps' cost tables (every triple's turning, every pair's length, looked up per order) give the
+    very values :func:`loops.path_costs` gives on the polylines, so the table form changes no choice."""
+    from gp_data.pattern.loops import _block_moves, _permutations, order_costs, path_costs
+
+    rng = np.random.default_rng(0)
+    for n, orders in ((10, _permutations(6)), (18, _block_moves(14))):
+        nodes = rng.normal(size=(3, n, 2)) * 4.0
+        inner = orders + 2
+        seq = np.concatenate([np.broadcast_to([0, 1], (len(orders), 2)), inner,
+                              np.broadcast_to([n - 2, n - 1], (len(orders), 2))], axis=1)
+        want = np.stack([path_costs(w[seq], 2.2) for w in nodes])
+        assert np.array_equal(order_costs(nodes, seq, 2.2), want)

@@ -119,22 +119,29 @@ def path_costs(q: np.ndarray, spacing: float) -> np.ndarray:
     return turn + 0.1 * np.linalg.norm(d, axis=-1).sum(axis=-1) / spacing
 
 
+def order_costs(nodes: np.ndarray, seq: np.ndarray, spacing: float) -> np.ndarray:
+    """(W, P) :func:`path_costs` of the polylines ``nodes[:, seq]``: W sets of n points (W, n, 2), P orders of
+    indices into them (P, k). The turnings of all n^3 triples and the lengths of all n^2 pairs are computed
+    once per set and looked up per order (the same values, summed in the same order, as :func:`path_costs`:
+    bitwise equal), which for many orders of few points takes a fraction of the arctangents."""
+    d = nodes[:, None, :] - nodes[:, :, None]  # (W, n, n, 2): d[w, x, y] = nodes[w, y] - nodes[w, x]
+    turn = turn_angle(d[:, :, :, None], d[:, None])  # (W, n, n, n): at y, from x -> y into y -> z
+    length = np.linalg.norm(d, axis=-1)
+    # contiguous before the sums: numpy sums a strided axis in another order (the last bits differ)
+    t = np.ascontiguousarray(turn[:, seq[:, :-2], seq[:, 1:-1], seq[:, 2:]])
+    ln = np.ascontiguousarray(length[:, seq[:, :-1], seq[:, 1:]])
+    return t.sum(axis=-1) + 0.1 * ln.sum(axis=-1) / spacing
+
+
 def _straightest_path(a0, a, b, b1, pts: np.ndarray, spacing: float) -> np.ndarray:
     """(m,) order of pts on the path a0 -> a -> pts -> b -> b1 of least :func:`path_costs`, exact over all
-    orders (m <= _MAX_EXACT). The turnings of all (m + 4)^3 triples and the lengths of all pairs are computed
-    once and looked up per order (8! orders of 12 points: 20x fewer arctangents), the same values summed in
-    the same order as :func:`path_costs`."""
+    orders (m <= _MAX_EXACT; 8 particles: 14 ms with :func:`order_costs`, 56 ms on the polylines)."""
     m = len(pts)
     perm = _permutations(m)
     nodes = np.concatenate([np.stack([a0, a]), pts, np.stack([b, b1])])  # (m + 4, 2)
-    d = nodes[None, :] - nodes[:, None]  # d[x, y] = nodes[y] - nodes[x]
-    turn = turn_angle(d[:, :, None], d[None])  # turn[x, y, z]: at y, from x -> y into y -> z
-    length = np.linalg.norm(d, axis=-1)
     seq = np.concatenate([np.broadcast_to([0, 1], (len(perm), 2)), perm + 2,
                           np.broadcast_to([m + 2, m + 3], (len(perm), 2))], axis=1)  # (P, m + 4)
-    cost = (turn[seq[:, :-2], seq[:, 1:-1], seq[:, 2:]].sum(axis=-1)
-            + 0.1 * length[seq[:, :-1], seq[:, 1:]].sum(axis=-1) / spacing)
-    return perm[int(np.argmin(cost))]
+    return perm[int(np.argmin(order_costs(nodes[None], seq, spacing)[0]))]
 
 
 def complete_loop(ring: np.ndarray, missing: np.ndarray, uv: np.ndarray, spacing: float) -> np.ndarray:
@@ -325,16 +332,15 @@ def _around(lp: Loops, at: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 def _best_moves(q: np.ndarray, mv: np.ndarray, spacing: float, chunk: int = 24):
     """For windows q (W, w + 4, 2): the index into ``mv`` of each window's cheapest order and its gain over
-    the identity (in chunks of windows: W x moves x (w + 4) points at once would be large)."""
+    the identity (:func:`order_costs`, in chunks of windows)."""
+    w = q.shape[1] - 4
+    seq = np.concatenate([np.broadcast_to([0, 1], (len(mv), 2)), mv + 2,
+                          np.broadcast_to([w + 2, w + 3], (len(mv), 2))], axis=1)  # (n, w + 4)
     best, gain = np.zeros(len(q), dtype=np.int64), np.zeros(len(q))
     for c in range(0, len(q), chunk):
-        w = q[c:c + chunk]
-        inner = w[:, 2:-2][:, mv]  # (c, n, w, 2)
-        seqs = np.concatenate([np.broadcast_to(w[:, None, :2], inner.shape[:2] + (2, 2)), inner,
-                               np.broadcast_to(w[:, None, -2:], inner.shape[:2] + (2, 2))], axis=2)
-        cost = path_costs(seqs, spacing)
+        cost = order_costs(q[c:c + chunk], seq, spacing)
         best[c:c + chunk] = np.argmin(cost, axis=1)
-        gain[c:c + chunk] = cost[:, 0] - cost[np.arange(len(w)), best[c:c + chunk]]
+        gain[c:c + chunk] = cost[:, 0] - cost[np.arange(len(cost)), best[c:c + chunk]]
     return best, gain
 
 
