@@ -691,3 +691,23 @@ def test_order_costs_equal_path_costs_bitwise():
                               np.broadcast_to([n - 2, n - 1], (len(orders), 2))], axis=1)
         want = np.stack([path_costs(w[seq], 2.2) for w in nodes])
         assert np.array_equal(order_costs(nodes, seq, 2.2), want)
+
+
+def test_small_chord_step_between_steady_chords():
+    """A skirt front split where the spacing steps by 2e-4 to 4e-4 only (two edges of nearly the same h), on
+    steady chords (neighbours' changes ~1e-6): the chord-ratio test's floor is 1e-4, above float32's ~1e-5
+    (before 2026-12-24, session 7: 1e-3, and the skirt front 8 edges of 9)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    folder = shared_dir("gcd-specs") / "rand_0A36YXPNV0"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not present")
+    g, _, layout, parts = garment_particles(folder)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    assert got["skirt_front"] == len(g.pattern.panels[g.pattern.panel_index("skirt_front")].edges) == 9, got

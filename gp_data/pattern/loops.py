@@ -431,8 +431,9 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     * a spacing step (``spacing_steps``, clean particles): gp_data samples every edge at equal arc
       length, ``round(L / h)`` segments, so the chord to the next particle changes at a vertex:
       a relative change of the arc lengths (:func:`_arc_factor`) above ``step_sure``, or of the chords
-      above ``step_tol`` and ``step_ratio`` x the changes at both neighbours. That small step counts only
-      where the chords are otherwise steady (both neighbours' changes under ``step_tol``: lines and
+      above ``step_tol`` (1e-4: a step of 2.8e-4 is common, float32 chords are exact to ~1e-5) and
+      ``step_ratio`` x the changes at both neighbours. That small step counts only
+      where the chords are otherwise steady (both neighbours' changes under ``step_steady``: lines and
       circle arcs, exact to ~1e-5) or where the arcs change by more than ``step_curve``: on a Bezier
       curve the chords change with the curvature, by ~1e-3 to 1e-2 a step, and a local maximum of that
       change is no vertex. On a straight run (turning under ``straight_deg``) a corner neighbour's change is
@@ -467,7 +468,7 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
                       np.where(corner[nxt] & straight, 0.0, jump[nxt]))
     step = arc > config.step_sure
     step |= ((jump > config.step_tol) & (jump > config.step_ratio * near)
-             & ((near < config.step_tol) | (arc > config.step_curve)))
+             & ((near < config.step_steady) | (arc > config.step_curve)))
     tight = (np.minimum(ang[prv], ang[nxt]) > config.curve_deg) & (ang < ang[prv] + ang[nxt])
     corner &= step | ~tight
     # a curve's own turning beside the corner where the spacing steps: the same corner seen twice

@@ -68,8 +68,8 @@ class VectorizeConfig:
     step_tol, step_ratio, step_sure : spacing steps (clean particles, see
         :func:`gp_data.pattern.loops.geometric_vertices`): a relative chord change above ``step_sure``,
         or above ``step_tol`` and ``step_ratio`` x its neighbours' changes, is a vertex
-    step_curve : ... the latter only where the neighbours' changes are under ``step_tol`` or the arc lengths
-        change by more than this (Bezier curves change their chords with the curvature)
+    step_steady, step_curve : ... the latter only where the neighbours' changes are under ``step_steady`` or
+        the arc lengths change by more than ``step_curve`` (Bezier curves change their chords with the curvature)
     curve_deg : on a tight curve (both neighbours turn by more than this, degrees) a turning corner under
         twice its neighbours' mean needs a spacing step too
     straight_deg : ... and on a straight run (turning under this, degrees) a corner neighbour's change is not
@@ -88,9 +88,10 @@ class VectorizeConfig:
 
     corner_deg: float = 35.0
     spike_deg: float = 8.0
-    step_tol: float = 1e-3
+    step_tol: float = 1e-4
     step_ratio: float = 3.0
     step_sure: float = 2e-2
+    step_steady: float = 1e-3
     step_curve: float = 1e-2
     curve_deg: float = 12.0
     beside_deg: float = 45.0
