@@ -176,7 +176,7 @@ def test_recovers_a_rigid_placement(tmp_path):
 @pytest.mark.parametrize("name, panel", [("rand_0DJ4LQD99C", "wb_back"), ("rand_166TVX8TI3", "wb_back"),
                                          ("rand_1CC1X5R0NR", "wb_front"), ("rand_258W5BARKH", "right_sleeve_b"),
                                          ("rand_17OFXQ6IZF", "wb_back"), ("rand_04ANOD2PBA", "wb_back"),
-                                         ("rand_0MB6TJ5KYI", "wb_back")])
+                                         ("rand_0MB6TJ5KYI", "wb_back"), ("rand_0BC49T2K2O", "pant_f_r")])
 def test_chain_splits(name, panel):
     """Rigid waistbands whose top is sewn to several edges get every split (seams.chain_splits): a circle-arc
     waistband over four skirt panels, whose particles by the panels' corners are nearest to the panels' sides
@@ -184,7 +184,8 @@ def test_chain_splits(name, panel):
     is not asked whether it sees the waistband), and one over two torso halves; a sleeve's hem placed
     beside a torso's pieces, across them, is not split (their chords are not parallel); two waistbands whose
     particles are nearest to edges longer than the waistband's (a sleeve's side, a skirt's) look past them; and
-    one whose end particle sees the dart side beside a torso's outer piece (a stand-in at the chain's end)."""
+    one whose end particle sees the dart side beside a torso's outer piece (a stand-in at the chain's end); a
+    pants front's waist placed by the back's dart is not split (a dart's side is sewn to its other side)."""
     from scipy.optimize import linear_sum_assignment
 
     from conftest import shared_dir

@@ -517,6 +517,8 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
     * each partner sees this edge (or an edge beside it) as its own particles' nearest, for at least a
       quarter of them, the partners' own panels left out (:func:`_mutual`); partners of two segments are not
       asked (their one interior particle often sees the piece beside them) as long as another partner is.
+    * no partner is a side of a dart or a slit (:func:`_dart_sides`): it is sewn to the dart's other side,
+      never to a strip (a pants front's waist placed beside the back's dart).
 
     When the best chain fails these tests, one more is tried (:func:`_chain_beside`) in which a one-particle
     run at either end of the chain may stand for an edge beside its own on its loop (a strip's end particle by
@@ -524,8 +526,8 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
 
     lp : the loops; edge_of : (L,) int64 edge of each loop position; first : (e,) int64 start position of
     each edge; segments : (e,) int64; xyz : (n, 3) float64 cm; free : (e,) bool, edges not yet stitched;
-    min_cover : share of interior particles; min_parallel : |cos| of the chords' angle; knn : neighbours
-    searched for a short enough partner
+    min_cover : share of interior particles; min_parallel : |cos| of the angle between a stretch's segment
+    and its partner's chord; knn : neighbours searched for a short enough partner
 
     Returns
     -------
@@ -563,6 +565,7 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         k0 = lp.loop[first[e]]
         return lp.start[k0] + (first[e] - lp.start[k0] + np.arange(1, max(int(segments[e]), 2))) % m[k0]
 
+    dart_side = _dart_sides(lp, edge_of, first, segments, xyz, lp_last)
     out = []
     for e in np.flatnonzero(free).tolist():  # Python loop over edges (their partner runs are short)
         n = int(segments[e])
@@ -581,7 +584,8 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         k0 = lp.loop[first[e]]
 
         def accepted(chain: np.ndarray) -> bool:  # chain: (r,) partner edges in order, counts adding up to n
-            cut = np.cumsum(segments[chain])[:-1]
+            if dart_side[chain].any():  # a dart's side is sewn to its other side, never to a strip
+                return False
             if _loop_cover(partner_loop[x], lp.loop[first[chain]], segments[chain]) < min_cover:
                 return False
             along = lp.start[k0] + (first[e] - lp.start[k0] + np.arange(n + 1)) % m[k0]
@@ -608,6 +612,30 @@ def chain_splits(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np
         cut = np.cumsum(segments[chain])[:-1]
         out.append(lp.start[k0] + (first[e] - lp.start[k0] + cut) % m[k0])
     return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
+
+
+def _dart_sides(lp: Loops, edge_of: np.ndarray, first: np.ndarray, segments: np.ndarray, xyz: np.ndarray,
+                lp_last) -> np.ndarray:
+    """Edges that are one side of a dart or a slit: the next or the previous edge on its loop has the same
+    segment count and the two leave their shared vertex (the tip) less than 60 degrees apart.
+
+    edge_of : (L,) int64; first : (e,) int64 start loop positions; segments : (e,) int64; xyz : (n, 3) float64
+    cm (a rigid placement keeps each panel's angles); lp_last : (q,) edges -> (q,) their end loop positions
+
+    Returns
+    -------
+    (e,) bool
+    """
+    es = np.arange(len(first))
+    nxt = edge_of[lp_last(es)]  # the edge starting where each edge ends
+    tip = xyz[lp.idx[lp_last(es)]]
+    a = xyz[lp.idx[first]] - tip  # back along the edge from the tip
+    b = xyz[lp.idx[lp_last(nxt)]] - tip  # on along the next edge from the tip
+    cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+    pair = (segments[nxt] == segments) & (nxt != es) & (cos > 0.5)
+    out = pair.copy()
+    out[nxt[pair]] = True
+    return out
 
 
 def _parallel(points: np.ndarray, counts: np.ndarray, partner: np.ndarray) -> np.ndarray:
