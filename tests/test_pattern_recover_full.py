@@ -173,6 +173,21 @@ def test_recovers_a_rigid_placement(tmp_path):
     assert len(rp.pattern.panels[int(r[list(c).index(wb)])].edges) == len(g.pattern.panels[wb].edges) == 7
 
 
+def _recovered_edge_counts(name: str):
+    """A gcd-spec of ../shared (skipped when absent) and {true panel name: recovered edge count}, the
+    recovered panels matched to the true ones by IoU in the packed frame."""
+    from scipy.optimize import linear_sum_assignment
+
+    from conftest import shared_dir
+
+    g, _, layout, parts = garment_particles(shared_dir("gcd-specs") / name)
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
+    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
+    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
+    return g, {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+
+
 @pytest.mark.parametrize("name, panel", [("rand_0DJ4LQD99C", "wb_back"), ("rand_166TVX8TI3", "wb_back"),
                                          ("rand_1CC1X5R0NR", "wb_front"), ("rand_258W5BARKH", "right_sleeve_b"),
                                          ("rand_17OFXQ6IZF", "wb_back"), ("rand_04ANOD2PBA", "wb_back"),
@@ -186,17 +201,8 @@ def test_chain_splits(name, panel):
     particles are nearest to edges longer than the waistband's (a sleeve's side, a skirt's) look past them; and
     one whose end particle sees the dart side beside a torso's outer piece (a stand-in at the chain's end); a
     pants front's waist placed by the back's dart is not split (a dart's side is sewn to its other side)."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    g, _, layout, parts = garment_particles(shared_dir("gcd-specs") / name)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    k = g.pattern.panel_index(panel)
-    assert len(rp.pattern.panels[int(r[list(c).index(k)])].edges) == len(g.pattern.panels[k].edges)
+    g, got = _recovered_edge_counts(name)
+    assert got[panel] == len(g.pattern.panels[g.pattern.panel_index(panel)].edges), (panel, got)
 
 
 def test_chain_splits_circle_skirt():
@@ -565,26 +571,17 @@ def test_tight_curves_and_thin_wedges_make_no_extra_vertices():
     the curve) and back torsos with a thin dart whose region ring passed an interior particle: the loops hold
     boundary particles only, and the hoods and back torsos recover their true edge counts (before 2026-12-24:
     hoods 10 edges of 5, from spikes, turning maxima and chord-ratio steps on the curve; back torsos 15 of 13)."""
-    from scipy.optimize import linear_sum_assignment
-
     from conftest import shared_dir
 
     from gp_data.pattern.loops import panel_loops
     from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
 
-    folder = shared_dir("gcd-specs") / "rand_0MB6TJ5KYI"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
+    _, _, _, parts = garment_particles(shared_dir("gcd-specs") / "rand_0MB6TJ5KYI")
     uv, labels, regions, s, _ = _panels(parts.uv.astype(np.float64), parts.xyz.astype(np.float64), parts.boundary,
                                         DEFAULT_VECTORIZE)
     lp = panel_loops(regions, uv, parts.boundary, labels, s)
     assert parts.boundary[lp.idx].all()
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts("rand_0MB6TJ5KYI")
     for name in ("right_hood", "left_hood", "right_btorso", "left_btorso"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
 
@@ -597,19 +594,7 @@ def test_strands_replace_a_crossing_loop(name, panels):
     instead (before 2026-12-24, session 7: the left back torso 18 edges of 13, after the uncrossing had made its
     loop simple the wrong way); where the uncrossed loop is the cheaper (a front torso, the strand cycle 20% dearer
     and wrong: 9 edges of 6 when taken), it is kept."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    folder = shared_dir("gcd-specs") / name
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts(name)
     for p in panels:
         assert got[p] == len(g.pattern.panels[g.pattern.panel_index(p)].edges), (p, got)
 
@@ -620,19 +605,7 @@ def test_no_second_vertex_beside_a_spacing_step(name, panels):
     """A curve meeting a corner turns most at the particle before the corner, where the spacing steps; that
     turning, under 45 degrees and without a step of its own, is the same vertex seen twice (before 2026-12-24,
     session 7: one edge too many on each of these panels)."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    folder = shared_dir("gcd-specs") / name
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts(name)
     for p in panels:
         assert got[p] == len(g.pattern.panels[g.pattern.panel_index(p)].edges), (p, got)
 
@@ -641,19 +614,7 @@ def test_vertex_one_segment_from_a_corner():
     """On a straight run, a vertex one segment from a corner steps the chord (here by 0.8-1.5%) while the
     corner's own change beside it is ten times larger: the chord-ratio test compares with the other side only
     (before 2026-12-24, session 7: 8 panels of this spec one edge short, skirt panels and front torsos)."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    folder = shared_dir("gcd-specs") / "rand_1ZTLDGVYXC"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts("rand_1ZTLDGVYXC")
     for name in ("skirt_panel_1", "skirt_panel_2", "skirt_panel_3", "skirt_panel_7", "right_ftorso", "left_ftorso"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
 
@@ -662,19 +623,7 @@ def test_small_bend_between_straight_runs():
     """A skirt whose sides bend by 7.5 degrees between two straight edges (under the 8 degree spike test): on
     clean particles both neighbours of the bend turn by ~0, so 3 degrees are enough for a corner (before
     2026-12-24, session 7: skirt front and back one edge short)."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    folder = shared_dir("gcd-specs") / "rand_1LVXR8X01T"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts("rand_1LVXR8X01T")
     for name in ("skirt_front", "skirt_back"):
         assert got[name] == len(g.pattern.panels[g.pattern.panel_index(name)].edges), (name, got)
 
@@ -698,17 +647,5 @@ def test_small_chord_step_between_steady_chords():
     """A skirt front split where the spacing steps by 2e-4 to 4e-4 only (two edges of nearly the same h), on
     steady chords (neighbours' changes ~1e-6): the chord-ratio test's floor is 1e-4, above float32's ~1e-5
     (before 2026-12-24, session 7: 1e-3, and the skirt front 8 edges of 9)."""
-    from scipy.optimize import linear_sum_assignment
-
-    from conftest import shared_dir
-
-    folder = shared_dir("gcd-specs") / "rand_0A36YXPNV0"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present")
-    g, _, layout, parts = garment_particles(folder)
-    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
-    true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
-    pred = M.frames_of(rp.pattern, M.offset_frames(rp.offsets))
-    r, c = linear_sum_assignment(-M.iou_matrix(pred.polygons, true.polygons))
-    got = {g.pattern.panels[j].name: len(rp.pattern.panels[i].edges) for i, j in zip(r, c)}
+    g, got = _recovered_edge_counts("rand_0A36YXPNV0")
     assert got["skirt_front"] == len(g.pattern.panels[g.pattern.panel_index("skirt_front")].edges) == 9, got
