@@ -397,6 +397,25 @@ def test_rigid_assignment_leaves_unsewn_edges_single():
     assert hits == {30.0: 41, 1e8: 34}, hits
 
 
+def test_flat_panels_mean_a_rigid_placement():
+    """A rigidly placed garment whose two torso halves touch along the centre (22% of its loop particles on
+    seams, above the seam-share rule's 0.22) is still told from a drape: every panel lies in a plane (2e-7;
+    drape panels 0.05 and more). Its 15 stitches are all found (2 when only the seam share decides)."""
+    import dataclasses
+
+    from conftest import shared_dir
+
+    from gp_data.pattern.vectorize import DEFAULT_VECTORIZE
+
+    g, _, layout, parts = garment_particles(shared_dir("gcd-specs") / "rand_23BLKKML24")
+    hits = {}
+    for tol in (DEFAULT_VECTORIZE.flat_tol, -1.0):  # -1: no panel counts as flat
+        cfg = dataclasses.replace(DEFAULT_VECTORIZE, flat_tol=tol)
+        rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name, config=cfg)
+        hits[tol] = _packed_scores(g, layout, rp)["stitches_hit"]
+    assert hits == {DEFAULT_VECTORIZE.flat_tol: 15, -1.0: 2}, hits
+
+
 def test_godet_inserts_fill_their_slits():
     """GarmentCode lays godet inserts out in a row wider than the skirt: by placed distance an insert's sides
     go to its front/back twin and the slit's two sides to each other, as a dart. A slit that a wedge of another

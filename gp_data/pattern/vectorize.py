@@ -77,9 +77,12 @@ class VectorizeConfig:
     straight_corner_deg : a turning above this (degrees) between two straight runs is a corner (clean particles)
     beside_deg : a turning corner under this (degrees) beside a spacing step, itself without one, is no vertex
     coincide : boundary particles closer than this x s in 3D are on the same seam point
-    rigid_share : below this share of loop particles on seams (measured: gcd-specs <= 0.18, drapes >= 0.25),
-        the 3D side is taken as a rigid placement and the edges nothing coincides with are paired by
-        segment counts and placed samples (:func:`gp_data.pattern.seams.rigid_pairs`)
+    rigid_share, flat_tol : the 3D side is taken as a rigid placement, and the edges nothing coincides with
+        are paired by segment counts and placed samples (:func:`gp_data.pattern.seams.rigid_pairs`), when every
+        panel's particles lie in a plane (smallest over largest singular value of its centred 3D points under
+        ``flat_tol``; measured: gcd-specs <= 2e-7, drape panels >= 0.05) or below ``rigid_share`` of the loop
+        particles lie on seams (gcd-specs mostly <= 0.18, but up to 0.245 where halves are placed side by
+        side; drapes >= 0.25)
     fit_tol : a curve model is accepted when its worst deviation is under this x s
     denoise : "auto" (denoise (u, v) when it is noisy, see :func:`denoise_uv`), "on" or "off"
     denoise_k : 3D neighbours of the local affine fits
@@ -99,6 +102,7 @@ class VectorizeConfig:
     straight_corner_deg: float = 3.0
     coincide: float = 0.05
     rigid_share: float = 0.22
+    flat_tol: float = 1e-4
     fit_tol: float = 0.03
     denoise: str = "auto"
     denoise_k: int = 48
@@ -185,6 +189,19 @@ def _check(uv, xyz, boundary):
         raise GarmentError("bad_particles", "no boundary flags (every particle has the same boundary value): the "
                            "outline cannot be recovered", field="boundary")
     return uv, xyz, b
+
+
+def _flat_panels(xyz: np.ndarray, labels: np.ndarray, tol: float) -> bool:
+    """Whether every panel (particles of one label, labels (n,) with -1 for none) lies in a plane in 3D:
+    a rigid placement's panels do exactly (to float32 rounding), a drape's never. Python over panels."""
+    for k in np.unique(labels[labels >= 0]):
+        x = xyz[labels == k]
+        if len(x) < 3:
+            continue
+        sv = np.linalg.svd(x - x.mean(axis=0), compute_uv=False)
+        if sv[2] > tol * sv[0]:
+            return False
+    return True
 
 
 def _panels(uv, xyz, b, config: VectorizeConfig):
@@ -379,7 +396,7 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     ed = _edges(lp, v)
     # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by segment
     # counts and placed samples
-    rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx)
+    rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx) or _flat_panels(xyz, labels, config.flat_tol)
     touching = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
     if rigid:  # strips sewn to several edges split where their partner changes (collinear, equal spacing)
         free = np.ones(len(ed.first), dtype=bool)
