@@ -82,15 +82,18 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     gathers), on different loops, or on one loop only as a dart (adjacent edges of equal length, relative
     difference under ``dart_length``, whose outward normals oppose and face each other across the gap: every
     same-panel stitch of the gcd-specs is one); not mirror images off the symmetry plane whose edges have
-    front/back twins (:func:`_crossed_twins`). A notch that a wedge of another panel fills is a godet slit,
+    front/back twins (:func:`_crossed_twins`), nor two panels' edges that would fold one onto the other
+    (:func:`_vees`). A notch that a wedge of another panel fills is a godet slit,
     sewn to the wedge (:func:`_godets`), not a dart. The assignment: scipy's ``linear_sum_assignment`` on the
-    symmetric cost, its mutual pairs first (longer edges first: a short edge has many partners at about the
-    same cost, so a validity conflict refuses the short edge's pair), then the candidate pairs left, greedily
+    symmetric cost (an edge may stay single at the cost of a pair ``single`` cm apart), its mutual pairs first
+    (coincident ones, then longer edges: a short edge has many partners at about the same cost, so a validity
+    conflict refuses the short edge's pair), then the candidate pairs left, greedily
     by increasing cost (a symmetric assignment may return longer cycles); with ``ends``, a pair GarmentCode's
     mesher would refuse is passed over. Last, the pairing is changed until the garment is one piece
     (:func:`connect`). Measured on the true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``):
-    0.918 of the stitches with the validity step, 0.924 without (0.883 / 0.890 before the godets, the order, the pieces and the mirror rule; 0.62 for the
-    greedy placed-midpoint rule before them all, 0.74 for the sample distance with z unscaled).
+    0.930 of the stitches with the validity step, 0.933 without (0.883 / 0.890 before the godets, the order,
+    the pieces, the mirror, V and single rules; 0.62 for the greedy placed-midpoint rule before them all, 0.74
+    for the sample distance with z unscaled).
 
     segments : (e,) int64; lengths : (e,) float64 cm
     samples : (e, k, 3) float64 cm, each edge's placed points at k equal arc-length fractions, start to end
@@ -102,6 +105,7 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     seed : (ends (q, 2, 2), loops (q, 2), same (q,)) of stitches already made (by coincidence), optional: the
         validity starts from what they join (GarmentCode joins all stitches at once)
     godets, connected : the godet rule and :func:`connect` (off only to measure them)
+    single : cm, the assignment's cost of leaving an edge single (z scaled, as the pair costs)
 
     Returns
     -------
