@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import DATA, spec_file
+from conftest import DATA, shared_dir, spec_file
 
 from gp_data.errors import GarmentError
 from gp_data.pattern import metrics as M
@@ -366,6 +366,20 @@ def test_rigid_pairs_sew_no_vees():
         assert not vee.any(), folder.name
         want = {"rand_00YONAPXZE": 50, "rand_033UAN6C0K": 30}.get(folder.name, 0)
         assert len({tuple(p) for p in got.tolist()} & true) >= want, folder.name
+
+
+def test_rigid_pairs_sew_no_half_facing_coplanar_edges():
+    """Two panels placed in one plane are sewn where their edges face each other (or coincide); an edge pair of
+    which only one has the other on its outer side would fold a panel over, and is never a stitch on the 300
+    gcd-specs. Without that candidate the rule finds all 34 stitches of rand_080HTM498A (25 with it)."""
+    from gp_data.pattern.seams import _half_facing
+
+    pat, edges, true = _true_rigid(shared_dir("gcd-specs") / "rand_080HTM498A")
+    got = _rigid(edges)
+    pts, out, panel = edges[2], edges[3], edges[4]
+    i, j = got.T
+    assert not (_half_facing(pts, out, np.r_[i, j], np.r_[j, i])[i, j] & (panel[i] != panel[j])).any()
+    assert len({tuple(p) for p in got.tolist()} & true) == 34
 
 
 def test_rigid_pairs_take_coincident_edges_first():

@@ -83,7 +83,7 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     difference under ``dart_length``, whose outward normals oppose and face each other across the gap: every
     same-panel stitch of the gcd-specs is one); not mirror images off the symmetry plane whose edges have
     front/back twins (:func:`_crossed_twins`), nor two panels' edges that would fold one onto the other
-    (:func:`_vees`). A notch that a wedge of another panel fills is a godet slit,
+    (:func:`_vees`, :func:`_half_facing`). A notch that a wedge of another panel fills is a godet slit,
     sewn to the wedge (:func:`_godets`), not a dart. The assignment: scipy's ``linear_sum_assignment`` on the
     symmetric cost (an edge may stay single at the cost of a pair ``single`` cm apart), its mutual pairs first
     (coincident ones, then longer edges: a short edge has many partners at about the same cost, so a validity
@@ -192,6 +192,7 @@ def _candidates(segments, lengths, samples, outward, loop, adjacent, z_weight: f
     dart = notch & (rel < dart_length)
     apart = loop[:, None] != loop[None]
     ok = pairable & (apart | dart) & ~_crossed_twins(samples, i, j) & ~(_vees(samples, i, j) & apart)
+    ok &= ~(_half_facing(samples, outward, i, j) & apart)
     return cost, ok, dart, notch, rel
 
 
@@ -367,6 +368,30 @@ def _vees(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.02) 
     apart = (np.minimum(length[a], hi) - np.maximum(0.0, lo)) < -tol
     out[a, b] |= online & apart
     return out & out.T
+
+
+def _half_facing(samples: np.ndarray, outward: np.ndarray, i: np.ndarray, j: np.ndarray,
+                 tol: float = 0.05) -> np.ndarray:
+    """Candidate pairs (i, j) of two panels in one plane, apart, of which only one edge has the other on its
+    outer side: sewing them would fold one panel over. On the true patterns of the 300 gcd-specs none of these
+    is a stitch (1,190 coplanar stitches: 434 coincide, 721 face each other both ways, 35 neither), and the rule
+    took 42; without them Stitch Acc of the rule 0.9304 -> 0.9356.
+
+    samples : (e, k, 3) float64 cm placed edge samples; outward : (e, 3) in-plane outward unit normals
+    i, j : (c,) int64 the candidate pairs (both orders); tol : cm
+    Returns (e, e) bool.
+    """
+    e = len(samples)
+    mid = samples[:, samples.shape[1] // 2]
+    normal = np.cross(outward, samples[:, -1] - samples[:, 0])  # the panel's normal, from the edge's own frame
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    d = mid[j] - mid[i]
+    plane = (np.abs((normal[i] * normal[j]).sum(1)) > 0.999) & (np.abs((d * normal[i]).sum(1)) < tol)
+    outer = np.zeros((e, e), dtype=bool)
+    outer[i, j] = (d * outward[i]).sum(1) > 0  # j's middle on i's outer side
+    out = np.zeros((e, e), dtype=bool)
+    out[i, j] = plane & (np.linalg.norm(d, axis=1) > tol)
+    return out & out.T & (outer ^ outer.T)
 
 
 def _crossed_twins(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.1) -> np.ndarray:
