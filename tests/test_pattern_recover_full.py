@@ -277,9 +277,10 @@ def test_rigid_pairs_on_true_patterns():
             if case == "z 0.3":
                 darts = {p for p in true if panel[p[0]] == panel[p[1]]}
                 assert darts <= got, folder.name
-    # measured 117/135 (z scaled by 0.3) vs 91/135 (plain 3D distance)
-    assert hit["z 0.3"] >= 0.85 * total and hit["z 0.3"] >= hit["z 1"] + 0.15 * total, (hit, total)
-    assert refused <= 2 and hit["valid"] >= hit["z 0.3"] - 0.05 * total, (refused, hit, total)  # 111 vs 117
+    # measured 124/135 (z scaled by 0.3) vs 106/135 (plain 3D distance; session 6: 117 vs 91, before the
+    # structure rules, which help both)
+    assert hit["z 0.3"] >= 0.9 * total and hit["z 0.3"] >= hit["z 1"] + 0.12 * total, (hit, total)
+    assert refused <= 2 and hit["valid"] >= hit["z 0.3"] - 0.05 * total, (refused, hit, total)  # 124 vs 124
 
 
 def _true_rigid(folder):
