@@ -91,8 +91,8 @@ def rigid_pairs(segments: np.ndarray, lengths: np.ndarray, samples: np.ndarray, 
     by increasing cost (a symmetric assignment may return longer cycles); with ``ends``, a pair GarmentCode's
     mesher would refuse is passed over. Last, the pairing is changed until the garment is one piece
     (:func:`connect`). Measured on the true patterns of the 300 gcd-specs (``benchmarks/rigid_stitch_cues.py``):
-    0.930 of the stitches with the validity step, 0.933 without (0.883 / 0.890 before the godets, the order,
-    the pieces, the mirror, V and single rules; 0.62 for the greedy placed-midpoint rule before them all, 0.74
+    0.936 of the stitches with the validity step, 0.938 without (0.883 / 0.890 before the godets, the order,
+    the pieces, the mirror, fold and single rules; 0.62 for the greedy placed-midpoint rule before them all, 0.74
     for the sample distance with z unscaled).
 
     segments : (e,) int64; lengths : (e,) float64 cm
