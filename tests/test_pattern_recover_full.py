@@ -178,8 +178,6 @@ def _recovered_edge_counts(name: str):
     recovered panels matched to the true ones by IoU in the packed frame."""
     from scipy.optimize import linear_sum_assignment
 
-    from conftest import shared_dir
-
     g, _, layout, parts = garment_particles(shared_dir("gcd-specs") / name)
     rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
     true = M.frames_of(g.pattern, [pl.apply for pl in layout.placements])
@@ -348,7 +346,7 @@ def test_rigid_pairs_respect_the_mirror_symmetry():
     names = [f"{pat.panels[j].name}:{k}" for j in range(len(pat.panels)) for k in range(len(pat.panels[j].edges))]
     got = {(names[a], names[b]) for a, b in _rigid(edges).tolist() if (a, b) in true}
     assert {("pant_r_cuff_b:2", "pant_r_cuff_f:1"), ("pant_l_cuff_b:1", "pant_l_cuff_f:3")} <= got
-    assert len(got) >= 28
+    assert len(got) >= 30  # 30 since the fold rules
 
 
 def test_rigid_pairs_sew_no_vees():
@@ -365,8 +363,8 @@ def test_rigid_pairs_sew_no_vees():
         i, j = got.T
         vee = _vees(pts, np.r_[i, j], np.r_[j, i])[i, j] & (panel[i] != panel[j])
         assert not vee.any(), folder.name
-        want = {"rand_00YONAPXZE": 50, "rand_033UAN6C0K": 30}.get(folder.name, 0)
-        assert len({tuple(p) for p in got.tolist()} & true) >= want, folder.name
+        want = {"rand_00YONAPXZE": 50, "rand_023FMIGQK0": 22, "rand_033UAN6C0K": 30, "rand_03EQU44RFB": 22}
+        assert len({tuple(p) for p in got.tolist()} & true) >= want[folder.name], folder.name
 
 
 def test_rigid_pairs_sew_no_half_facing_coplanar_edges():
@@ -387,11 +385,7 @@ def test_rigid_pairs_take_coincident_edges_first():
     """Edges that coincide in the placement (a collar's centre seam, its halves placed side by side) are sewn
     before any other pair: taken in length order, a longer pair joined their ends first and the validity step
     refused them (19 times on the 300 gcd-specs' true patterns, 2 after)."""
-    from conftest import SHARED
-
-    folder = SHARED / "gcd-specs" / "rand_05V1M7JE75"
-    if not folder.is_dir():
-        pytest.skip("../shared/data/gcd-specs not present")
+    folder = shared_dir("gcd-specs") / "rand_05V1M7JE75"
     pat, edges, true = _true_rigid(folder)
     names = [f"{pat.panels[j].name}:{k}" for j in range(len(pat.panels)) for k in range(len(pat.panels[j].edges))]
     got = {(names[a], names[b]) for a, b in _rigid(edges).tolist()}
@@ -402,11 +396,7 @@ def test_rigid_assignment_leaves_unsewn_edges_single():
     """Forced to pair every edge, the assignment crowds true pairs out with hems and necklines; an edge may
     stay single at the cost of a pair 30 cm apart (the greedy fill pairs what is left afterwards). On the
     300 gcd-specs' true patterns 0.9137 -> 0.9255; rand_1ZDEOMUKAJ's 41 stitches are all found (34 when forced)."""
-    from conftest import SHARED
-
-    folder = SHARED / "gcd-specs" / "rand_1ZDEOMUKAJ"
-    if not folder.is_dir():
-        pytest.skip("../shared/data/gcd-specs not present")
+    folder = shared_dir("gcd-specs") / "rand_1ZDEOMUKAJ"
     pat, edges, true = _true_rigid(folder)
     hits = {sg: len({tuple(p) for p in _rigid(edges, single=sg).tolist()} & true) for sg in (30.0, 1e8)}
     assert hits == {30.0: 41, 1e8: 34}, hits
@@ -417,8 +407,6 @@ def test_flat_panels_mean_a_rigid_placement():
     seams, above the seam-share rule's 0.22) is still told from a drape: every panel lies in a plane (2e-7;
     drape panels 0.05 and more). Its 15 stitches are all found (2 when only the seam share decides)."""
     import dataclasses
-
-    from conftest import shared_dir
 
     from gp_data.pattern.vectorize import DEFAULT_VECTORIZE
 
@@ -436,13 +424,8 @@ def test_godet_inserts_fill_their_slits():
     go to its front/back twin and the slit's two sides to each other, as a dart. A slit that a wedge of another
     panel fills (equal segment counts and lengths; no dart of the 300 gcd-specs has one) takes the wedge:
     rand_04IMMO8WDD's 16 insert stitches are all found (0 without the rule), rand_2IOVWQGJNP's 20 (4 without)."""
-    from conftest import SHARED
-
     for name, n, without in (("rand_04IMMO8WDD", 16, 0), ("rand_2IOVWQGJNP", 20, 4)):
-        folder = SHARED / "gcd-specs" / name
-        if not folder.is_dir():
-            pytest.skip("../shared/data/gcd-specs not present")
-        pat, edges, true = _true_rigid(folder)
+        pat, edges, true = _true_rigid(shared_dir("gcd-specs") / name)
         names = [pat.panels[j].name for j in edges[4].tolist()]
         godet = {p for p in true if names[p[0]].startswith("ins_") != names[p[1]].startswith("ins_")}
         assert len(godet) == n
@@ -605,8 +588,6 @@ def test_tight_curves_and_thin_wedges_make_no_extra_vertices():
     the curve) and back torsos with a thin dart whose region ring passed an interior particle: the loops hold
     boundary particles only, and the hoods and back torsos recover their true edge counts (before 2026-12-24:
     hoods 10 edges of 5, from spikes, turning maxima and chord-ratio steps on the curve; back torsos 15 of 13)."""
-    from conftest import shared_dir
-
     from gp_data.pattern.loops import panel_loops
     from gp_data.pattern.vectorize import DEFAULT_VECTORIZE, _panels
 

@@ -184,10 +184,9 @@ def _candidates(segments, lengths, samples, outward, loop, adjacent, z_weight: f
     rel = np.abs(lengths[:, None] - lengths[None]) / np.maximum(np.maximum(lengths[:, None], lengths[None]), 1e-9)
     # a dart is a notch: its sides' outward normals oppose and face each other across the gap (a narrow
     # convex wedge, a godet insert's tip, has opposing normals too, facing away)
-    mid = samples[:, samples.shape[1] // 2]
     ai, aj = np.nonzero(adjacent & (outward @ outward.T < -0.5))
     notch = np.zeros((e, e), dtype=bool)
-    notch[ai, aj] = ((mid[aj] - mid[ai]) * outward[ai]).sum(1) > 0  # b lies on a's outer side
+    notch[ai, aj] = _outer_side(samples, outward, ai, aj)
     notch &= notch.T
     dart = notch & (rel < dart_length)
     apart = loop[:, None] != loop[None]
@@ -292,10 +291,10 @@ def _godets(dart: np.ndarray, convex: np.ndarray, loop: np.ndarray, segments: np
     """Godet inserts: the notches (two adjacent equal edges of a panel whose outward normals oppose, a dart's
     shape) that a wedge of another panel fills, as edge pairs [(notch side, wedge side), ...].
 
-    A wedge is two adjacent edges of another panel whose normals do not oppose, with the notch sides' segment
-    counts and lengths (relative difference under ``tol``; stitched sides of equal length are equal to
+    A wedge is two adjacent edges of another panel that are no notch (``convex``), with the notch sides'
+    segment counts and lengths (relative difference under ``tol``; stitched sides of equal length are equal to
     rounding). On the true patterns of the 300 gcd-specs no dart has such a wedge at 1e-3 (1,404 darts; 8 at
-    1e-2), and 81 of the 387 other notches do: GarmentCode's godet slits, whose inserts it lays out in a row
+    1e-2), and 173 of the 235 other notches do: GarmentCode's godet slits, whose inserts it lays out in a row
     wider than the skirt, so that the placed distance pairs an insert with its front/back twin and the slit's
     sides with each other. Notches are matched to wedges one-to-one by a linear assignment on the squared sum
     of the two sides' pair costs (the inserts' row keeps the slits' order; squared, the matching keeps it too).
@@ -370,6 +369,12 @@ def _vees(samples: np.ndarray, i: np.ndarray, j: np.ndarray, tol: float = 0.02) 
     return out & out.T
 
 
+def _outer_side(samples: np.ndarray, outward: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(c,) bool: edge b[k]'s middle lies on edge a[k]'s outer side (along a's outward normal)."""
+    mid = samples[:, samples.shape[1] // 2]
+    return ((mid[b] - mid[a]) * outward[a]).sum(1) > 0
+
+
 def _half_facing(samples: np.ndarray, outward: np.ndarray, i: np.ndarray, j: np.ndarray,
                  tol: float = 0.05) -> np.ndarray:
     """Candidate pairs (i, j) of two panels in one plane, apart, of which only one edge has the other on its
@@ -388,7 +393,7 @@ def _half_facing(samples: np.ndarray, outward: np.ndarray, i: np.ndarray, j: np.
     d = mid[j] - mid[i]
     plane = (np.abs((normal[i] * normal[j]).sum(1)) > 0.999) & (np.abs((d * normal[i]).sum(1)) < tol)
     outer = np.zeros((e, e), dtype=bool)
-    outer[i, j] = (d * outward[i]).sum(1) > 0  # j's middle on i's outer side
+    outer[i, j] = _outer_side(samples, outward, i, j)
     out = np.zeros((e, e), dtype=bool)
     out[i, j] = plane & (np.linalg.norm(d, axis=1) > tol)
     return out & out.T & (outer ^ outer.T)

@@ -14,7 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, depth_first_order
 from scipy.spatial import cKDTree
 
-from gp_data.geometry import turn_angle
+from gp_data.geometry import polygon_area, turn_angle
 
 # A regular triple: chords equal to this relative tolerance, turning below this (degrees), candidate
 # neighbours within this radius (x spacing), at most this many of them; at most this many path ends.
@@ -52,9 +52,7 @@ def strand_cycle(p: np.ndarray, spacing: float) -> np.ndarray | None:
     if connected_components(g, directed=False)[0] != 1:
         return None
     order = depth_first_order(g, 0, directed=False, return_predecessors=False)  # along the cycle
-    q = p[order]
-    area = np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
-    return order if area > 0 else np.r_[order[:1], order[1:][::-1]]
+    return order if polygon_area(p[order]) > 0 else np.r_[order[:1], order[1:][::-1]]
 
 
 def _graph(links: np.ndarray, m: int):
