@@ -404,3 +404,29 @@ def test_draped_ply_seam_copies_must_agree(tmp_path):
     with pytest.raises(GarmentError) as info:
         ingest.load_garment(g, prefer="ply")
     assert info.value.category == "vertex_count_mismatch" and Path(info.value.file) == sim_path
+
+
+def test_panel_with_two_free_vertices_fits_by_scale_and_shift(tmp_path):
+    """A panel sewn on all sides but a line (GarmentCode's box mesh of rand_2CCHI27600 has one) leaves its
+    non-seam vertices collinear: the affine uv fit is singular, the texture atlas's uniform scale +
+    translation is not. Two free vertices left of one real panel give the same local coordinates as all
+    of them; one left is a categorised error."""
+    g = bi.copy_garment(tmp_path)
+    seg_path = bi.path_of(g, "_sim_segmentation.txt")
+    seg = labels.read_segmentation(seg_path)
+    garment = ingest.load_garment(g)
+    m = garment.meshes[0]
+    lab = seg.labels[int(seg.index[m.welded[m.seam][0]])]
+    lines = seg_path.read_text().splitlines()
+    free = m.welded[~m.seam]
+    for w in free[2:].tolist():
+        lines[w] = lab
+    seg_path.write_text("\n".join(lines) + "\n")
+    two = ingest.load_garment(g).meshes[0]
+    assert two.name == m.name and int((~two.seam).sum()) == 2
+    np.testing.assert_allclose(two.local, m.local, atol=1e-4)
+    lines[int(free[1])] = lab
+    seg_path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(GarmentError) as info:
+        ingest.load_garment(g)
+    assert info.value.category == "uv_fit_failed" and info.value.field == m.name

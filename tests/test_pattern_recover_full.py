@@ -664,3 +664,62 @@ def test_small_chord_step_between_steady_chords():
     (before 2026-12-24, session 7: 1e-3, and the skirt front 8 edges of 9)."""
     g, got = _recovered_edge_counts("rand_0A36YXPNV0")
     assert got["skirt_front"] == len(g.pattern.panels[g.pattern.panel_index("skirt_front")].edges) == 9, got
+
+
+BOX = ("rand_1W5S805WDS", "rand_2SKQXSTILZ")  # GarmentCode's box meshes of two gcd-specs (tests/data/README.md)
+
+
+@pytest.mark.parametrize("name", BOX)
+def test_recovers_garmentcode_box_meshes_exactly(name):
+    """On GarmentCode's own box mesh (seams welded) every panel, edge and stitch comes back, and nothing more:
+    a shirt with cuffs (42 stitches, 16 panels) and one with collars and a waistband (36, 10)."""
+    g, _, layout, parts = garment_particles(DATA / "box" / name)
+    assert g.source_kind == "box"
+    rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
+    s = _packed_scores(g, layout, rp)
+    assert (s["panel_acc"], s["edge_acc"], s["stitch_acc"]) == (1.0, 1.0, 1.0), s
+    assert s["stitches_pred"] == s["stitches_true"] == len(g.pattern.stitches), s
+    assert s["panel_iou"] > 0.99, s
+
+
+def test_short_seams_pair_by_their_ends_and_curved_seams_by_a_looser_vote(monkeypatch):
+    """What each rule adds on the two box meshes (measured): without pairing by ends the cuffs' and
+    collars' one-segment side seams are lost (42 -> 37, 36 -> 32 stitches); with the votes at the vertex
+    tolerance (0.05 s) one curved collar seam, whose sides meet the welded seam up to 0.2 s apart, is lost."""
+    import dataclasses
+
+    from gp_data.pattern import vectorize as V
+
+    def hits(config=V.DEFAULT_VECTORIZE):
+        out = []
+        for name in BOX:
+            g, _, layout, parts = garment_particles(DATA / "box" / name)
+            s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary, config=config))
+            assert s["stitches_pred"] == s["stitches_hit"], s  # each rule loses stitches, never adds a wrong one
+            out.append(s["stitches_hit"])
+        return out
+
+    assert hits(dataclasses.replace(V.DEFAULT_VECTORIZE, seam_coincide=V.DEFAULT_VECTORIZE.coincide)) == [42, 35]
+    monkeypatch.setattr(V, "endpoint_pairs", lambda *a, **k: np.zeros((0, 2), np.int64))
+    assert hits() == [37, 32]
+
+
+def test_endpoint_pairs_need_free_one_segment_edges_that_meet_at_both_ends():
+    """Four one-segment edges, 0 and 1 on loop 0, 2 and 3 on loop 1: 0 meets 2 at both ends, reversed, and
+    1 meets 3 at one end only; nothing for a taken edge, two-segment edges or two partners."""
+    from gp_data.pattern.seams import endpoint_pairs
+
+    first, last = np.array([0, 1, 10, 11]), np.array([1, 2, 11, 12])
+    loop, seg = np.array([0, 0, 1, 1]), np.ones(4, np.int64)
+    meet = lambda *pp: (np.array([a for a, b in pp] + [b for a, b in pp]), np.array([b for a, b in pp] + [a for a, b in pp]))
+    pa, pb = meet((0, 11), (1, 10), (2, 12))
+    none = np.zeros(0, np.int64)
+    assert endpoint_pairs(first, last, loop, seg, pa, pb, none).tolist() == [[0, 2]]
+    assert endpoint_pairs(first, last, loop, seg, pa, pb, np.array([2])).tolist() == []
+    assert endpoint_pairs(first, last, loop, np.array([2, 1, 2, 1]), pa, pb, none).tolist() == []
+    # edge 3 now meets edge 1 at both ends (same direction) and edge 0 (reversed), and edge 0 meets 2 and 3:
+    # each of 0 and 3 has two partners, so none is sure; edge 1's one partner (3) is not mutual
+    pa2, pb2 = meet((0, 11), (1, 10), (2, 12), (1, 11), (0, 12))
+    assert endpoint_pairs(first, last, loop, seg, pa2, pb2, none).tolist() == []
+    pa3, pb3 = meet((1, 11), (2, 12))  # only 1 and 3 meet, in the same direction
+    assert endpoint_pairs(first, last, loop, seg, pa3, pb3, none).tolist() == [[1, 3]]

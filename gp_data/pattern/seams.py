@@ -52,6 +52,38 @@ def coincidence_pairs(lp: Loops, v: np.ndarray, edge_of: np.ndarray, segments: n
     return np.stack([mutual, best[mutual]], axis=1).astype(np.int64)
 
 
+def endpoint_pairs(first: np.ndarray, last: np.ndarray, loop: np.ndarray, segments: np.ndarray,
+                   pa: np.ndarray, pb: np.ndarray, taken: np.ndarray) -> np.ndarray:
+    """(s, 2) int64 pairs of the edges left by :func:`coincidence_pairs` whose two ends coincide in 3D with
+    the two ends of one edge of another loop, each the other's only such edge.
+
+    A seam of one particle segment has no interior particle to vote with (a cuff's side seam, a collar's
+    short end): only its ends meet. Both edges must be free (``taken`` (t,) int64 edges already paired: a
+    cuff's front and back halves share their ends at the sleeve too, but each is sewn to the sleeve) and span
+    one segment each: longer edges whose interior particles did not vote are no seam (an open hem's front and
+    back halves share their ends; on GarmentCode's box meshes of the 300 gcd-specs, allowing them added 390
+    wrong pairs and 1 right one).
+
+    first, last : (e,) int64 loop positions of each edge's ends; loop, segments : (e,) int64;
+    pa, pb : seam pairs of loop positions (:func:`gp_data.pattern.loops.seam_pairs`)
+    """
+    free = np.setdiff1d(np.arange(len(first)), taken)
+    if len(free) < 2 or len(pa) == 0:
+        return np.zeros((0, 2), np.int64)
+    n = int(max(first.max(), last.max(), pa.max(), pb.max())) + 1
+    codes = np.unique(pa * n + pb)
+    meet = lambda x, y: np.isin(x[:, None] * n + y[None, :], codes)  # (m, m) over the free edges only
+    s, t = first[free], last[free]
+    ends = (meet(s, t) & meet(t, s)) | (meet(s, s) & meet(t, t))
+    ends &= (loop[free][:, None] != loop[free][None, :]) & (segments[free][:, None] == segments[free][None, :])
+    ends &= (segments[free] == 1)[:, None]
+    one = ends.sum(axis=1) == 1
+    i = np.flatnonzero(one)
+    j = np.argmax(ends[i], axis=1)
+    keep = one[j] & (i < j)
+    return np.stack([free[i[keep]], free[j[keep]]], axis=1).astype(np.int64)
+
+
 def loop_adjacency(loop: np.ndarray) -> np.ndarray:
     """(e, e) bool: edges consecutive on their loop (a loop's last edge and its first included).
 

@@ -39,6 +39,7 @@ from gp_data.pattern.recover import (
 from gp_data.pattern.seams import (
     chain_splits,
     coincidence_pairs,
+    endpoint_pairs,
     loop_adjacency,
     right_wrong,
     rigid_pairs,
@@ -77,6 +78,9 @@ class VectorizeConfig:
     straight_corner_deg : a turning above this (degrees) between two straight runs is a corner (clean particles)
     beside_deg : a turning corner under this (degrees) beside a spacing step, itself without one, is no vertex
     coincide : boundary particles closer than this x s in 3D are on the same seam point
+    seam_coincide : an edge's interior particle closer than this x s in 3D to another panel's votes for a stitch
+        with that panel's edge (looser than ``coincide``: on GarmentCode's box meshes both sides of a curved
+        seam are sampled evenly in (u, v) but meet the welded seam up to 0.2 s apart)
     rigid_share, flat_tol : the 3D side is taken as a rigid placement, and the edges nothing coincides with
         are paired by segment counts and placed samples (:func:`gp_data.pattern.seams.rigid_pairs`), when every
         panel's particles lie in a plane (smallest over largest singular value of its centred 3D points under
@@ -101,6 +105,7 @@ class VectorizeConfig:
     straight_deg: float = 1.0
     straight_corner_deg: float = 3.0
     coincide: float = 0.05
+    seam_coincide: float = 0.15
     rigid_share: float = 0.22
     flat_tol: float = 1e-4
     fit_tol: float = 0.03
@@ -329,6 +334,14 @@ def _rigid_inputs(lp: L.Loops, ed: _Edges, uv, xyz, edges: np.ndarray, k: int = 
     return length, samples, outward
 
 
+def _touching(lp, v, ed: _Edges, pa, pb, votes) -> np.ndarray:
+    """(q, 2) int64 edge pairs that meet in 3D: by their interior particles (seam pairs ``votes``, at the
+    looser ``seam_coincide``), then by their two ends alone (``pa``, ``pb``)."""
+    inner = coincidence_pairs(lp, v, ed.edge_of, ed.segments, *votes)
+    ends = endpoint_pairs(ed.first, ed.last, ed.loop, ed.segments, pa, pb, inner.reshape(-1))
+    return np.vstack([inner, ends])
+
+
 def _edge_pairs(lp, ed: _Edges, pairs, uv, xyz, rigid: bool):
     """Stitched edge pairs: the coincident ones (``pairs`` (q, 2), :func:`coincidence_pairs`), then (rigid
     placement) the rigid rule on the edges left.
@@ -397,7 +410,8 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
     # a rigid placement (panels apart, a few touching): the edges nothing coincides with are paired by segment
     # counts and placed samples
     rigid = len(np.unique(pa)) < config.rigid_share * len(lp.idx) or _flat_panels(xyz, labels, config.flat_tol)
-    touching = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)
+    votes = L.seam_pairs(lp, uv, xyz, config.seam_coincide * s, s)
+    touching = _touching(lp, v, ed, pa, pb, votes)
     if rigid:  # strips sewn to several edges split where their partner changes (collinear, equal spacing)
         free = np.ones(len(ed.first), dtype=bool)
         free[touching.reshape(-1)] = False
@@ -406,7 +420,7 @@ def recover_pattern(uv, xyz, boundary, name: str = "recovered",
             v = v.copy()
             v[cuts] = True
             ed = _edges(lp, v)
-            touching = coincidence_pairs(lp, v, ed.edge_of, ed.segments, pa, pb)  # of the re-split edges
+            touching = _touching(lp, v, ed, pa, pb, votes)  # of the re-split edges
     pairs, same = _edge_pairs(lp, ed, touching, uv, xyz, rigid)
     panels, offsets, panel_of = _build_panels(lp, ed, uv, xyz, labels, s, config)
     stitches = _stitches(lp, ed, pairs, same, xyz, panels, panel_of)

@@ -191,16 +191,21 @@ def _fit_local(panel: Panel, uv: np.ndarray, x_box: np.ndarray, free: np.ndarray
     local : (v, 2) float64 cm; the fit's residual and the rigid placement's residual (cm).
     """
     n_free = int(free.sum())
-    if n_free < 3:
-        raise GarmentError("uv_fit_failed", f"panel has only {n_free} non-seam vertices (need 3)", **where)
+    if n_free < 2:
+        raise GarmentError("uv_fit_failed", f"panel has only {n_free} non-seam vertices (need 2)", **where)
     q = (x_box - panel.translation) @ panel.rotation_matrix
     # Affine fit local = [uv - c, 1] @ coef; centring uv keeps the normal equations well scaled.
     c = uv[free].mean(axis=0)
     design = np.column_stack([uv[free] - c, np.ones(n_free)])
     coef, _, rank, _ = np.linalg.lstsq(design, q[:, :2], rcond=None)
-    if rank < 3 or not np.isfinite(coef).all():
-        raise GarmentError("uv_fit_failed", "texture coordinates of the non-seam vertices are collinear "
-                           "(singular affine fit)", **where)
+    if rank < 3:
+        # All non-seam vertices on one line (a narrow panel sewn on all but one side): the affine map is
+        # not determined, but GarmentCode's texture atlas is a uniform scale + translation of the local
+        # coordinates, which two distinct points determine; the outline check then tests the whole panel.
+        coef = _scale_shift_fit(uv[free] - c, q[:, :2])
+    if coef is None or not np.isfinite(coef).all():
+        raise GarmentError("uv_fit_failed", "texture coordinates of the non-seam vertices coincide "
+                           "(no scale + translation fits them)", **where)
     uv_res = float(np.hypot(*(design @ coef - q[:, :2]).T).max())
     if not uv_res <= config.uv_fit_tol_cm:
         raise GarmentError(
@@ -220,6 +225,16 @@ def _fit_local(panel: Panel, uv: np.ndarray, x_box: np.ndarray, free: np.ndarray
             **where,
         )
     return local, uv_res, rigid_res
+
+
+def _scale_shift_fit(uv: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+    """The map local = s * uv + t (uniform scale, no rotation) fitted to (uv, q), both (n, 2) cm, as
+    the (3, 2) coefficients of :func:`_fit_local`'s design ``[uv, 1]``; None when the points coincide."""
+    d = np.column_stack([uv.reshape(-1), np.tile(np.eye(2), (len(uv), 1))])  # rows (u or v, e_x, e_y)
+    sol, _, rank, _ = np.linalg.lstsq(d, q.reshape(-1), rcond=None)
+    if rank < 3:
+        return None
+    return np.array([[sol[0], 0.0], [0.0, sol[0]], [sol[1], sol[2]]])
 
 
 def _oriented(local: np.ndarray, faces: np.ndarray, where: dict) -> np.ndarray:
