@@ -723,3 +723,27 @@ def test_endpoint_pairs_need_free_one_segment_edges_that_meet_at_both_ends():
     assert endpoint_pairs(first, last, loop, seg, pa2, pb2, none).tolist() == []
     pa3, pb3 = meet((1, 11), (2, 12))  # only 1 and 3 meet, in the same direction
     assert endpoint_pairs(first, last, loop, seg, pa3, pb3, none).tolist() == [[1, 3]]
+
+
+def test_box_mesh_particles_are_not_taken_for_noise(tmp_path):
+    """A many-panel skirt's box mesh (the shipped drape's own, its draped mesh left out): narrow panels whose
+    boundary particles sit on the welded seams fit no local affine map of xyz (residual 0.54 s), but their
+    (u, v) is as even as any clean sampling, so it is not denoised: all 11 panels and 21 stitches come back.
+    Noise of 0.2% of the pattern extent is still seen as noise, there and on a clean drape."""
+    import shutil
+
+    from gp_data.pattern.vectorize import _is_noisy
+
+    name = "rand_LFTCUPK1PE"
+    box = tmp_path / name
+    box.mkdir()
+    for suffix in ("_specification.json", "_boxmesh.obj", "_sim_segmentation.txt"):
+        shutil.copy(DATA / "sim" / name / f"{name}{suffix}", box)
+    rng = np.random.default_rng(0)
+    for folder in (box, DATA / "sim" / name):
+        g, _, layout, parts = garment_particles(folder)
+        uv, xyz = parts.uv.astype(np.float64), parts.xyz.astype(np.float64)
+        assert not _is_noisy(uv, xyz)
+        assert _is_noisy(uv + rng.normal(0.0, 0.002 * np.ptp(uv, axis=0).max(), uv.shape), xyz)
+        s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary))
+        assert (s["panel_acc"], s["edge_acc"], s["stitches_hit"], s["stitches_pred"]) == (1.0, 1.0, 21, 21), s

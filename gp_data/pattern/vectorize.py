@@ -209,14 +209,30 @@ def _flat_panels(xyz: np.ndarray, labels: np.ndarray, tol: float) -> bool:
     return True
 
 
+def _is_noisy(uv, xyz) -> bool:
+    """Whether (u, v) is noisy: it fails to fit small local affine maps of xyz (12 neighbours; clean particles
+    do to a small fraction of the spacing) and its nearest-neighbour distances are irregular.
+
+    The second test keeps GarmentCode's box meshes clean: their boundary particles sit on the welded seams,
+    halfway to the next panel, so a narrow panel's particles fit no affine map of xyz (rand_LFTCUPK1PE's
+    residual is 0.54 s). gp_data samples (u, v) evenly: the median absolute deviation of the nearest-neighbour
+    distance over their median is 0.04-0.09 on clean particles (drapes, box meshes, rigid placements) and
+    >= 0.24 with Gaussian noise of 0.2% of the pattern extent (measured in docs/patterns.md)."""
+    s = estimate_spacing(uv)
+    if denoise_uv(uv, xyz, 12, rounds=1)[1] <= 0.2 * s:
+        return False
+    d = cKDTree(uv).query(uv, k=2)[0][:, 1]
+    m = float(np.median(d))
+    return bool(np.median(np.abs(d - m)) > 0.15 * m)
+
+
 def _panels(uv, xyz, b, config: VectorizeConfig):
     """Denoise (u, v) when noisy, then the baseline's clusters and regions.
 
     Returns (uv used, labels (n,), regions, spacing cm, noisy)."""
     noisy = False
     if config.denoise != "off":
-        # clean particles fit small local affine maps (12 neighbours) to a small fraction of the spacing
-        noisy = config.denoise == "on" or denoise_uv(uv, xyz, 12, rounds=1)[1] > 0.2 * estimate_spacing(uv)
+        noisy = config.denoise == "on" or _is_noisy(uv, xyz)
         if noisy:
             uv = denoise_uv(uv, xyz, config.denoise_k)[0]
     rc = dataclasses.replace(DEFAULT_RECOVER, boundary_rule="material")
