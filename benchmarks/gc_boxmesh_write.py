@@ -10,12 +10,14 @@ simulator starts from) and writes ``OUT_ROOT/<name>/`` with the spec, design par
 ``<name>_sim_segmentation.txt`` (stitch / panel label per welded vertex), the layout of the garmentcode-sim
 folders, so gp_data ingests it as a "box" garment. Seams are welded there (a seam vertex sits at the midpoint
 of its two panel positions), which the rigid placement of a pattern-only garment does not give.
+With GC_PLY=1 it also writes ``<name>_boxmesh.ply`` as GarmentCodeData's storage step does (trimesh's default
+load and export of the OBJ, which gives the shipped drapes' PLY files byte for byte), about a third of the size.
 
 It runs in GarmentCode's own environment, never in gp_data's: pygarment needs numpy<2. The texture corners
 are each panel's local coordinates shifted to their minimum (pygarment's own ``vertex_texture``), the panels
-side by side, scaled by one global factor into [0, 1] (:func:`_atlas`); gp_data fits the per-panel map anyway. Each file is written atomically;
-a folder whose mesh fails is reported (one JSON line, like gc-boxmesh) and left out. GC_RES sets the
-resolution in cm (default 1.0, GarmentCodeData's).
+side by side, scaled by one global factor into [0, 1] (:func:`_atlas`); gp_data fits the per-panel map anyway.
+Each file is written atomically; a folder whose mesh fails is reported (one JSON line, like gc-boxmesh) and
+left out. GC_RES sets the resolution in cm (default 1.0, GarmentCodeData's).
 """
 from __future__ import annotations
 
@@ -73,6 +75,14 @@ def write_box(folder: Path, out_root: Path, res: float) -> dict:
     sizes = np.array([len(b.panels[p].panel_vertices) for p in b.panelNames])
     assert sizes.sum() == len(b.vertex_texture)
     _atomic_text(obj, _obj_text(b.vertices, b.faces_with_texture, _atlas(b.vertex_texture, sizes)))
+    if os.environ.get("GC_PLY") == "1":
+        import trimesh
+
+        ply, tmp = out / f"{name}_boxmesh.ply", out / f"{name}_boxmesh.ply.tmp"
+        trimesh.load(str(obj)).export(str(tmp), file_type="ply")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, ply)
     seg = [",".join(r) if isinstance(r, list) else str(r) for r in b.stitch_segmentation]
     _atomic_text(out / f"{name}_sim_segmentation.txt", "\n".join(seg) + "\n")
     for suffix in ("_specification.json", "_design_params.yaml", "_body_measurements.yaml"):

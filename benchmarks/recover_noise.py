@@ -1,6 +1,7 @@
 """Pattern recovery from particles: the paper's noise ablation, and speed.
 
-    python benchmarks/recover_noise.py [FOLDER ...] [--every K] [--levels 0,0.01,0.02,0.05,0.1] [--mesher gc-boxmesh]
+    python benchmarks/recover_noise.py [FOLDER ...] [--every K] [--levels 0,0.01,0.02,0.05,0.1]
+        [--mesher gc-boxmesh] [--out DIR]
 
 For every garment folder (default: ../shared/data/gcd-specs and ../shared/data/garmentcode-sim), makes
 clean particles with gp_data's pipeline, adds Gaussian noise to (u, v) with standard deviation
@@ -53,6 +54,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mesher", default=None, help="gc-boxmesh path: mesh the specs recovered from clean particles")
     ap.add_argument("--json", default=None, help="write the per-level figures as JSON here")
+    ap.add_argument("--out", default=None, help="keep the specs recovered from clean particles in this folder "
+                                                 "(default: a temporary folder, removed at the end)")
     a = ap.parse_args()
     folders = [Path(f) for f in a.folders] if a.folders else garment_folders()
     folders = folders[:: a.every]
@@ -60,7 +63,9 @@ def main() -> None:
     rng = np.random.default_rng(a.seed)
     res = {lv: {"delaunay": [], "paper": [], "full": []} for lv in levels}
     t_rec, t_exp, n_rec, fails, worst, cpu = 0.0, 0.0, 0, {}, (0.0, ""), []
-    out_dir = Path(tempfile.mkdtemp(prefix="gp_recover_"))
+    tmp = None if a.out else tempfile.TemporaryDirectory(prefix="gp_recover_")  # removed when the run ends
+    out_dir = Path(a.out) if a.out else Path(tmp.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
     specs = []
     for f in folders:
         g, _, layout, parts = garment_particles(f)

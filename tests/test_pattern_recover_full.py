@@ -711,7 +711,10 @@ def test_endpoint_pairs_need_free_one_segment_edges_that_meet_at_both_ends():
 
     first, last = np.array([0, 1, 10, 11]), np.array([1, 2, 11, 12])
     loop, seg = np.array([0, 0, 1, 1]), np.ones(4, np.int64)
-    meet = lambda *pp: (np.array([a for a, b in pp] + [b for a, b in pp]), np.array([b for a, b in pp] + [a for a, b in pp]))
+    def meet(*pp):  # seam pairs of loop positions, both directions
+        a, b = np.array(pp).T
+        return np.r_[a, b], np.r_[b, a]
+
     pa, pb = meet((0, 11), (1, 10), (2, 12))
     none = np.zeros(0, np.int64)
     assert endpoint_pairs(first, last, loop, seg, pa, pb, none).tolist() == [[0, 2]]
