@@ -353,20 +353,25 @@ def test_error_pickles_through_workers(tmp_path):
     assert (back.category, back.file, back.field) == (info.value.category, info.value.file, info.value.field)
 
 
-def test_panel_without_free_vertices_fails_the_fit_not_the_naming(tmp_path):
-    """All vertices of one panel relabelled as seam: the panel is still named (through its
-    stitches), and then fails the uv fit because no vertex gives exact local coordinates."""
+def _keep_free_vertices(tmp_path, keep: int):
+    """A copy of the real garment whose first panel keeps only its first ``keep`` non-seam vertices: the others
+    are relabelled with a stitch label its seam vertices carry. Returns (folder, that panel's mesh before)."""
     g = bi.copy_garment(tmp_path)
     seg_path = bi.path_of(g, "_sim_segmentation.txt")
     seg = labels.read_segmentation(seg_path)
-    garment = ingest.load_garment(g)
-    m = garment.meshes[0]
-    # a stitch label that this panel's seam vertices carry
+    m = ingest.load_garment(g).meshes[0]
     lab = seg.labels[int(seg.index[m.welded[m.seam][0]])]
     lines = seg_path.read_text().splitlines()
-    for w in m.welded[~m.seam].tolist():
+    for w in m.welded[~m.seam][keep:].tolist():
         lines[w] = lab
     seg_path.write_text("\n".join(lines) + "\n")
+    return g, m
+
+
+def test_panel_without_free_vertices_fails_the_fit_not_the_naming(tmp_path):
+    """All vertices of one panel relabelled as seam: the panel is still named (through its
+    stitches), and then fails the uv fit because no vertex gives exact local coordinates."""
+    g, m = _keep_free_vertices(tmp_path, 0)
     with pytest.raises(GarmentError) as info:
         ingest.load_garment(g)
     assert info.value.category == "uv_fit_failed" and info.value.field == m.name
@@ -411,22 +416,11 @@ def test_panel_with_two_free_vertices_fits_by_scale_and_shift(tmp_path):
     non-seam vertices collinear: the affine uv fit is singular, the texture atlas's uniform scale +
     translation is not. Two free vertices left of one real panel give the same local coordinates as all
     of them; one left is a categorised error."""
-    g = bi.copy_garment(tmp_path)
-    seg_path = bi.path_of(g, "_sim_segmentation.txt")
-    seg = labels.read_segmentation(seg_path)
-    garment = ingest.load_garment(g)
-    m = garment.meshes[0]
-    lab = seg.labels[int(seg.index[m.welded[m.seam][0]])]
-    lines = seg_path.read_text().splitlines()
-    free = m.welded[~m.seam]
-    for w in free[2:].tolist():
-        lines[w] = lab
-    seg_path.write_text("\n".join(lines) + "\n")
+    g, m = _keep_free_vertices(tmp_path / "two", 2)
     two = ingest.load_garment(g).meshes[0]
     assert two.name == m.name and int((~two.seam).sum()) == 2
     np.testing.assert_allclose(two.local, m.local, atol=1e-4)
-    lines[int(free[1])] = lab
-    seg_path.write_text("\n".join(lines) + "\n")
+    g, m = _keep_free_vertices(tmp_path / "one", 1)
     with pytest.raises(GarmentError) as info:
         ingest.load_garment(g)
     assert info.value.category == "uv_fit_failed" and info.value.field == m.name
