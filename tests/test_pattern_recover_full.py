@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -750,3 +751,35 @@ def test_box_mesh_particles_are_not_taken_for_noise(tmp_path):
         assert _is_noisy(uv + rng.normal(0.0, 0.002 * np.ptp(uv, axis=0).max(), uv.shape), xyz)
         s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary))
         assert (s["panel_acc"], s["edge_acc"], s["stitches_hit"], s["stitches_pred"]) == (1.0, 1.0, 21, 21), s
+
+
+def test_gc_boxmesh_write_gives_garmentcodes_own_box_mesh(tmp_path):
+    """benchmarks/gc_boxmesh_write.py (GarmentCode's mesher, in its own venv) makes of a shipped drape's spec
+    exactly the box mesh GarmentCode made of it: the same welded vertices and faces, the same segmentation."""
+    import subprocess
+
+    from conftest import SHARED
+
+    from gp_data.stages import meshio
+
+    tool = SHARED.parent / "tools" / "gc-boxmesh"
+    vendor = SHARED.parent / "vendor" / "garmentcode"
+    if not tool.is_file() or not vendor.is_dir():
+        pytest.skip("../shared/tools/gc-boxmesh or ../shared/vendor/garmentcode not present")
+    env = {"PATH": "/usr/bin:/bin"}
+    setup = subprocess.run([str(tool)], check=False, capture_output=True, text=True, timeout=900, env=env)
+    if '"setup"' in setup.stdout:
+        pytest.skip("gc-boxmesh could not set up its venv (offline?)")
+    name = "rand_0NZAEEONY5"
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gc_boxmesh_write.py"
+    res = subprocess.run(["/tmp/gc-boxmesh-venv/bin/python", str(script), str(tmp_path), str(DATA / "sim" / name)],
+                         check=False, capture_output=True, text=True, timeout=900,
+                         env={**env, "PYTHONPATH": str(vendor)})
+    assert json.loads(res.stdout.splitlines()[-1])["status"] == "ok", res.stdout + res.stderr
+    ours = meshio.read_mesh(tmp_path / name / f"{name}_boxmesh.obj")
+    theirs = meshio.read_mesh(DATA / "sim" / name / f"{name}_boxmesh.obj")
+    assert np.array_equal(ours.vertices, theirs.vertices) and np.array_equal(ours.faces, theirs.faces)
+    seg = f"{name}_sim_segmentation.txt"
+    assert (tmp_path / name / seg).read_text() == (DATA / "sim" / name / seg).read_text()
+    g, _, layout, parts = garment_particles(tmp_path / name)
+    assert g.source_kind == "box" and len(g.meshes) == len(g.pattern.panels)
