@@ -783,3 +783,13 @@ def test_gc_boxmesh_write_gives_garmentcodes_own_box_mesh(tmp_path):
     assert (tmp_path / name / seg).read_text() == (DATA / "sim" / name / seg).read_text()
     g, _, layout, parts = garment_particles(tmp_path / name)
     assert g.source_kind == "box" and len(g.meshes) == len(g.pattern.panels)
+
+
+def test_a_curves_alternating_turning_is_no_corner():
+    """A hood's S-curve sampled at 4 segments turns 34, 0, 34 degrees, then meets a 38 degree corner: the last
+    sample is a spike, and a spike used to be left out of the arc-length correction of its own chords, so their
+    2% shrink looked like a spacing step and split the edge one segment before the corner (both hoods of
+    rand_080HTM498A, the only such false vertices in 7,622 of 100 garments). Every panel's edges come back."""
+    g, _, layout, parts = garment_particles(DATA / "hood" / "rand_080HTM498A")
+    s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name))
+    assert s["panel_acc"] == 1.0 and s["edges_ok"] == s["matched"] == 8, s

@@ -437,7 +437,10 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
       circle arcs, exact to ~1e-5) or where the arcs change by more than ``step_curve``: on a Bezier
       curve the chords change with the curvature, by ~1e-3 to 1e-2 a step, and a local maximum of that
       change is no vertex. On a straight run (turning under ``straight_deg``) a corner neighbour's change is
-      left out of the comparison (it is that corner's own step: a vertex one segment from a corner);
+      left out of the comparison (it is that corner's own step: a vertex one segment from a corner). The arc
+      correction leaves out the turning of sharp corners only (over ``corner_deg``, or between straight runs):
+      a spike under ``corner_deg`` on a curve is curvature that varies (a hood's S-curve at 4 segments turns
+      34, 0, 34 degrees), and leaving it out made its own 2% chord shrink a step;
     * on a tight curve (clean particles; both neighbours turn by more than ``curve_deg``) a corner by
       turning alone is ambiguous: a curve sampled at 20-40 degrees a step turns unevenly where its
       curvature varies (hood tips, U-turns), enough for the spike and local-maximum tests. There a
@@ -453,7 +456,9 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     p = uv[lp.idx]
     ang = turning(p, prv, nxt)
     corner = (ang > config.corner_deg) & (ang >= ang[prv]) & (ang >= ang[nxt])
-    corner |= ang - 0.5 * (ang[prv] + ang[nxt]) > config.spike_deg
+    spike = ang - 0.5 * (ang[prv] + ang[nxt]) > config.spike_deg
+    sharp = corner | (spike & (ang > config.corner_deg))
+    corner |= spike
     if not spacing_steps:
         return corner
     # between two straight runs (exact on clean particles) a small turning is a corner already
@@ -462,7 +467,7 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     ch = np.linalg.norm(p[nxt] - p, axis=1)
     jump = _change(ch, prv)
     # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
-    arc = _change(ch * _arc_factor(ang, corner, nxt), prv)
+    arc = _change(ch * _arc_factor(ang, sharp | (corner & straight[prv] & straight[nxt]), nxt), prv)
     # on a straight run a corner beside it changes the chord by its own step: compare with the other side only
     near = np.maximum(np.where(corner[prv] & straight, 0.0, jump[prv]),
                       np.where(corner[nxt] & straight, 0.0, jump[nxt]))
@@ -487,7 +492,8 @@ def _arc_factor(ang: np.ndarray, corner: np.ndarray, nxt: np.ndarray) -> np.ndar
     A circle sampled at equal arcs turns by the arcs' central angle phi at every sample and its chords are
     2 R sin(phi / 2) for arcs R phi: on tight curves (hoods, crotches) chords shrink with the curvature by
     about phi^2 / 24 (1% at 30 degrees a step), enough to look like a spacing step. phi of a segment is the
-    mean turning of its two ends, a corner's turning left out (it is not curvature)."""
+    mean turning of its two ends, a corner's turning left out (it is not curvature; the caller says which
+    positions are corners for this)."""
     a = np.radians(np.where(corner, 0.0, ang))
     n = (~corner).astype(np.float64) + (~corner[nxt])
     half = np.maximum(0.5 * (a + a[nxt]) / np.maximum(n, 1.0), 1e-9)
