@@ -7,6 +7,8 @@ import pytest
 
 TESTS = Path(__file__).resolve().parent
 DATA = TESTS / "data"
+# more real garments, kept out of tests/data so that the tests building all of tests/data keep their counts
+EXTRA = TESTS / "data_extra"
 SIM_FIXTURES = sorted(p for p in (DATA / "sim").iterdir() if p.is_dir())
 SPEC_FIXTURES = sorted(p for p in (DATA / "specs").iterdir() if p.is_dir())
 SHARED = TESTS.parent.parent / "shared" / "data"

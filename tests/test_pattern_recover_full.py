@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import DATA, shared_dir, spec_file
+from conftest import DATA, EXTRA, shared_dir, spec_file
 
 from gp_data.errors import GarmentError
 from gp_data.pattern import metrics as M
@@ -667,14 +667,14 @@ def test_small_chord_step_between_steady_chords():
     assert got["skirt_front"] == len(g.pattern.panels[g.pattern.panel_index("skirt_front")].edges) == 9, got
 
 
-BOX = ("rand_1W5S805WDS", "rand_2SKQXSTILZ")  # GarmentCode's box meshes of two gcd-specs (tests/data/README.md)
+BOX = ("rand_1W5S805WDS", "rand_2SKQXSTILZ")  # GarmentCode's box meshes of two gcd-specs (tests/data_extra)
 
 
 @pytest.mark.parametrize("name", BOX)
 def test_recovers_garmentcode_box_meshes_exactly(name):
     """On GarmentCode's own box mesh (seams welded) every panel, edge and stitch comes back, and nothing more:
     a shirt with cuffs (42 stitches, 16 panels) and one with collars and a waistband (36, 10)."""
-    g, _, layout, parts = garment_particles(DATA / "box" / name)
+    g, _, layout, parts = garment_particles(EXTRA / "box" / name)
     assert g.source_kind == "box"
     rp = recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name)
     s = _packed_scores(g, layout, rp)
@@ -694,7 +694,7 @@ def test_short_seams_pair_by_their_ends_and_curved_seams_by_a_looser_vote(monkey
     def hits(config=V.DEFAULT_VECTORIZE):
         out = []
         for name in BOX:
-            g, _, layout, parts = garment_particles(DATA / "box" / name)
+            g, _, layout, parts = garment_particles(EXTRA / "box" / name)
             s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary, config=config))
             assert s["stitches_pred"] == s["stitches_hit"], s  # each rule loses stitches, never adds a wrong one
             out.append(s["stitches_hit"])
@@ -790,6 +790,6 @@ def test_a_curves_alternating_turning_is_no_corner():
     sample is a spike, and a spike used to be left out of the arc-length correction of its own chords, so their
     2% shrink looked like a spacing step and split the edge one segment before the corner (both hoods of
     rand_080HTM498A, the only such false vertices in 7,622 of 100 garments). Every panel's edges come back."""
-    g, _, layout, parts = garment_particles(DATA / "hood" / "rand_080HTM498A")
+    g, _, layout, parts = garment_particles(EXTRA / "hood" / "rand_080HTM498A")
     s = _packed_scores(g, layout, recover_pattern(parts.uv, parts.xyz, parts.boundary, name=g.name))
     assert s["panel_acc"] == 1.0 and s["edges_ok"] == s["matched"] == 8, s
