@@ -10,8 +10,9 @@ simulator starts from) and writes ``OUT_ROOT/<name>/`` with the spec, design par
 ``<name>_sim_segmentation.txt`` (stitch / panel label per welded vertex), the layout of the garmentcode-sim
 folders, so gp_data ingests it as a "box" garment. Seams are welded there (a seam vertex sits at the midpoint
 of its two panel positions), which the rigid placement of a pattern-only garment does not give.
-With GC_PLY=1 it also writes ``<name>_boxmesh.ply`` as GarmentCodeData's storage step does (trimesh's default
-load and export of the OBJ, which gives the shipped drapes' PLY files byte for byte), about a third of the size.
+With GC_PLY=1 it also writes ``<name>_boxmesh.ply`` as GarmentCodeData's storage step does: trimesh's default
+load and export of the OBJ (applied to GarmentCode's own OBJ of a shipped drape, it gives that drape's PLY byte
+for byte; here the texture coordinates are this script's), about a third of the OBJ's size.
 
 It runs in GarmentCode's own environment, never in gp_data's: pygarment needs numpy<2. The texture corners
 are each panel's local coordinates shifted to their minimum (pygarment's own ``vertex_texture``), the panels
