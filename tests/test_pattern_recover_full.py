@@ -734,15 +734,12 @@ def test_box_mesh_particles_are_not_taken_for_noise(tmp_path):
     boundary particles sit on the welded seams fit no local affine map of xyz (residual 0.54 s), but their
     (u, v) is as even as any clean sampling, so it is not denoised: all 11 panels and 21 stitches come back.
     Noise of 0.2% of the pattern extent is still seen as noise, there and on a clean drape."""
-    import shutil
+    import broken_inputs as bi
 
     from gp_data.pattern.vectorize import _is_noisy
 
     name = "rand_LFTCUPK1PE"
-    box = tmp_path / name
-    box.mkdir()
-    for suffix in ("_specification.json", "_boxmesh.obj", "_sim_segmentation.txt"):
-        shutil.copy(DATA / "sim" / name / f"{name}{suffix}", box)
+    box = bi.copy_garment(tmp_path, name, drop=("_sim.obj", "_sim.ply"))
     rng = np.random.default_rng(0)
     for folder in (box, DATA / "sim" / name):
         g, _, layout, parts = garment_particles(folder)

@@ -455,19 +455,21 @@ def geometric_vertices(lp: Loops, uv: np.ndarray, config, spacing_steps: bool = 
     prv, nxt = lp.prv, lp.nxt
     p = uv[lp.idx]
     ang = turning(p, prv, nxt)
-    corner = (ang > config.corner_deg) & (ang >= ang[prv]) & (ang >= ang[nxt])
     spike = ang - 0.5 * (ang[prv] + ang[nxt]) > config.spike_deg
-    sharp = corner | (spike & (ang > config.corner_deg))
-    corner |= spike
+    corner = ((ang >= ang[prv]) & (ang >= ang[nxt])) | spike
+    sharp = corner & (ang > config.corner_deg)
+    corner = sharp | spike
     if not spacing_steps:
         return corner
     # between two straight runs (exact on clean particles) a small turning is a corner already
     straight = ang < config.straight_deg
-    corner |= (ang > config.straight_corner_deg) & straight[prv] & straight[nxt]
+    bend = (ang > config.straight_corner_deg) & straight[prv] & straight[nxt]
+    corner |= bend
     ch = np.linalg.norm(p[nxt] - p, axis=1)
     jump = _change(ch, prv)
-    # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours
-    arc = _change(ch * _arc_factor(ang, sharp | (corner & straight[prv] & straight[nxt]), nxt), prv)
+    # a large change is measured on the arcs (curvature shrinks chords); a small one against its neighbours.
+    # Only sharp corners' turning is no curvature: a smaller spike on a curve is (see the docstring)
+    arc = _change(ch * _arc_factor(ang, sharp | bend, nxt), prv)
     # on a straight run a corner beside it changes the chord by its own step: compare with the other side only
     near = np.maximum(np.where(corner[prv] & straight, 0.0, jump[prv]),
                       np.where(corner[nxt] & straight, 0.0, jump[nxt]))

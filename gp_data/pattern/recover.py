@@ -97,14 +97,19 @@ class RecoverConfig:
 DEFAULT_RECOVER = RecoverConfig()
 
 
-def estimate_spacing(uv: np.ndarray) -> float:
-    """Median nearest-neighbour distance of the particles (same unit as ``uv``, cm)."""
-    # coincident particles (e.g. a seam sampled twice) say nothing about the spacing
+def nearest_distances(uv: np.ndarray) -> np.ndarray:
+    """(m,) float64 each distinct particle's distance to its nearest other one (same unit as ``uv``, cm;
+    coincident particles, e.g. a seam sampled twice, say nothing about the spacing); empty for fewer than 2."""
     uv = np.unique(np.asarray(uv, dtype=np.float64).reshape(-1, 2), axis=0)
     if len(uv) < 2:
-        return 0.0
-    d, _ = cKDTree(uv).query(uv, k=2)
-    return float(np.median(d[:, 1]))
+        return np.zeros(0)
+    return cKDTree(uv).query(uv, k=2)[0][:, 1]
+
+
+def estimate_spacing(uv: np.ndarray) -> float:
+    """Median nearest-neighbour distance of the particles (same unit as ``uv``, cm)."""
+    d = nearest_distances(uv)
+    return float(np.median(d)) if len(d) else 0.0
 
 
 def cluster_particles(uv: np.ndarray, radius: float, min_points: int = 1) -> np.ndarray:

@@ -67,16 +67,14 @@ def endpoint_pairs(first: np.ndarray, last: np.ndarray, loop: np.ndarray, segmen
     first, last : (e,) int64 loop positions of each edge's ends; loop, segments : (e,) int64;
     pa, pb : seam pairs of loop positions (:func:`gp_data.pattern.loops.seam_pairs`)
     """
-    free = np.setdiff1d(np.arange(len(first)), taken)
+    free = np.setdiff1d(np.flatnonzero(segments == 1), taken)
     if len(free) < 2 or len(pa) == 0:
         return np.zeros((0, 2), np.int64)
     n = int(max(first.max(), last.max(), pa.max(), pb.max())) + 1
     codes = np.unique(pa * n + pb)
-    meet = lambda x, y: np.isin(x[:, None] * n + y[None, :], codes)  # (m, m) over the free edges only
+    meet = lambda x, y: np.isin(x[:, None] * n + y[None, :], codes)  # (m, m) over the free one-segment edges
     s, t = first[free], last[free]
-    ends = (meet(s, t) & meet(t, s)) | (meet(s, s) & meet(t, t))
-    ends &= (loop[free][:, None] != loop[free][None, :]) & (segments[free][:, None] == segments[free][None, :])
-    ends &= (segments[free] == 1)[:, None]
+    ends = ((meet(s, t) & meet(t, s)) | (meet(s, s) & meet(t, t))) & (loop[free][:, None] != loop[free][None, :])
     one = ends.sum(axis=1) == 1
     i = np.flatnonzero(one)
     j = np.argmax(ends[i], axis=1)

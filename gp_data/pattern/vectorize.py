@@ -32,7 +32,7 @@ from gp_data.pattern import loops as L
 from gp_data.pattern.fitting import euler_xyz, fit_edge, kabsch
 from gp_data.pattern.recover import (
     DEFAULT_RECOVER,
-    estimate_spacing,
+    nearest_distances,
     recover_panels,
     recover_triangles,
 )
@@ -218,11 +218,10 @@ def _is_noisy(uv, xyz) -> bool:
     residual is 0.54 s). gp_data samples (u, v) evenly: the median absolute deviation of the nearest-neighbour
     distance over their median is 0.04-0.09 on clean particles (drapes, box meshes, rigid placements) and
     >= 0.24 with Gaussian noise of 0.2% of the pattern extent (measured in docs/patterns.md)."""
-    s = estimate_spacing(uv)
-    if denoise_uv(uv, xyz, 12, rounds=1)[1] <= 0.2 * s:
+    d = nearest_distances(uv)
+    m = float(np.median(d)) if len(d) else 0.0  # the spacing, as recover.estimate_spacing
+    if denoise_uv(uv, xyz, 12, rounds=1)[1] <= 0.2 * m:
         return False
-    d = cKDTree(uv).query(uv, k=2)[0][:, 1]
-    m = float(np.median(d))
     return bool(np.median(np.abs(d - m)) > 0.15 * m)
 
 

@@ -228,13 +228,15 @@ def _fit_local(panel: Panel, uv: np.ndarray, x_box: np.ndarray, free: np.ndarray
 
 
 def _scale_shift_fit(uv: np.ndarray, q: np.ndarray) -> np.ndarray | None:
-    """The map local = s * uv + t (uniform scale, no rotation) fitted to (uv, q), both (n, 2) cm, as
-    the (3, 2) coefficients of :func:`_fit_local`'s design ``[uv, 1]``; None when the points coincide."""
-    d = np.column_stack([uv.reshape(-1), np.tile(np.eye(2), (len(uv), 1))])  # rows (u or v, e_x, e_y)
-    sol, _, rank, _ = np.linalg.lstsq(d, q.reshape(-1), rcond=None)
-    if rank < 3:
+    """The least-squares map q = s * uv + t (uniform scale, no rotation) for centred ``uv`` (n, 2) and ``q``
+    (n, 2) cm, as the (3, 2) coefficients of :func:`_fit_local`'s design ``[uv, 1]``; None when the points
+    coincide."""
+    spread = float((uv * uv).sum())
+    if not spread > 0.0:
         return None
-    return np.array([[sol[0], 0.0], [0.0, sol[0]], [sol[1], sol[2]]])
+    t = q.mean(axis=0)
+    scale = float((uv * (q - t)).sum()) / spread
+    return np.array([[scale, 0.0], [0.0, scale], [t[0], t[1]]])
 
 
 def _oriented(local: np.ndarray, faces: np.ndarray, where: dict) -> np.ndarray:
